@@ -1,0 +1,32 @@
+"""The one exception hierarchy of reorientbot.
+
+Every error a user can cause derives from :class:`RbError`; messages say what was wrong and what is valid.
+"""
+
+from collections.abc import Iterable
+
+
+class RbError(Exception):
+    """Base class of all reorientbot errors."""
+
+
+class ConfigError(RbError):
+    """A configuration value or command-line argument is invalid."""
+
+
+class AssetError(RbError):
+    """An asset (mesh, MJCF, registry entry) is missing or invalid."""
+
+
+class SceneError(RbError):
+    """A scene, pile or task cannot be built as requested."""
+
+
+class RenderError(RbError):
+    """Rendering is unavailable or failed."""
+
+
+def unknown(kind: str, name: object, known: Iterable[object]) -> str:
+    """Formats the message for an unknown name, listing the valid ones."""
+    listed = ", ".join(str(k) for k in known)
+    return f"unknown {kind} {name!r}; known: {listed}"

@@ -1,0 +1,1 @@
+"""The simulated world: robot, grippers, objects, scenes, perception stand-ins and settle simulation."""
