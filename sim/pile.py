@@ -1,0 +1,293 @@
+"""Pile generation with MuJoCo C: objects dropped one after another into a bin, settled, bin removed, re-settled.
+
+Protocol (the original work's, made explicit): ``n_objects`` classes drawn with replacement; each object is
+released at ``drop_height`` at uniform xy inside the bin and a uniform SO(3) orientation, one every
+``release_interval`` seconds (objects not yet released are parked far away); after the last release the pile is
+settled by the window test, the bin is removed and the pile settled again; objects that left the table are
+discarded. A pile is a pure function of ``(seed, config)``; :class:`Pile` records both with the code version.
+Many piles are made in parallel by a process pool (:func:`generate_piles`); :mod:`sim.pile_mjx` batches piles
+of one class composition on MJX, for comparison.
+"""
+
+import json
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from ml_collections import ConfigDict
+from tqdm import tqdm
+
+from rb.errors import SceneError
+from rb.geometry import random_quat
+from rb.version import code_version
+from sim import objects as object_registry
+from sim import scene
+from sim.settle import SettleParams, WindowSettle
+
+PARK_POSITION = np.array([20.0, 0.0, 5.0])
+
+
+def default_config() -> ConfigDict:
+    """The pile protocol; every field enters the pile's identity."""
+    c = ConfigDict()
+    c.n_objects = 8
+    c.classes = tuple(object_registry.TARGET_CLASSES) + tuple(object_registry.DISTRACTOR_CLASSES)
+    c.bin_center = (0.5, 0.0)
+    c.bin_size = 0.4
+    c.bin_height = 0.4
+    c.drop_height = 0.5
+    c.drop_margin = 0.05
+    c.release_interval = 0.4
+    c.timestep = 0.005
+    c.max_settle_time = 4.0
+    c.table_margin = 0.0
+    c.min_z = -0.02
+    return c
+
+
+@dataclass(frozen=True)
+class Pile:
+    """A settled pile.
+
+    Attributes:
+      seed: The seed it was generated from.
+      classes: Class name per kept object, (n,).
+      poses: (n, 7) T_world_obj of the kept objects.
+      discarded: Classes of the objects that left the table.
+      settled: Whether every kept object passed the settle test before the time limit.
+      sim_time: Simulated seconds used.
+      config: The pile config, as a plain dict.
+      code_version: Version of the code that made it.
+      engine: "mujoco" or "mjx".
+    """
+
+    seed: int
+    classes: tuple[str, ...]
+    poses: np.ndarray
+    discarded: tuple[str, ...]
+    settled: bool
+    sim_time: float
+    config: dict
+    code_version: str
+    engine: str = "mujoco"
+
+    def to_json(self) -> dict:
+        """A JSON-serialisable dict."""
+        return {
+            "seed": self.seed,
+            "classes": list(self.classes),
+            "poses": np.round(self.poses, 9).tolist(),
+            "discarded": list(self.discarded),
+            "settled": self.settled,
+            "sim_time": self.sim_time,
+            "config": self.config,
+            "code_version": self.code_version,
+            "engine": self.engine,
+        }
+
+    def save(self, path: Path) -> None:
+        """Writes the pile as a small JSON file (atomically)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.to_json(), indent=1))
+        os.replace(tmp, path)
+
+    @staticmethod
+    def load(path: Path) -> "Pile":
+        """Reads a pile file; raises SceneError on a missing or malformed file."""
+        path = Path(path)
+        try:
+            raw = json.loads(path.read_text())
+            return Pile(
+                seed=int(raw["seed"]),
+                classes=tuple(raw["classes"]),
+                poses=np.asarray(raw["poses"], dtype=float).reshape(-1, 7),
+                discarded=tuple(raw["discarded"]),
+                settled=bool(raw["settled"]),
+                sim_time=float(raw["sim_time"]),
+                config=dict(raw["config"]),
+                code_version=str(raw["code_version"]),
+                engine=str(raw.get("engine", "mujoco")),
+            )
+        except FileNotFoundError as e:
+            raise SceneError(f"pile file not found: {path}") from e
+        except (ValueError, KeyError, TypeError) as e:
+            raise SceneError(f"malformed pile file {path}: {e}") from e
+
+
+@dataclass(frozen=True)
+class DropPlan:
+    """The random draws of one pile: classes (n,), release poses (n, 7)."""
+
+    classes: tuple[str, ...]
+    release_poses: np.ndarray
+
+
+def config_dict(config: ConfigDict) -> dict:
+    """The config as plain JSON types (tuples become lists)."""
+    return json.loads(config.to_json())
+
+
+def validate_config(c: ConfigDict) -> None:
+    """Raises SceneError for a pile config that cannot work."""
+    known = object_registry.registered()
+    for name in c.classes:
+        if name not in known:
+            raise SceneError(f"pile config names unknown class {name!r}; registered: {', '.join(known)}")
+    if c.n_objects < 1:
+        raise SceneError(f"n_objects must be >= 1, got {c.n_objects}")
+    if c.bin_size <= 2 * c.drop_margin:
+        raise SceneError(f"bin_size {c.bin_size} leaves no room inside a drop margin of {c.drop_margin}")
+    if c.timestep <= 0 or c.release_interval <= 0:
+        raise SceneError("timestep and release_interval must be positive")
+
+
+def draw(seed: int, c: ConfigDict) -> DropPlan:
+    """The pile's random draws from ``np.random.default_rng(seed)``."""
+    rng = np.random.default_rng(seed)
+    classes = tuple(str(x) for x in rng.choice(np.array(c.classes), size=c.n_objects, replace=True))
+    half = c.bin_size / 2 - c.drop_margin
+    xy = np.asarray(c.bin_center) + rng.uniform(-half, half, size=(c.n_objects, 2))
+    quats = random_quat(rng, c.n_objects)
+    z = np.full((c.n_objects, 1), c.drop_height)
+    return DropPlan(classes=classes, release_poses=np.concatenate([xy, z, quats], axis=1))
+
+
+def parked_poses(n: int) -> np.ndarray:
+    """Far-away, mutually separated poses (n, 7) for objects not yet released."""
+    poses = np.zeros((n, 7))
+    poses[:, :3] = PARK_POSITION + np.arange(n)[:, None] * np.array([1.0, 0.0, 0.0])
+    poses[:, 3] = 1.0
+    return poses
+
+
+def build_pile_world(classes: Sequence[str], c: ConfigDict, with_bin: bool = True) -> scene.World:
+    """Table (+ bin) and parked objects, no robot, at the pile timestep."""
+    wc = scene.default_config()
+    wc.timestep = c.timestep
+    spec = scene.new_world_spec(wc, gripper=None)
+    bins = scene.add_bin(spec, c.bin_center, c.bin_size, c.bin_height, wc.friction) if with_bin else []
+    slots = [scene.ObjectSlot(name, pose) for name, pose in zip(classes, parked_poses(len(classes)), strict=True)]
+    scene.add_objects(spec, slots, gripper=None)
+    return scene.compile_world(spec, slots, gripper=None, bin_names=bins)
+
+
+def on_table(poses: np.ndarray, c: ConfigDict) -> np.ndarray:
+    """Which poses (n, 7) are still on the table top, (n,) bool."""
+    wc = scene.default_config()
+    tx, ty = wc.table_center
+    hx, hy, _ = wc.table_half_size
+    inside = (np.abs(poses[:, 0] - tx) < hx - c.table_margin) & (np.abs(poses[:, 1] - ty) < hy - c.table_margin)
+    return inside & (poses[:, 2] > c.min_z)
+
+
+def _settle(world: scene.World, d: mujoco.MjData, c: ConfigDict, params: SettleParams) -> bool:
+    m = world.model
+    steps = max(1, round(params.window / c.timestep))
+    tracker = WindowSettle(world.n_objects, params)
+    t_end = d.time + c.max_settle_time
+    while d.time < t_end:
+        mujoco.mj_step(m, d, nstep=steps)
+        if tracker.update(world.object_poses(d)).all():
+            return True
+    return False
+
+
+def simulate_pile(seed: int, config: ConfigDict | None = None) -> Pile:
+    """Generates one pile with MuJoCo C (single thread), deterministically from ``(seed, config)``."""
+    c = config or default_config()
+    validate_config(c)
+    plan = draw(seed, c)
+    world = build_pile_world(plan.classes, c)
+    m = world.model
+    d = mujoco.MjData(m)
+    n = world.n_objects
+    poses = parked_poses(n)
+    world.set_object_poses(d, poses)
+    release_steps = max(1, round(c.release_interval / c.timestep))
+    params = SettleParams()
+    for i in range(n):
+        poses = world.object_poses(d)
+        poses[i] = plan.release_poses[i]
+        world.set_object_poses(d, poses)
+        for _ in range(release_steps):
+            mujoco.mj_step(m, d)
+            if i + 1 < n:  # keep the objects still to come parked
+                parked = parked_poses(n)[i + 1 :]
+                qadr = world.object_qpos_adr[i + 1 :, None] + np.arange(7)
+                d.qpos[qadr] = parked
+                d.qvel[world.object_dof_adr[i + 1 :, None] + np.arange(6)] = 0.0
+    settled_bin = _settle(world, d, c, params)
+    scene.set_geoms_enabled(m, world.bin_geoms, False)
+    settled = _settle(world, d, c, params) and settled_bin
+    final = world.object_poses(d)
+    if not np.isfinite(final).all():
+        raise SceneError(f"pile seed {seed}: the simulation diverged (NaN poses)")
+    keep = on_table(final, c)
+    return Pile(
+        seed=int(seed),
+        classes=tuple(cls for cls, k in zip(plan.classes, keep, strict=True) if k),
+        poses=final[keep],
+        discarded=tuple(cls for cls, k in zip(plan.classes, keep, strict=True) if not k),
+        settled=bool(settled),
+        sim_time=float(d.time),
+        config=config_dict(c),
+        code_version=code_version(),
+    )
+
+
+def _worker(args: tuple[int, str, Path | None]) -> Pile:
+    seed, config_json, out = args
+    pile = simulate_pile(seed, ConfigDict(json.loads(config_json)))
+    if out is not None:
+        pile.save(out)
+    return pile
+
+
+def generate_piles(
+    seeds: Sequence[int],
+    config: ConfigDict | None = None,
+    out_paths: Sequence[Path] | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    desc: str = "piles",
+) -> list[Pile]:
+    """Generates piles for ``seeds`` in a process pool (one MuJoCo C simulation per process at a time).
+
+    Args:
+      seeds: Pile seeds.
+      config: Pile config (default: :func:`default_config`).
+      out_paths: Optional file per seed; each pile is written as soon as it is done.
+      workers: Processes (default: all cores).
+      progress: Show a progress bar.
+      desc: Progress bar label.
+
+    Returns:
+      The piles, in the order of ``seeds``.
+    """
+    c = config or default_config()
+    validate_config(c)
+    cj = c.to_json()
+    outs = list(out_paths) if out_paths is not None else [None] * len(seeds)
+    jobs = [(int(s), cj, o) for s, o in zip(seeds, outs, strict=True)]
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(jobs), desc=desc, unit="pile", disable=not progress)
+    if workers == 1:
+        piles = []
+        for job in jobs:
+            piles.append(_worker(job))
+            bar.update()
+    else:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            piles = []
+            for pile in pool.map(_worker, jobs, chunksize=1):
+                piles.append(pile)
+                bar.update()
+    bar.close()
+    return piles

@@ -1,0 +1,122 @@
+"""The shelf goal: a 3-level shelf whose top level holds a tight row of same-class objects and one free goal slot.
+
+Layout (defaults from the original work): footprint 0.25 m deep x 0.6 m wide, 0.3 m per level, 1 cm boards,
+opening towards -y (the robot side). Objects stand in their canonical upright orientation, turned about z so the
+requested face looks out of the opening. Faces are axes of the object frame: ``front`` = +x, ``left`` = +y,
+``right`` = -y. The goal slot is the one at the row's low-x end (nearest the robot); the rest of the level is
+filled with copies of the class, ``gap`` apart.
+"""
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from ml_collections import ConfigDict
+
+from rb.errors import SceneError, unknown
+from rb.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
+from sim import objects as object_registry
+from sim.robot import STATIC_BITS
+
+FACES = ("front", "right", "left")
+_FACE_AXES = {"front": (1.0, 0.0, 0.0), "left": (0.0, 1.0, 0.0), "right": (0.0, -1.0, 0.0)}
+OPENING_DIRECTION = np.array([0.0, -1.0, 0.0])
+
+
+def default_config() -> ConfigDict:
+    """Shelf geometry (metres) and row packing."""
+    c = ConfigDict()
+    c.center = (0.25, 0.55)
+    c.depth = 0.25
+    c.width = 0.6
+    c.level_height = 0.3
+    c.n_levels = 3
+    c.board = 0.01
+    c.goal_level = 2
+    c.gap = 0.002
+    c.back_gap = 0.01
+    c.max_row = 8
+    return c
+
+
+@dataclass(frozen=True)
+class ShelfGoal:
+    """A goal on the shelf.
+
+    Attributes:
+      class_name: Object class stored in the row.
+      face: Which object face looks out of the opening.
+      goal_pose: (7,) T_world_obj of the free goal slot.
+      row_poses: (k, 7) poses of the k row objects already on the shelf.
+    """
+
+    class_name: str
+    face: str
+    goal_pose: np.ndarray
+    row_poses: np.ndarray
+
+
+def _inner(c: ConfigDict) -> tuple[float, float, float, float]:
+    cx, cy = c.center
+    t = c.board
+    return cx - c.width / 2 + t, cx + c.width / 2 - t, cy - c.depth / 2, cy + c.depth / 2 - t
+
+
+def add_shelf(spec: mujoco.MjSpec, config: ConfigDict | None = None) -> list[str]:
+    """Adds the shelf's boards, sides and back as static boxes; returns their geom names."""
+    c = config or default_config()
+    cx, cy = c.center
+    t = c.board
+    h = c.level_height * c.n_levels
+    boxes: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {}
+    for k in range(c.n_levels + 1):
+        z = min(max(k * c.level_height, t / 2), h - t / 2)
+        boxes[f"shelf/board{k}"] = ((cx, cy, z), (c.width / 2, c.depth / 2, t / 2))
+    boxes["shelf/side-x"] = ((cx - c.width / 2 + t / 2, cy, h / 2), (t / 2, c.depth / 2, h / 2))
+    boxes["shelf/side+x"] = ((cx + c.width / 2 - t / 2, cy, h / 2), (t / 2, c.depth / 2, h / 2))
+    boxes["shelf/back"] = ((cx, cy + c.depth / 2 - t / 2, h / 2), (c.width / 2, t / 2, h / 2))
+    for name, (pos, half) in boxes.items():
+        spec.worldbody.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(half),
+            pos=list(pos),
+            rgba=[0.75, 0.6, 0.4, 1.0],
+            contype=STATIC_BITS[0],
+            conaffinity=STATIC_BITS[1],
+        )
+    return list(boxes)
+
+
+def goal_orientation(class_name: str, face: str) -> np.ndarray:
+    """Quaternion (4,) of the class's upright orientation turned so that ``face`` looks out of the opening."""
+    if face not in FACES:
+        raise SceneError(unknown("goal face", face, FACES))
+    obj = object_registry.load(class_name)
+    up = np.asarray(obj.upright_quat, dtype=float)
+    axis = rotate(up, np.array(_FACE_AXES[face]))
+    if np.hypot(axis[0], axis[1]) < 1e-6:
+        raise SceneError(f"face {face!r} of {class_name} points vertically when upright; choose another face")
+    yaw = np.arctan2(OPENING_DIRECTION[1], OPENING_DIRECTION[0]) - np.arctan2(axis[1], axis[0])
+    return quat_normalize(quat_mul(axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), yaw), up))
+
+
+def shelf_goal(class_name: str, face: str, config: ConfigDict | None = None) -> ShelfGoal:
+    """The goal slot and the row of same-class objects for a class and face on the configured level."""
+    c = config or default_config()
+    q = goal_orientation(class_name, face)
+    pts = rotate(q, object_registry.load(class_name).points())
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    x0, x1, _, y1 = _inner(c)
+    floor = c.goal_level * c.level_height + c.board / 2
+    if hi[2] - lo[2] > c.level_height - c.board:
+        raise SceneError(f"{class_name} ({hi[2] - lo[2]:.3f} m tall with face {face}) does not fit a shelf level")
+    y = y1 - c.back_gap - hi[1]
+    z = floor - lo[2] + 1e-3
+    step = (hi[0] - lo[0]) + c.gap
+    xs = x0 + c.gap - lo[0] + step * np.arange(c.max_row + 1)
+    xs = xs[xs + hi[0] <= x1 - c.gap]
+    if xs.size < 1:
+        raise SceneError(f"{class_name} with face {face} does not fit the shelf width {c.width} m")
+    poses = np.array([[x, y, z, *q] for x in xs])
+    return ShelfGoal(class_name=class_name, face=face, goal_pose=poses[0], row_poses=poses[1:])
