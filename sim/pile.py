@@ -43,7 +43,7 @@ def default_config() -> ConfigDict:
     c.drop_height = 0.5
     c.drop_margin = 0.05
     c.release_interval = 0.4
-    c.timestep = 0.005
+    c.timestep = 0.002  # the world's timestep, so a loaded pile stays at rest
     c.max_settle_time = 4.0
     c.table_margin = 0.0
     c.min_z = -0.02
@@ -167,14 +167,14 @@ def parked_poses(n: int) -> np.ndarray:
     return poses
 
 
-def build_pile_world(classes: Sequence[str], c: ConfigDict, with_bin: bool = True) -> scene.World:
+def build_pile_world(classes: Sequence[str], c: ConfigDict, with_bin: bool = True, visuals: bool = True) -> scene.World:
     """Table (+ bin) and parked objects, no robot, at the pile timestep."""
     wc = scene.default_config()
     wc.timestep = c.timestep
     spec = scene.new_world_spec(wc, gripper=None)
     bins = scene.add_bin(spec, c.bin_center, c.bin_size, c.bin_height, wc.friction) if with_bin else []
     slots = [scene.ObjectSlot(name, pose) for name, pose in zip(classes, parked_poses(len(classes)), strict=True)]
-    scene.add_objects(spec, slots, gripper=None)
+    scene.add_objects(spec, slots, gripper=None, visuals=visuals)
     return scene.compile_world(spec, slots, gripper=None, bin_names=bins)
 
 
@@ -204,7 +204,7 @@ def simulate_pile(seed: int, config: ConfigDict | None = None) -> Pile:
     c = config or default_config()
     validate_config(c)
     plan = draw(seed, c)
-    world = build_pile_world(plan.classes, c)
+    world = build_pile_world(plan.classes, c, visuals=False)
     m = world.model
     d = mujoco.MjData(m)
     n = world.n_objects

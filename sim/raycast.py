@@ -59,8 +59,18 @@ def cast(
     dist = np.empty(n, dtype=np.float64)
     normal = np.empty(3 * n, dtype=np.float64)
     mujoco.mj_multiRay(
-        m, d, np.asarray(origin, dtype=np.float64), dirs.reshape(-1), VISIBLE_GROUPS, 1, bodyexclude,
-        geomid, dist, normal, n, 1e9,
+        m,
+        d,
+        np.asarray(origin, dtype=np.float64),
+        dirs.reshape(-1),
+        VISIBLE_GROUPS,
+        1,
+        bodyexclude,
+        geomid,
+        dist,
+        normal,
+        n,
+        1e9,
     )
     return dist, geomid, normal.reshape(n, 3)
 

@@ -114,7 +114,11 @@ def robot_spec(gripper_name: str = DEFAULT_GRIPPER) -> mujoco.MjSpec:
     world = mujoco.MjSpec()
     world.modelname = f"panda_{g.name}"
     world.compiler.autolimits = True
-    world.attach(mujoco.MjSpec.from_file(str(panda_dir() / "panda.xml")), prefix="panda/", frame=world.worldbody.add_frame())
+    world.attach(
+        mujoco.MjSpec.from_file(str(panda_dir() / "panda.xml")),
+        prefix="panda/",
+        frame=world.worldbody.add_frame(),
+    )
     flange = world.body("panda/flange")
     world.attach(mujoco.MjSpec.from_file(str(panda_dir() / g.mjcf)), prefix="gripper/", frame=flange.add_frame())
     return world

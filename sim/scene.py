@@ -15,7 +15,7 @@ from ml_collections import ConfigDict
 from rb.errors import SceneError
 from sim import objects as object_registry
 from sim import robot as robot_lib
-from sim.robot import OBJECT_BITS, STATIC_BITS
+from sim.robot import STATIC_BITS
 
 
 def default_config() -> ConfigDict:
@@ -115,8 +115,15 @@ def new_world_spec(config: ConfigDict | None = None, gripper: str | None = None)
     spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{c.cone.upper()}")
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
     spec.add_numeric(name="max_contact_points", data=[c.max_contact_points])
-    spec.worldbody.add_light(pos=[0.4, 0.0, 2.0], dir=[0.0, 0.0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, diffuse=[0.7, 0.7, 0.7])
+    spec.worldbody.add_light(
+        pos=[0.4, 0.0, 2.0],
+        dir=[0.0, 0.0, -1.0],
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        diffuse=[0.7, 0.7, 0.7],
+    )
     spec.worldbody.add_light(pos=[-0.6, -1.0, 1.5], dir=[0.6, 1.0, -1.0], diffuse=[0.3, 0.3, 0.3])
     tx, ty = c.table_center
     hx, hy, hz = c.table_half_size
@@ -143,12 +150,19 @@ def add_bin(spec: mujoco.MjSpec, center, size: float, height: float, friction: f
     return list(walls)
 
 
-def add_objects(spec: mujoco.MjSpec, slots: Sequence[ObjectSlot], gripper: str | None) -> None:
-    """Attaches one free body per slot (prefix ``obj<i>/``) and, with a gripper, one inactive suction weld each."""
+def add_objects(spec: mujoco.MjSpec, slots: Sequence[ObjectSlot], gripper: str | None, visuals: bool = True) -> None:
+    """Attaches one free body per slot (prefix ``obj<i>/``) and, with a gripper, one inactive suction weld each.
+
+    ``visuals=False`` leaves out the visual meshes (for physics-only models, e.g. on MJX, where every mesh costs).
+    """
     for i, slot in enumerate(slots):
         obj = object_registry.load(slot.class_name)
         frame = spec.worldbody.add_frame()
-        spec.attach(obj.load_spec(), prefix=f"obj{i}/", frame=frame)
+        child = obj.load_spec()
+        if not visuals:
+            child.delete(child.geom(f"{slot.class_name}/visual"))
+            child.delete(child.mesh(f"{slot.class_name}/visual"))
+        spec.attach(child, prefix=f"obj{i}/", frame=frame)
         body = spec.body(f"obj{i}/{slot.class_name}")
         body.pos = list(np.asarray(slot.pose[:3], dtype=float))
         body.quat = list(np.asarray(slot.pose[3:], dtype=float))
@@ -176,9 +190,7 @@ def compile_world(
         raise SceneError(f"the world failed to compile: {e}") from e
     bodies = np.array([m.body(f"obj{i}/{s.class_name}").id for i, s in enumerate(slots)], dtype=int)
     joints = [m.joint(f"obj{i}/free").id for i in range(len(slots))]
-    geoms = tuple(
-        np.flatnonzero((m.geom_bodyid == b) & (m.geom_contype != 0)).astype(int) for b in bodies
-    )
+    geoms = tuple(np.flatnonzero((m.geom_bodyid == b) & (m.geom_contype != 0)).astype(int) for b in bodies)
     static = np.flatnonzero((m.geom_bodyid == 0) & (m.geom_contype == STATIC_BITS[0])).astype(int)
     welds = (
         np.array([m.equality(f"suction/obj{i}").id for i in range(len(slots))], dtype=int)
@@ -207,7 +219,6 @@ def set_geoms_enabled(m: mujoco.MjModel, geom_ids: np.ndarray, enabled: bool) ->
 
 
 __all__ = [
-    "OBJECT_BITS",
     "ObjectSlot",
     "World",
     "add_bin",

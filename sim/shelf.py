@@ -7,10 +7,12 @@ requested face looks out of the opening. Faces are axes of the object frame: ``f
 filled with copies of the class, ``gap`` apart.
 """
 
+import functools
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+import trimesh
 from ml_collections import ConfigDict
 
 from rb.errors import SceneError, unknown
@@ -88,6 +90,14 @@ def add_shelf(spec: mujoco.MjSpec, config: ConfigDict | None = None) -> list[str
     return list(boxes)
 
 
+@functools.cache
+def _extent_points(class_name: str) -> np.ndarray:
+    """Surface samples and collision-hull vertices (n, 3) in the object frame: what must fit the slot."""
+    obj = object_registry.load(class_name)
+    hulls = [np.asarray(trimesh.load_mesh(str(p)).vertices) for p in obj.hull_paths]
+    return np.concatenate([obj.points(), *hulls], axis=0)
+
+
 def goal_orientation(class_name: str, face: str) -> np.ndarray:
     """Quaternion (4,) of the class's upright orientation turned so that ``face`` looks out of the opening."""
     if face not in FACES:
@@ -105,7 +115,7 @@ def shelf_goal(class_name: str, face: str, config: ConfigDict | None = None) -> 
     """The goal slot and the row of same-class objects for a class and face on the configured level."""
     c = config or default_config()
     q = goal_orientation(class_name, face)
-    pts = rotate(q, object_registry.load(class_name).points())
+    pts = rotate(q, _extent_points(class_name))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     x0, x1, _, y1 = _inner(c)
     floor = c.goal_level * c.level_height + c.board / 2

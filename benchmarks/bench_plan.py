@@ -1,0 +1,111 @@
+"""Planning benchmarks on this CPU: IK solve rate and time, collision checks per second, RRT-Connect queries.
+
+Run ``python benchmarks/bench_plan.py [--n-ik 1000] [--n-checks 20000] [--n-queries 20]``;
+prints one JSON object.
+"""
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+
+from plan.collision import Box, CollisionChecker, PlanningScene
+from plan.ik import IKSolver
+from plan.planner import MotionPlanner
+from rb.geometry import quat_from_two_vectors
+from sim.robot import HOME_Q, JOINT_LIMITS
+
+DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
+
+
+def bench_ik(gripper: str, n: int, seed: int = 0) -> dict:
+    """Success rate and time per solve on poses from FK of uniform random configurations."""
+    solver = IKSolver(gripper)
+    rng = np.random.default_rng(seed)
+    targets = [solver.fk(q) for q in rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 7))]
+    out = {}
+    for free_yaw in (False, True):
+        t0 = time.perf_counter()
+        results = [solver.solve(T, rng=rng, free_yaw=free_yaw) for T in targets]
+        dt = time.perf_counter() - t0
+        out["free_yaw" if free_yaw else "full_pose"] = {
+            "success_rate": float(np.mean([r.converged for r in results])),
+            "ms_per_solve": 1e3 * dt / n,
+            "mean_restarts": float(np.mean([r.restarts for r in results])),
+        }
+    return out
+
+
+def _scene() -> PlanningScene:
+    hm = np.zeros((128, 128), np.float32)
+    hm[30:70, 40:90] = 0.12
+    hm[80:100, 20:60] = 0.06
+    return PlanningScene(heightmap=hm, boxes=(Box("wall", (0.5, 0.0, 0.15), (0.2, 0.02, 0.15)),))
+
+
+def bench_checks(n: int, seed: int = 0) -> dict:
+    """Collision checks per second at uniform random configurations (shelf, pile height field, wall)."""
+    cc = CollisionChecker(_scene())
+    qs = np.random.default_rng(seed).uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 7))
+    t0 = time.perf_counter()
+    valid = [cc.is_valid_unbounded(q) for q in qs]
+    dt = time.perf_counter() - t0
+    return {"checks_per_s": n / dt, "us_per_check": 1e6 * dt / n, "valid_fraction": float(np.mean(valid))}
+
+
+def bench_queries(n: int, seed: int = 0) -> dict:
+    """RRT-Connect queries between random collision-free cup-down configurations around the wall and pile."""
+    cc = CollisionChecker(_scene())
+    ik = IKSolver("i_shape")
+    planner = MotionPlanner(cc)
+    rng = np.random.default_rng(seed)
+    times, lengths, checks, statuses = [], [], [], []
+    while len(times) < n:
+        qs = []
+        for _ in range(2):
+            pos = rng.uniform([0.3, -0.35, 0.05], [0.7, 0.35, 0.4])
+            r = ik.solve(np.array([*pos, *DOWN]), q_init=HOME_Q, rng=rng, free_yaw=True, accept=cc.is_valid)
+            if r.converged:
+                qs.append(r.q)
+        if len(qs) < 2:
+            continue
+        res = planner.plan(qs[0], qs[1], seed=len(times))
+        statuses.append(str(res.status.value))
+        times.append(res.planning_time)
+        checks.append(res.n_checks)
+        if res.success:
+            lengths.append(res.length)
+    t = np.array(times)
+    return {
+        "n": n,
+        "success_rate": float(np.mean([s == "exact" for s in statuses])),
+        "time_median_s": float(np.median(t)),
+        "time_p90_s": float(np.percentile(t, 90)),
+        "checks_median": float(np.median(checks)),
+        "length_median_rad": float(np.median(lengths)) if lengths else None,
+    }
+
+
+def main() -> None:
+    """Runs the benchmarks and prints JSON."""
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--n-ik", type=int, default=1000)
+    p.add_argument("--n-checks", type=int, default=20000)
+    p.add_argument("--n-queries", type=int, default=20)
+    a = p.parse_args()
+    out = {
+        "machine": {
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+        },
+        "ik": {g: bench_ik(g, a.n_ik) for g in ("i_shape", "l_shape")},
+        "collision": bench_checks(a.n_checks),
+        "planning": bench_queries(a.n_queries),
+    }
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

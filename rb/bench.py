@@ -1,0 +1,133 @@
+"""Benchmarks behind ``rb bench``; each returns a JSON-ready dict with the machine it ran on.
+
+Figures are recorded in docs/BENCHMARKS.md with the card, command and date. Nothing here asserts a timing.
+"""
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from rb.config import apply_overrides, load_config
+
+
+def _machine() -> dict:
+    info: dict[str, object] = {
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+    }
+    try:
+        import jax
+
+        info["jax_devices"] = [str(d) for d in jax.devices()]
+    except Exception as e:  # benchmarks still run without JAX
+        info["jax_devices"] = f"unavailable: {e}"
+    return info
+
+
+def bench_piles(n: int, workers: int | None, config) -> dict:
+    """Process-pool pile generation (MuJoCo C): piles/s over ``n`` piles, and single-process piles/s."""
+    from sim import pile
+
+    workers = workers or os.cpu_count() or 1
+    t = time.perf_counter()
+    piles = pile.generate_piles(list(range(n)), config, workers=workers, progress=False)
+    pool_s = time.perf_counter() - t
+    n1 = max(2, min(n, 8))
+    t = time.perf_counter()
+    for s in range(n1):
+        pile.simulate_pile(10_000 + s, config)
+    one_s = time.perf_counter() - t
+    return {
+        "engine": "mujoco C, process pool",
+        "workers": workers,
+        "n": n,
+        "seconds": round(pool_s, 3),
+        "piles_per_s": round(n / pool_s, 3),
+        "single_process_piles_per_s": round(n1 / one_s, 3),
+        "mean_sim_time_s": round(statistics.mean(p.sim_time for p in piles), 3),
+        "unsettled": sum(not p.settled for p in piles),
+    }
+
+
+def bench_piles_mjx(batch: int, config) -> dict:
+    """MJX-batched piles of one composition (drawn from seed 0): compile time and steady piles/s."""
+    import jax
+
+    from sim import pile, pile_mjx
+
+    classes = pile.draw(0, config).classes
+    t = time.perf_counter()
+    sim = pile_mjx.MjxPileSimulator(classes, config)
+    sim.simulate_batch(list(range(batch)))
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    piles = sim.simulate_batch(list(range(batch, 2 * batch)))
+    steady = time.perf_counter() - t
+    return {
+        "engine": "mjx, vmapped over piles of one composition",
+        "device": str(jax.devices()[0]),
+        "classes": list(classes),
+        "batch": batch,
+        "first_call_s_incl_compile": round(first, 2),
+        "seconds": round(steady, 3),
+        "piles_per_s": round(batch / steady, 3),
+        "mean_sim_time_s": round(statistics.mean(p.sim_time for p in piles), 3),
+        "unsettled": sum(not p.settled for p in piles),
+    }
+
+
+def bench_heightmap(n: int) -> dict:
+    """Ray-cast heightmap (128 x 128) and depth camera (320 x 240) times on the default task scene."""
+    from sim import raycast, task
+
+    ts = task.build_task_scene(task.Task(1000, "front"), "i_shape")
+    m = ts.world.model
+    d = ts.new_data()
+    times_h, times_d = [], []
+    for _ in range(max(1, n)):
+        t = time.perf_counter()
+        raycast.heightmap(m, d)
+        times_h.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        raycast.depth_camera(m, d, object_bodies=ts.world.object_bodies)
+        times_d.append(time.perf_counter() - t)
+    return {
+        "heightmap_128x128_ms_median": round(1e3 * statistics.median(times_h), 2),
+        "depth_320x240_ms_median": round(1e3 * statistics.median(times_d), 2),
+        "repetitions": len(times_h),
+    }
+
+
+def bench_assets() -> dict:
+    """Rebuilds every YCB class into a temporary folder; seconds per class and in all."""
+    from sim import assets_build
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        reports = assets_build.build_ycb(None, Path(tmp), log=lambda _: None)
+        total = time.perf_counter() - t
+    return {
+        "total_s": round(total, 1),
+        "per_class": {
+            r.name: {"s": round(r.seconds, 1), "hulls": r.n_hulls, "max_vertices": r.max_hull_vertices} for r in reports
+        },
+    }
+
+
+def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
+    """Runs one benchmark by name."""
+    config = apply_overrides(load_config(args.config), overrides)
+    if what == "piles":
+        result = bench_piles(args.n, args.workers, config)
+    elif what == "piles-mjx":
+        result = bench_piles_mjx(args.batch, config)
+    elif what == "heightmap":
+        result = bench_heightmap(args.n)
+    else:
+        result = bench_assets()
+    return {"benchmark": what, "date": time.strftime("%Y-%m-%d"), "machine": _machine(), **result}

@@ -1,0 +1,188 @@
+"""The ``rb`` command line: ``rb <command> [<subcommand>] [options]``; ``rb <command> --help`` documents each."""
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from rb.config import apply_overrides, load_config, split_overrides
+from rb.errors import RbError
+
+
+def _assets_build(args: argparse.Namespace) -> int:
+    from sim import assets_build, objects
+
+    t0 = time.perf_counter()
+    if args.mesh is not None:
+        if args.name is None or args.mass is None:
+            raise RbError("registering a mesh needs --name and --mass (kg)")
+        reports = [assets_build.register_mesh(Path(args.mesh), args.name, args.mass, force=args.force)]
+    else:
+        names = args.only or list(objects.YCB_CLASSES)
+        if not args.force:
+            existing = set(objects.registered())
+            skipped = [n for n in names if n in existing]
+            if skipped:
+                print(f"already built (use --force to rebuild): {', '.join(skipped)}")
+            names = [n for n in names if n not in existing]
+        reports = assets_build.build_ycb(names, force=args.force) if names else []
+    print(f"{'class':<22} {'hulls':>5} {'max verts':>9} {'repaired':>8} {'s':>6}")
+    for r in reports:
+        print(f"{r.name:<22} {r.n_hulls:>5} {r.max_hull_vertices:>9} {r.repaired!s:>8} {r.seconds:>6.1f}")
+    print(f"built {len(reports)} class(es) in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _assets_list(args: argparse.Namespace) -> int:
+    from sim import objects
+
+    print(f"{'class':<22} {'target':>6} {'mass kg':>8} {'hulls':>5} {'longest m':>9}")
+    for name in objects.registered():
+        o = objects.load(name)
+        print(f"{name:<22} {o.is_target!s:>6} {o.mass:>8.3f} {len(o.hull_paths):>5} {o.longest_extent:>9.3f}")
+    return 0
+
+
+def _generate_piles(args: argparse.Namespace, overrides: list[str]) -> int:
+    from sim import pile_dataset
+
+    config = apply_overrides(load_config(args.config), overrides)
+    summary = pile_dataset.generate(
+        Path(args.out), args.n, config, workers=args.workers, eval_fraction=args.eval_fraction
+    )
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _task_scene(args: argparse.Namespace):
+    from sim import task
+
+    pile_dir = Path(args.piles) if args.piles else None
+    return task.build_task_scene(task.Task.parse(args.task), args.gripper, pile_dir=pile_dir)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from sim import pictures
+
+    ts = _task_scene(args)
+    print(pictures.summary(ts))
+    written, problems = pictures.write_task_pictures(ts, Path(args.out))
+    for p in written:
+        print(f"wrote {p}")
+    for msg in problems:
+        print(f"note: {msg}", file=sys.stderr)
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from sim import pictures
+
+    ts = _task_scene(args)
+    written, problems = pictures.write_task_pictures(ts, Path(args.out), views=args.views)
+    for p in written:
+        print(f"wrote {p}")
+    if problems:
+        for msg in problems:
+            print(f"error: {msg}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
+    from rb import bench
+
+    result = bench.run(args.what, args, overrides)
+    text = json.dumps(result, indent=1)
+    print(text)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(text + "\n")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``rb`` (``--config.*`` overrides are split off before parsing)."""
+    from sim.robot import DEFAULT_GRIPPER, GRIPPERS
+
+    p = argparse.ArgumentParser(
+        prog="rb", description="reorientbot: learned reorientation for specific-posed placement"
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    assets = sub.add_parser("assets", help="build and list object assets")
+    asub = assets.add_subparsers(dest="sub", required=True, metavar="SUBCOMMAND")
+    ab = asub.add_parser(
+        "build", help="mesh -> clean -> coacd hulls -> MJCF under assets/objects/ (YCB or a user mesh)"
+    )
+    ab.add_argument("--only", nargs="+", metavar="CLASS", help="YCB classes to build (default: all missing)")
+    ab.add_argument("--force", action="store_true", help="rebuild classes that exist")
+    ab.add_argument("--mesh", help="register a user mesh (obj/stl/ply) as a new class")
+    ab.add_argument("--name", help="class name for --mesh (letters, digits, _ and -)")
+    ab.add_argument("--mass", type=float, help="mass in kg for --mesh")
+    ab.set_defaults(func=_assets_build)
+    al = asub.add_parser("list", help="list registered object classes")
+    al.set_defaults(func=_assets_list)
+
+    gen = sub.add_parser("generate", help="generate data")
+    gsub = gen.add_subparsers(dest="sub", required=True, metavar="WHAT")
+    gp = gsub.add_parser(
+        "piles",
+        help="settled piles: train and evaluation splits with disjoint seeds",
+        description="Overrides: --config.FIELD=VALUE (fields of configs/piles.py).",
+    )
+    gp.add_argument("--n", type=int, default=1200, help="piles in all (default 1200: 1000 train + 200 eval)")
+    gp.add_argument("--out", default="data/piles", help="output folder (default data/piles)")
+    gp.add_argument("--config", default="configs/piles.py", help="pile config file")
+    gp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    gp.add_argument("--eval-fraction", type=float, default=1 / 6, help="share of evaluation piles (default 1/6)")
+    gp.set_defaults(func=_generate_piles, takes_overrides=True)
+
+    for name, helptext in (
+        ("demo", "build the default task, print a summary and write pictures"),
+        ("show", "render a task's scene, heightmap and target depth/mask to PNG"),
+    ):
+        sp = sub.add_parser(name, help=helptext)
+        sp.add_argument("--task", default="1000:front", help="SEED:FACE[:INDEX] (default 1000:front)")
+        sp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
+        sp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
+        sp.add_argument("--out", default=f"out/{name}", help=f"output folder (default out/{name})")
+        if name == "show":
+            from sim.render import VIEWS
+
+            sp.add_argument("--views", nargs="+", default=list(VIEWS), choices=list(VIEWS))
+        sp.set_defaults(func=_demo if name == "demo" else _show)
+
+    bench = sub.add_parser("bench", help="benchmarks (results go to docs/BENCHMARKS.md)")
+    bench.add_argument("what", choices=["piles", "piles-mjx", "heightmap", "assets"])
+    bench.add_argument("--n", type=int, default=32, help="piles (piles) or repetitions (heightmap)")
+    bench.add_argument("--workers", type=int, default=None, help="processes for `piles` (default: all cores)")
+    bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx`")
+    bench.add_argument("--config", default="configs/piles.py", help="pile config file")
+    bench.add_argument("--json", default=None, help="also write the result to this file")
+    bench.set_defaults(func=_bench, takes_overrides=True)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``rb`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        rest, overrides = split_overrides(argv)
+        args = build_parser().parse_args(rest)
+        if getattr(args, "takes_overrides", False):
+            return args.func(args, overrides)
+        if overrides:
+            raise RbError(f"`rb {args.command}` takes no --config overrides")
+        return args.func(args)
+    except RbError as e:
+        print(f"rb: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rb: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+"""Pictures: MuJoCo's offscreen renderer for scenes, and colour-mapped PNGs for heightmaps, depth and masks.
+
+Rendering needs an OpenGL backend. Headless machines use EGL (``MUJOCO_GL=egl``, which :mod:`sim` picks when
+``MUJOCO_GL`` is unset) or OSMesa (``MUJOCO_GL=osmesa``); without one, :func:`render_scene` raises RenderError
+that says how to install one. The ray-cast images (:mod:`sim.raycast`) need no OpenGL.
+"""
+
+import importlib
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from PIL import Image
+
+from rb.errors import RenderError
+
+INSTALL_HINT = (
+    "install an OpenGL backend, e.g. `apt-get install libegl1 libgl1` (EGL, then MUJOCO_GL=egl) or "
+    "`apt-get install libosmesa6` (software, then MUJOCO_GL=osmesa); on a desktop, MUJOCO_GL=glfw"
+)
+
+# Named free-camera views: lookat (3,), distance, azimuth (deg), elevation (deg).
+VIEWS: dict[str, tuple[tuple[float, float, float], float, float, float]] = {
+    "overview": ((0.3, 0.15, 0.3), 2.4, 130.0, -30.0),
+    "pile": ((0.5, 0.0, 0.05), 0.9, -90.0, -55.0),
+    "shelf": ((0.2, 0.55, 0.72), 1.3, 145.0, -15.0),
+}
+
+
+def _sync_gl_backend() -> None:
+    """Makes MuJoCo's GL context module follow ``MUJOCO_GL`` even if mujoco was imported before it was set."""
+    try:
+        from mujoco.rendering.classic import gl_context
+    except ImportError:
+        return
+    if getattr(gl_context, "_MUJOCO_GL", None) != os.environ.get("MUJOCO_GL", "").lower().strip():
+        importlib.reload(gl_context)
+
+
+def render_scene(
+    m: mujoco.MjModel,
+    d: mujoco.MjData,
+    view: str = "overview",
+    width: int = 960,
+    height: int = 720,
+    show_collision: bool = False,
+) -> np.ndarray:
+    """Renders the scene from a named view to an (height, width, 3) uint8 image.
+
+    Visual geoms (group 2) and static scenery (group 0) are shown; robot geoms are group 3 and always shown,
+    object collision hulls (also group 3) only with ``show_collision``.
+    """
+    if view not in VIEWS:
+        raise RenderError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
+    lookat, distance, azimuth, elevation = VIEWS[view]
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = [1, 0, 1, 1, 0, 0]
+    _sync_gl_backend()
+    try:
+        renderer = mujoco.Renderer(m, height=height, width=width)
+    except Exception as e:  # the GL backends raise a variety of types
+        raise RenderError(
+            f"no OpenGL backend for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}; {INSTALL_HINT}"
+        ) from e
+    try:
+        if not show_collision:
+            m_hidden = _hide_object_hulls(m)
+            renderer.update_scene(d, camera=cam, scene_option=opt)
+            _restore(m, m_hidden)
+        else:
+            renderer.update_scene(d, camera=cam, scene_option=opt)
+        return renderer.render().copy()
+    finally:
+        renderer.close()
+
+
+def _hide_object_hulls(m: mujoco.MjModel) -> np.ndarray:
+    # Object hulls are group 3 with the object contype (2); make them transparent for the picture only.
+    hulls = np.flatnonzero((m.geom_group == 3) & (m.geom_contype == 2))
+    saved = m.geom_rgba[hulls].copy()
+    m.geom_rgba[hulls, 3] = 0.0
+    return np.concatenate([hulls[:, None].astype(float), saved], axis=1)
+
+
+def _restore(m: mujoco.MjModel, saved: np.ndarray) -> None:
+    idx = saved[:, 0].astype(int)
+    m.geom_rgba[idx] = saved[:, 1:]
+
+
+def colormap(values: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
+    """Maps an (h, w) array to (h, w, 3) uint8 with a perceptually ordered blue-green-yellow ramp; NaN -> black."""
+    v = np.asarray(values, dtype=float)
+    finite = np.isfinite(v)
+    lo = np.nanmin(v[finite]) if vmin is None and finite.any() else (vmin or 0.0)
+    hi = np.nanmax(v[finite]) if vmax is None and finite.any() else (vmax if vmax is not None else 1.0)
+    t = np.clip(np.nan_to_num((v - lo) / max(hi - lo, 1e-12)), 0.0, 1.0)
+    stops = np.array(
+        [[0.27, 0.0, 0.33], [0.23, 0.32, 0.55], [0.13, 0.57, 0.55], [0.37, 0.79, 0.38], [0.99, 0.91, 0.14]]
+    )
+    pos = t * (len(stops) - 1)
+    i = np.minimum(pos.astype(int), len(stops) - 2)
+    f = (pos - i)[..., None]
+    rgb = stops[i] * (1 - f) + stops[i + 1] * f
+    rgb[~finite] = 0.0
+    return (rgb * 255).astype(np.uint8)
+
+
+def mask_image(instance: np.ndarray, highlight: int | None = None) -> np.ndarray:
+    """(h, w, 3) uint8 picture of an instance map (-1 = background); ``highlight`` is drawn white."""
+    rng = np.random.default_rng(0)
+    palette = (rng.uniform(0.2, 0.9, (max(int(instance.max()) + 1, 1), 3)) * 255).astype(np.uint8)
+    img = np.zeros((*instance.shape, 3), dtype=np.uint8)
+    fg = instance >= 0
+    img[fg] = palette[instance[fg]]
+    if highlight is not None:
+        img[instance == highlight] = 255
+    return img
+
+
+def save_png(image: np.ndarray, path: Path, scale: int = 1) -> Path:
+    """Writes a uint8 (h, w, 3) or (h, w) image to PNG, optionally upscaled by an integer factor."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img = Image.fromarray(np.asarray(image))
+    if scale > 1:
+        img = img.resize((img.width * scale, img.height * scale), Image.Resampling.NEAREST)
+    img.save(path)
+    return path

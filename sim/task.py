@@ -1,0 +1,142 @@
+"""Tasks: (pile seed, target object, goal face) -> the full world with robot, pile, shelf row and goal pose.
+
+A task string is ``SEED:FACE`` or ``SEED:FACE:INDEX`` (e.g. ``1000:front``); INDEX picks the target among the
+pile's objects, and without it the target is drawn from the pile's target-class objects with the task seed.
+The pile of a seed is read from a pile folder when given, else generated on the fly (deterministic).
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from ml_collections import ConfigDict
+
+from rb.errors import SceneError, unknown
+from sim import objects as object_registry
+from sim import pile as pile_lib
+from sim import scene, shelf
+
+
+@dataclass(frozen=True)
+class Task:
+    """A placement task.
+
+    Attributes:
+      pile_seed: Seed of the pile.
+      face: Goal face (see :data:`sim.shelf.FACES`).
+      target: Index of the target among the pile's kept objects, or None to draw it.
+    """
+
+    pile_seed: int
+    face: str
+    target: int | None = None
+
+    @staticmethod
+    def parse(text: str) -> "Task":
+        """Parses ``SEED:FACE[:INDEX]``; raises SceneError with the expected format on bad input."""
+        parts = text.strip().split(":")
+        fmt = "expected SEED:FACE or SEED:FACE:INDEX, e.g. 1000:front"
+        if len(parts) not in (2, 3):
+            raise SceneError(f"bad task {text!r}: {fmt}")
+        try:
+            seed = int(parts[0])
+        except ValueError:
+            raise SceneError(f"bad task {text!r}: seed {parts[0]!r} is not an integer; {fmt}") from None
+        if seed < 0:
+            raise SceneError(f"bad task {text!r}: the seed must be >= 0")
+        if parts[1] not in shelf.FACES:
+            raise SceneError(f"bad task {text!r}: " + unknown("goal face", parts[1], shelf.FACES))
+        target = None
+        if len(parts) == 3:
+            try:
+                target = int(parts[2])
+            except ValueError:
+                raise SceneError(f"bad task {text!r}: target index {parts[2]!r} is not an integer") from None
+        return Task(seed, parts[1], target)
+
+    def __str__(self) -> str:
+        return f"{self.pile_seed}:{self.face}" + ("" if self.target is None else f":{self.target}")
+
+
+@dataclass
+class TaskScene:
+    """A task's world.
+
+    Attributes:
+      task: The task, with the target index resolved.
+      pile: The pile (instances ``0 .. n_pile-1`` of the world).
+      goal: The shelf goal; the row objects are instances ``n_pile ..`` of the world.
+      world: The compiled world (robot, table, shelf, pile, row).
+      target: Instance index of the target object.
+      gripper: Gripper name.
+    """
+
+    task: Task
+    pile: pile_lib.Pile
+    goal: shelf.ShelfGoal
+    world: scene.World
+    target: int
+    gripper: str
+
+    @property
+    def target_class(self) -> str:
+        """Class of the target object."""
+        return self.world.object_classes[self.target]
+
+    def new_data(self) -> mujoco.MjData:
+        """Fresh MjData with objects at their initial poses and the arm at home, kinematics computed."""
+        from sim import robot
+
+        m = self.world.model
+        d = mujoco.MjData(m)
+        d.qpos[robot.joint_qpos_adr(m)] = robot.HOME_Q
+        pos_ids, _ = robot.actuator_ids(m)
+        d.ctrl[pos_ids] = robot.HOME_Q
+        mujoco.mj_forward(m, d)
+        return d
+
+
+def load_or_make_pile(seed: int, pile_dir: Path | None = None, config: ConfigDict | None = None) -> pile_lib.Pile:
+    """The pile of ``seed``: from ``pile_dir`` (``*/pile_<seed>.json``) if given, else simulated now."""
+    if pile_dir is not None:
+        hits = sorted(Path(pile_dir).glob(f"*/pile_{seed:06d}.json"))
+        if not hits:
+            raise SceneError(f"no pile with seed {seed} under {pile_dir}; generate it with `rb generate piles`")
+        return pile_lib.Pile.load(hits[0])
+    return pile_lib.simulate_pile(seed, config)
+
+
+def choose_target(pile: pile_lib.Pile, task: Task) -> int:
+    """The target instance: ``task.target`` if given (validated), else drawn among target-class objects."""
+    if task.target is not None:
+        if not 0 <= task.target < len(pile.classes):
+            raise SceneError(f"target index {task.target} out of range: the pile has {len(pile.classes)} objects")
+        if pile.classes[task.target] not in object_registry.TARGET_CLASSES:
+            raise SceneError(f"object {task.target} ({pile.classes[task.target]}) is a distractor, not a target class")
+        return task.target
+    cands = [i for i, c in enumerate(pile.classes) if c in object_registry.TARGET_CLASSES]
+    if not cands:
+        raise SceneError(f"pile {pile.seed} holds no target-class object")
+    rng = np.random.default_rng([task.pile_seed, shelf.FACES.index(task.face)])
+    return int(rng.choice(cands))
+
+
+def build_task_scene(
+    task: Task,
+    gripper: str,
+    pile: pile_lib.Pile | None = None,
+    pile_dir: Path | None = None,
+    shelf_config: ConfigDict | None = None,
+) -> TaskScene:
+    """Builds the world of a task: robot with ``gripper``, table, pile, shelf, and the row of the target's class."""
+    p = pile if pile is not None else load_or_make_pile(task.pile_seed, pile_dir)
+    target = choose_target(p, task)
+    goal = shelf.shelf_goal(p.classes[target], task.face, shelf_config)
+    spec = scene.new_world_spec(gripper=gripper)
+    shelf.add_shelf(spec, shelf_config)
+    slots = [scene.ObjectSlot(c, pose) for c, pose in zip(p.classes, p.poses, strict=True)]
+    slots += [scene.ObjectSlot(goal.class_name, pose) for pose in goal.row_poses]
+    scene.add_objects(spec, slots, gripper)
+    world = scene.compile_world(spec, slots, gripper)
+    return TaskScene(Task(task.pile_seed, task.face, target), p, goal, world, target, gripper)

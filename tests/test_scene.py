@@ -1,0 +1,121 @@
+"""Piles, shelf goals, tasks and the pile dataset on disk."""
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from rb.errors import SceneError
+from sim import objects, pile, pile_dataset, shelf, task
+
+
+def test_pile_is_reproducible_and_round_trips(small_pile, small_pile_config, tmp_path):
+    again = pile.simulate_pile(3, small_pile_config)
+    assert again.classes == small_pile.classes
+    np.testing.assert_array_equal(again.poses, small_pile.poses)
+    path = tmp_path / "p.json"
+    small_pile.save(path)
+    loaded = pile.Pile.load(path)
+    np.testing.assert_allclose(loaded.poses, small_pile.poses, atol=1e-8)
+    assert loaded.config == small_pile.config and loaded.code_version == small_pile.code_version
+
+
+def test_pile_rests_in_the_bin_area_on_the_table(small_pile, small_pile_config):
+    c = small_pile_config
+    assert small_pile.settled
+    assert len(small_pile.classes) + len(small_pile.discarded) == c.n_objects
+    xy = small_pile.poses[:, :2]
+    assert np.all(np.abs(xy - np.asarray(c.bin_center)) < 0.35)
+    assert np.all(small_pile.poses[:, 2] > 0.0) and np.all(small_pile.poses[:, 2] < 0.3)
+
+
+def test_loaded_pile_stays_at_rest_in_the_task_world(task_scene):
+    m = task_scene.world.model
+    d = task_scene.new_data()
+    before = task_scene.world.object_poses(d)
+    mujoco.mj_step(m, d, nstep=250)
+    moved = np.linalg.norm(task_scene.world.object_poses(d)[:, :3] - before[:, :3], axis=1)
+    assert moved.max() < 0.005, f"objects moved {np.round(moved * 1e3, 1)} mm"
+
+
+def test_seed_changes_the_pile(small_pile_config, small_pile):
+    other = pile.simulate_pile(4, small_pile_config)
+    assert other.classes != small_pile.classes or not np.allclose(other.poses, small_pile.poses)
+
+
+def test_bad_pile_config_and_file(tmp_path):
+    c = pile.default_config()
+    c.classes = ("003_cracker_box", "no_such_thing")
+    with pytest.raises(SceneError, match="no_such_thing"):
+        pile.simulate_pile(0, c)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(SceneError, match="malformed"):
+        pile.Pile.load(bad)
+    with pytest.raises(SceneError, match="not found"):
+        pile.Pile.load(tmp_path / "missing.json")
+
+
+@pytest.mark.parametrize("face", shelf.FACES)
+def test_shelf_goal_fits_and_faces_the_opening(face):
+    for name in objects.TARGET_CLASSES:
+        try:
+            g = shelf.shelf_goal(name, face)
+        except SceneError as e:  # too tall for a level with that face: must say so
+            assert "does not fit" in str(e)
+            continue
+        c = shelf.default_config()
+        x0 = c.center[0] - c.width / 2
+        x1 = c.center[0] + c.width / 2
+        xs = np.r_[g.goal_pose[0], g.row_poses[:, 0]]
+        assert np.all((xs > x0) & (xs < x1))
+        assert np.all(np.diff(xs) > 0), "the goal slot is the low-x end of the row"
+        axis = {"front": [1, 0, 0], "left": [0, 1, 0], "right": [0, -1, 0]}[face]
+        from rb.geometry import rotate
+
+        out = rotate(g.goal_pose[3:], np.array(axis, float))
+        assert out[1] < -0.9, f"{name} {face}: face direction {out} does not look out of the opening (-y)"
+
+
+def test_task_parse_accepts_and_rejects():
+    assert task.Task.parse("1000:front") == task.Task(1000, "front")
+    assert task.Task.parse("7:left:2") == task.Task(7, "left", 2)
+    for bad, words in [
+        ("1000", "SEED:FACE"),
+        ("x:front", "not an integer"),
+        ("3:top", "known: front, right, left"),
+        ("-1:front", ">= 0"),
+        ("1:front:a", "not an integer"),
+    ]:
+        with pytest.raises(SceneError, match=words):
+            task.Task.parse(bad)
+
+
+def test_task_scene_holds_pile_row_and_target(task_scene, small_pile):
+    w = task_scene.world
+    n_pile = len(small_pile.classes)
+    assert w.n_objects == n_pile + len(task_scene.goal.row_poses)
+    assert task_scene.target_class in objects.TARGET_CLASSES
+    assert all(c == task_scene.goal.class_name for c in w.object_classes[n_pile:])
+    with pytest.raises(SceneError, match="out of range"):
+        task.choose_target(small_pile, task.Task(3, "front", 99))
+
+
+def test_pile_dataset_split_resume_and_foreign_folder(tmp_path, small_pile_config):
+    seeds = pile_dataset.split_seeds(1200, 1 / 6)
+    assert seeds["train"] == list(range(1000)) and seeds["eval"] == list(range(1000, 1200))
+    out = tmp_path / "piles"
+    summary = pile_dataset.generate(out, 3, small_pile_config, workers=1, eval_fraction=1 / 3)
+    assert summary["generated"] == 3
+    files = sorted(p.name for p in out.rglob("pile_*.json"))
+    assert files == ["pile_000000.json", "pile_000001.json", "pile_001000.json"]
+    (out / "train" / "pile_000001.json").unlink()  # as if killed mid-run
+    again = pile_dataset.generate(out, 3, small_pile_config, workers=1, eval_fraction=1 / 3)
+    assert again["generated"] == 1 and again["kept_from_before"] == 2
+    other = small_pile_config.copy_and_resolve_references()
+    other.drop_height = 0.6
+    with pytest.raises(SceneError, match="another run"):
+        pile_dataset.generate(out, 3, other, workers=1)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["kind"] == "piles" and manifest["splits"]["eval"] == [1000, 1001]
