@@ -54,6 +54,26 @@ def bench_piles(n: int, workers: int | None, config) -> dict:
     }
 
 
+def bench_piles_mjx_steps(batch: int, n_steps: int, config) -> dict:
+    """MJX env-steps/s of the 8-object pile model (composition of seed 0) mid-drop, and its compile time."""
+    import jax
+
+    from sim import pile, pile_mjx
+
+    classes = pile.draw(0, config).classes
+    sim = pile_mjx.MjxPileSimulator(classes, config)
+    compile_s, steps_per_s = sim.step_throughput(batch, n_steps)
+    return {
+        "engine": "mjx, vmapped pile model, fixed steps",
+        "device": str(jax.devices()[0]),
+        "classes": list(classes),
+        "batch": batch,
+        "n_steps": n_steps,
+        "compile_s": round(compile_s, 2),
+        "env_steps_per_s": round(steps_per_s, 1),
+    }
+
+
 def bench_piles_mjx(batch: int, config) -> dict:
     """MJX-batched piles of one composition (drawn from seed 0): compile time and steady piles/s."""
     import jax
@@ -63,6 +83,8 @@ def bench_piles_mjx(batch: int, config) -> dict:
     classes = pile.draw(0, config).classes
     t = time.perf_counter()
     sim = pile_mjx.MjxPileSimulator(classes, config)
+    compile_s = sim.compile(batch)
+    print(f"piles-mjx: compiled for batch {batch} in {compile_s:.1f} s", flush=True)
     sim.simulate_batch(list(range(batch)))
     first = time.perf_counter() - t
     t = time.perf_counter()
@@ -73,6 +95,7 @@ def bench_piles_mjx(batch: int, config) -> dict:
         "device": str(jax.devices()[0]),
         "classes": list(classes),
         "batch": batch,
+        "compile_s": round(compile_s, 2),
         "first_call_s_incl_compile": round(first, 2),
         "seconds": round(steady, 3),
         "piles_per_s": round(batch / steady, 3),
@@ -126,6 +149,8 @@ def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
         result = bench_piles(args.n, args.workers, config)
     elif what == "piles-mjx":
         result = bench_piles_mjx(args.batch, config)
+    elif what == "piles-mjx-steps":
+        result = bench_piles_mjx_steps(args.batch, args.n, config)
     elif what == "heightmap":
         result = bench_heightmap(args.n)
     else:

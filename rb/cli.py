@@ -63,6 +63,19 @@ def _task_scene(args: argparse.Namespace):
     return task.build_task_scene(task.Task.parse(args.task), args.gripper, pile_dir=pile_dir)
 
 
+def _run_pipeline(ts, args: argparse.Namespace, out: Path | None) -> int:
+    from rb import pipeline
+
+    result = pipeline.run_task(ts, seed=args.seed, out=out)
+    print(pipeline.format_results([result]))
+    for p in result.pictures:
+        print(f"wrote {p}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(pipeline.result_to_json(result), indent=1) + "\n")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from sim import pictures
 
@@ -73,7 +86,14 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"wrote {p}")
     for msg in problems:
         print(f"note: {msg}", file=sys.stderr)
-    return 0
+    if args.no_pipeline:
+        return 0
+    return _run_pipeline(ts, args, None if problems else Path(args.out))
+
+
+def _run(args: argparse.Namespace) -> int:
+    ts = _task_scene(args)
+    return _run_pipeline(ts, args, None if args.no_pictures else Path(args.out))
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -100,6 +120,11 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(text + "\n")
     return 0
+
+
+def _pipeline_options(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--seed", type=int, default=0, help="seed of grasp sampling, IK restarts and the planner")
+    sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -152,11 +177,25 @@ def build_parser() -> argparse.ArgumentParser:
             from sim.render import VIEWS
 
             sp.add_argument("--views", nargs="+", default=list(VIEWS), choices=list(VIEWS))
+        else:
+            _pipeline_options(sp)
+            sp.add_argument("--no-pipeline", action="store_true", help="only the summary and pictures of the task")
         sp.set_defaults(func=_demo if name == "demo" else _show)
 
+    rp = sub.add_parser("run", help="run the pick-(reorient-)place pipeline on one task and print the result table")
+    rp.add_argument("--task", default="1000:front", help="SEED:FACE[:INDEX] (default 1000:front)")
+    rp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
+    rp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
+    rp.add_argument("--out", default="out/run", help="folder for pictures of the key states (default out/run)")
+    rp.add_argument("--no-pictures", action="store_true", help="write no pictures")
+    _pipeline_options(rp)
+    rp.set_defaults(func=_run)
+
     bench = sub.add_parser("bench", help="benchmarks (results go to docs/BENCHMARKS.md)")
-    bench.add_argument("what", choices=["piles", "piles-mjx", "heightmap", "assets"])
-    bench.add_argument("--n", type=int, default=32, help="piles (piles) or repetitions (heightmap)")
+    bench.add_argument("what", choices=["piles", "piles-mjx", "piles-mjx-steps", "heightmap", "assets"])
+    bench.add_argument(
+        "--n", type=int, default=32, help="piles (piles), steps (piles-mjx-steps) or repetitions (heightmap)"
+    )
     bench.add_argument("--workers", type=int, default=None, help="processes for `piles` (default: all cores)")
     bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx`")
     bench.add_argument("--config", default="configs/piles.py", help="pile config file")

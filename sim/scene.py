@@ -23,7 +23,10 @@ def default_config() -> ConfigDict:
     c = ConfigDict()
     c.timestep = 0.002
     c.integrator = "implicitfast"
-    c.cone = "pyramidal"
+    # Elliptic friction cones with impratio 10: with pyramidal cones, objects leaning on each other in a pile keep
+    # creeping (~3 mm/s) and a third of the piles never pass the window settle test.
+    c.cone = "elliptic"
+    c.impratio = 10.0
     c.friction = 0.7
     c.table_center = (0.4, 0.0)
     c.table_half_size = (0.7, 0.9, 0.025)
@@ -113,6 +116,7 @@ def new_world_spec(config: ConfigDict | None = None, gripper: str | None = None)
     spec.option.timestep = c.timestep
     spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{c.integrator.upper()}")
     spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{c.cone.upper()}")
+    spec.option.impratio = c.impratio
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]

@@ -31,7 +31,6 @@ EXTENT_RTOL = 0.15
 SINK_TOL = 0.002  # m: deepest allowed penetration into the table
 TUNNEL_TOL = 0.025  # m: deepest transient impact penetration (well under every object's thickness)
 N_DROPS = 50
-TIMESTEP = scene.default_config().timestep  # the project's physics
 HORIZON = 4.0  # s of sim time for every drop to come to rest
 
 REPO_CLASSES = objects.registered(REPO_OBJECTS)
@@ -330,7 +329,10 @@ def _drop_model(obj: objects.ObjectClass, rng: np.random.Generator) -> tuple[muj
     Each copy has a uniform random orientation and its lowest point 2-5 cm above the table.
     """
     world = mujoco.MjSpec()
-    world.option.timestep = TIMESTEP
+    physics = scene.default_config()
+    world.option.timestep = physics.timestep
+    world.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{physics.cone.upper()}")
+    world.option.impratio = physics.impratio
     world.worldbody.add_geom(
         name="table",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
@@ -372,16 +374,16 @@ class DropResult(NamedTuple):
 
 @functools.cache
 def _simulate_drops(name: str) -> DropResult:
-    """Drops N_DROPS copies of class ``name`` (default MuJoCo solver settings, dt 5 ms) until all rest."""
+    """Drops N_DROPS copies of class ``name`` (the project's physics, sim.scene.default_config) until all rest."""
     obj = objects.load(name, REPO_OBJECTS)
     model, bodies = _drop_model(obj, np.random.default_rng(0))
     hull_vertices = _hull_vertices(obj)
     data = mujoco.MjData(model)
     settle = WindowSettle(N_DROPS, SettleParams(horizon=HORIZON))
-    steps_per_window = round(settle.params.window / TIMESTEP)
+    steps_per_window = round(settle.params.window / model.opt.timestep)
     rested = np.zeros(N_DROPS, dtype=bool)
     deepest = 0.0
-    for step in range(1, round(HORIZON / TIMESTEP) + 1):
+    for step in range(1, round(HORIZON / model.opt.timestep) + 1):
         mujoco.mj_step(model, data)
         if data.ncon:
             deepest = max(deepest, -float(np.min(data.contact.dist[: data.ncon])))

@@ -1,0 +1,413 @@
+"""Motion primitives of the pick-reorient-place pipeline, planned on a :class:`plan.collision.CollisionChecker`.
+
+* **pick**: pre-grasp ``pregrasp_distance`` back along the surface normal (IK, collision-free with margin),
+  straight-line approach to the surface (pressed ``press`` into it so the cup seals), suction on, straight
+  lift by ``lift_height`` in world z with the object attached.
+* **put**: the object is carried (RRT-Connect, object attached) to a pre-put pose, ``offset`` away from the
+  put pose, then moved in a straight line to the put pose and released; the gripper retreats along the same
+  line. Two instances: *place* (the goal pose on the shelf; pre-place ``preplace_distance`` out of the opening)
+  and *reorient* (a pose ``reorient_clearance`` above the table; pre-put ``reorient_above`` higher up).
+* **transport** = pick + transfer + put, for one of a set of grasps (object frame): the suction axis is fixed by
+  the grasp normal; its yaw is chosen by a free-yaw IK at the pre-put pose (then a few alternatives), and that
+  yaw fixes the pick's full TCP pose.
+
+Straight-line motions are chains of full-pose IK solutions ``cartesian_step`` apart, each seeded by the
+previous one (a jump of more than ``max_joint_step`` rejects the line), checked segment by segment. Contact is
+expected at the ends of some lines, so: the last ``contact_free`` m of an approach are checked without the
+target; the first ``lift_free`` m of a lift are checked for the robot only, not the held object (the height field
+makes the columns of its neighbours solid, which the object starts beside or under); lines
+are checked with margin 0, free space (RRT) with the checker's margin.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from ml_collections import ConfigDict
+
+from plan.collision import CollisionChecker
+from plan.grasps import GraspSet
+from plan.ik import IKSolver
+from plan.planner import MotionPlanner, PlanResult
+from rb.geometry import axis_angle_to_quat, pose_inv, pose_mul, rotate
+
+Z_AXIS = np.array([0.0, 0.0, 1.0])
+
+
+def default_config() -> ConfigDict:
+    """Distances (m), IK and planning effort of the primitives."""
+    c = ConfigDict()
+    c.pregrasp_distance = 0.10
+    c.press = 0.002
+    c.seek = 0.012  # m, further push along the suction axis at execution when the cup has not touched yet
+    c.lift_height = 0.20
+    c.lift_free = 0.15  # the pile heightmap is 2.5-D: a wedged object's lift starts inside its neighbours' columns
+    c.contact_free = 0.05  # convex hulls of concave objects stand a few cm proud of the visual surface
+    c.preplace_distance = 0.30
+    c.reorient_above = 0.10
+    c.reorient_clearance = 0.02
+    c.cartesian_step = 0.02
+    c.max_joint_step = 0.25  # rad per Cartesian step
+    c.line_check_step = 0.01  # rad, check resolution along straight lines
+    c.ik_restarts = 8
+    c.extra_yaws = (np.pi / 2, -np.pi / 2, np.pi)
+    c.rrt_time_limit = 1.0  # s per RRT-Connect query
+    c.max_transport_candidates = 4  # complete (RRT-planned) attempts per transport call
+    return c
+
+
+@dataclass
+class MotionContext:
+    """What the primitives plan with.
+
+    Attributes:
+      checker: Collision checker of the current planning scene (target class = the manipulated object).
+      ik: IK solver of the same gripper.
+      planner: RRT-Connect on ``checker``.
+      rng: Seeds IK restarts and RRT queries.
+      config: :func:`default_config`.
+      target_class: Class of the manipulated object.
+      n_rrt: RRT queries issued (for the statistics).
+      rrt_times: Wall-clock seconds of each RRT query.
+      put_cache: Put plans by (put pose, grasp, offset, free yaw): the put side of a grasp does not depend on
+        where the object comes from, so it is planned once (valid while the static scene is unchanged).
+    """
+
+    checker: CollisionChecker
+    ik: IKSolver
+    planner: MotionPlanner
+    rng: np.random.Generator
+    config: ConfigDict
+    target_class: str
+    n_rrt: int = 0
+    rrt_times: list[float] = field(default_factory=list)
+    put_cache: dict[bytes, PutPlan | None] = field(default_factory=dict)
+
+    def rrt(self, q_start: np.ndarray, q_goal: np.ndarray) -> PlanResult:
+        """One seeded RRT-Connect query in the checker's current state."""
+        seed = int(self.rng.integers(0, 2**31 - 1))
+        r = self.planner.plan(q_start, q_goal, seed=seed, time_limit=float(self.config.rrt_time_limit))
+        self.n_rrt += 1
+        self.rrt_times.append(r.planning_time)
+        return r
+
+
+@dataclass(frozen=True)
+class PickPlan:
+    """Reaching, approaching and lifting an object.
+
+    Attributes:
+      T_obj_tcp: (7,) full grasp pose (yaw included) in the object frame.
+      q_pregrasp: (7,) pre-grasp configuration.
+      approach: (k, 7) straight line pre-grasp -> grasp (pressed into the surface).
+      lift: (k, 7) straight line up from the grasp.
+      T_tcp_obj: (7,) the object in the TCP frame once held (as planned).
+    """
+
+    T_obj_tcp: np.ndarray
+    q_pregrasp: np.ndarray
+    approach: np.ndarray
+    lift: np.ndarray
+    T_tcp_obj: np.ndarray
+
+
+@dataclass(frozen=True)
+class PutPlan:
+    """Bringing a held object from its pre-put to its put pose.
+
+    Attributes:
+      T_tcp_obj: (7,) the held object in the TCP frame.
+      q_preput: (7,) pre-put configuration.
+      insert: (k, 7) straight line pre-put -> put.
+    """
+
+    T_tcp_obj: np.ndarray
+    q_preput: np.ndarray
+    insert: np.ndarray
+
+
+@dataclass
+class TransportPlan:
+    """A complete pick -> transfer -> put plan.
+
+    Attributes:
+      grasp_index: Index of the grasp used in the grasp set.
+      pick: The pick.
+      put: The put.
+      to_pregrasp: (k, 7) RRT path from the start configuration to the pre-grasp (object not held).
+      transfer: (k, 7) RRT path from the end of the lift to the pre-put (object held).
+      planning_time: Wall-clock seconds spent, screening of rejected grasps included.
+      length: Sum |dq| over all paths (rad), the retreat (reverse of the insert) included.
+    """
+
+    grasp_index: int
+    pick: PickPlan
+    put: PutPlan
+    to_pregrasp: np.ndarray
+    transfer: np.ndarray
+    planning_time: float = 0.0
+
+    @property
+    def length(self) -> float:
+        """Trajectory length sum |dq| (rad) of all segments, retreat included."""
+        paths = (self.to_pregrasp, self.pick.approach, self.pick.lift, self.transfer, self.put.insert, self.put.insert)
+        return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in paths))
+
+
+def translate_world(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Pose T (7,) moved by a world-frame offset (3,)."""
+    out = np.asarray(T, dtype=float).copy()
+    out[:3] += offset
+    return out
+
+
+def translate_local(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Pose T (7,) moved by an offset (3,) expressed in its own frame."""
+    out = np.asarray(T, dtype=float).copy()
+    out[:3] += rotate(out[3:], offset)
+    return out
+
+
+def yawed(T: np.ndarray, angle: float) -> np.ndarray:
+    """Pose T (7,) turned by ``angle`` about its own z axis."""
+    return pose_mul(T, np.array([0.0, 0.0, 0.0, *axis_angle_to_quat(Z_AXIS, angle)]))
+
+
+def _set_state(ctx: MotionContext, T_world_target: np.ndarray | None, T_tcp_obj: np.ndarray | None) -> None:
+    """Target hulls at a pose (or removed) and the object attached (or not)."""
+    ctx.checker.set_target_pose(T_world_target)
+    if T_tcp_obj is None:
+        ctx.checker.detach()
+    else:
+        ctx.checker.attach(ctx.target_class, T_tcp_obj)
+
+
+def straight_line(ctx: MotionContext, q_start: np.ndarray, T_world_tcp_end: np.ndarray) -> np.ndarray | None:
+    """Joint path (k, 7) moving the TCP on a straight line, constant orientation, from FK(q_start) to an end pose.
+
+    Returns None if an IK step fails or jumps (a branch change).
+    """
+    c = ctx.config
+    T0 = ctx.ik.fk(q_start)
+    p0, p1 = T0[:3], np.asarray(T_world_tcp_end[:3], dtype=float)
+    n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / c.cartesian_step)))
+    path = [np.asarray(q_start, dtype=float)]
+    for k in range(1, n + 1):
+        T = np.concatenate([p0 + (p1 - p0) * k / n, T_world_tcp_end[3:]])
+        r = ctx.ik.solve(T, q_init=path[-1], max_restarts=0)
+        if not r.converged or np.max(np.abs(r.q - path[-1])) > c.max_joint_step:
+            return None
+        path.append(r.q)
+    return np.array(path)
+
+
+def _line_valid(ctx: MotionContext, path: np.ndarray, first: int = 0, last: int | None = None) -> bool:
+    """Segments ``first .. last-1`` of a line path valid at margin 0 in the checker's current state."""
+    last = len(path) - 1 if last is None else last
+    step = float(ctx.config.line_check_step)
+    return all(
+        ctx.checker.first_invalid_on_segment(path[i], path[i + 1], step, margin=0.0) is None for i in range(first, last)
+    )
+
+
+def plan_pick(
+    ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray
+) -> PickPlan | None:
+    """Pre-grasp IK, approach and lift for a full grasp pose (7,) on an object at T_world_obj (7,)."""
+    c = ctx.config
+    T_grasp = pose_mul(T_world_obj, T_obj_tcp)
+    T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
+    T_pressed = translate_local(T_grasp, np.array([0.0, 0.0, c.press]))
+    _set_state(ctx, T_world_obj, None)
+    r = ctx.ik.solve(T_pre, q_init=q_seed, rng=ctx.rng, max_restarts=c.ik_restarts, accept=ctx.checker.is_valid)
+    if not r.converged:
+        return None
+    approach = straight_line(ctx, r.q, T_pressed)
+    if approach is None:
+        return None
+    n_free = int(np.floor((c.pregrasp_distance - c.contact_free) / c.cartesian_step))
+    if not _line_valid(ctx, approach, 0, n_free):
+        return None
+    _set_state(ctx, None, None)
+    if not _line_valid(ctx, approach, n_free):
+        return None
+    q_grasp = approach[-1]
+    T_tcp_obj = pose_mul(pose_inv(ctx.ik.fk(q_grasp)), T_world_obj)
+    lift = straight_line(ctx, q_grasp, translate_world(ctx.ik.fk(q_grasp), np.array([0.0, 0.0, c.lift_height])))
+    if lift is None:
+        return None
+    _set_state(ctx, None, None)
+    ok = _line_valid(ctx, lift, 1)  # the first step leaves the contact (the cup may touch the height field)
+    if ok:
+        _set_state(ctx, None, T_tcp_obj)
+        ok = _line_valid(ctx, lift, int(np.ceil(c.lift_free / c.cartesian_step)))
+    _set_state(ctx, T_world_obj, None)
+    if not ok:
+        return None
+    return PickPlan(
+        T_obj_tcp=np.asarray(T_obj_tcp, dtype=float), q_pregrasp=r.q, approach=approach, lift=lift, T_tcp_obj=T_tcp_obj
+    )
+
+
+def plan_put(
+    ctx: MotionContext,
+    T_world_obj_put: np.ndarray,
+    T_obj_tcp: np.ndarray,
+    offset: np.ndarray,
+    q_seed: np.ndarray,
+    free_yaw: bool = True,
+) -> PutPlan | None:
+    """Pre-put IK (object attached) and the straight insertion to the put pose.
+
+    Args:
+      ctx: Planning context (the target's hulls are removed: the object is held).
+      T_world_obj_put: (7,) where the object is put.
+      T_obj_tcp: (7,) grasp in the object frame; with ``free_yaw`` only its z axis counts.
+      offset: (3,) world offset of the pre-put from the put pose.
+      q_seed: (7,) IK seed.
+      free_yaw: Let the IK choose the rotation about the suction axis.
+    """
+    key = np.concatenate([T_world_obj_put, T_obj_tcp, offset, [float(free_yaw)]]).tobytes()
+    if key not in ctx.put_cache:
+        ctx.put_cache[key] = _plan_put(ctx, T_world_obj_put, T_obj_tcp, offset, q_seed, free_yaw)
+    return ctx.put_cache[key]
+
+
+def _plan_put(
+    ctx: MotionContext,
+    T_world_obj_put: np.ndarray,
+    T_obj_tcp: np.ndarray,
+    offset: np.ndarray,
+    q_seed: np.ndarray,
+    free_yaw: bool,
+) -> PutPlan | None:
+    """Uncached :func:`plan_put`."""
+    c = ctx.config
+    T_obj_pre = translate_world(T_world_obj_put, offset)
+    T_tcp_pre = pose_mul(T_obj_pre, T_obj_tcp)
+    _set_state(ctx, None, None)
+
+    def accept(q: np.ndarray) -> bool:
+        ctx.checker.attach(ctx.target_class, pose_mul(pose_inv(ctx.ik.fk(q)), T_obj_pre))
+        return ctx.checker.is_valid(q)
+
+    r = ctx.ik.solve(
+        T_tcp_pre, q_init=q_seed, rng=ctx.rng, free_yaw=free_yaw, max_restarts=c.ik_restarts, accept=accept
+    )
+    if not r.converged:
+        return None
+    T_tcp_obj = pose_mul(pose_inv(ctx.ik.fk(r.q)), T_obj_pre)
+    T_tcp_put = pose_mul(T_world_obj_put, pose_inv(T_tcp_obj))
+    insert = straight_line(ctx, r.q, T_tcp_put)
+    if insert is None:
+        return None
+    _set_state(ctx, None, T_tcp_obj)
+    ok = _line_valid(ctx, insert)
+    _set_state(ctx, None, None)
+    return PutPlan(T_tcp_obj=T_tcp_obj, q_preput=r.q, insert=insert) if ok else None
+
+
+def _put_variants(
+    ctx: MotionContext, T_world_obj_put: np.ndarray, T_obj_tcp: np.ndarray, offset: np.ndarray, q_seed: np.ndarray
+):
+    """Put plans for one grasp axis: the free-yaw solution, then fixed yaws turned from it (lazily)."""
+    first = plan_put(ctx, T_world_obj_put, T_obj_tcp, offset, q_seed, free_yaw=True)
+    if first is None:  # no collision-free pre-put for any yaw was found; fixed yaws are harder still
+        return
+    yield first
+    base = pose_inv(first.T_tcp_obj)
+    for angle in ctx.config.extra_yaws:
+        p = plan_put(ctx, T_world_obj_put, yawed(base, float(angle)), offset, q_seed, free_yaw=False)
+        if p is not None:
+            yield p
+
+
+def screen_transport(
+    ctx: MotionContext,
+    T_world_obj_from: np.ndarray,
+    T_world_obj_to: np.ndarray,
+    T_obj_tcp: np.ndarray,
+    offset: np.ndarray,
+    q_seed: np.ndarray,
+):
+    """(pick, put) pairs for one grasp whose waypoints and straight lines are all feasible (no RRT), lazily."""
+    for put in _put_variants(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed):
+        pick = plan_pick(ctx, T_world_obj_from, pose_inv(put.T_tcp_obj), q_seed)
+        if pick is not None:
+            yield pick, put
+
+
+def plan_transport(
+    ctx: MotionContext,
+    T_world_obj_from: np.ndarray,
+    T_world_obj_to: np.ndarray,
+    grasps: GraspSet,
+    offset: np.ndarray,
+    q_start: np.ndarray,
+    order: Sequence[int] | None = None,
+    q_seed: np.ndarray | None = None,
+) -> TransportPlan | None:
+    """Pick the object at one pose and put it at another, with the first grasp (in ``order``) that fully plans.
+
+    Args:
+      ctx: Planning context; the checker's target hulls are moved to ``T_world_obj_from``.
+      T_world_obj_from: (7,) current object pose.
+      T_world_obj_to: (7,) put pose.
+      grasps: Candidate grasps (object frame).
+      offset: (3,) world offset of the pre-put from the put pose.
+      q_start: (7,) current arm configuration (start of the RRT to the pre-grasp).
+      order: Grasp indices to try (default: all, in order).
+      q_seed: IK seed (default ``q_start``).
+
+    Returns:
+      The plan, or None if no grasp gave one within ``max_transport_candidates`` RRT attempts.
+    """
+    t0 = time.perf_counter()
+    seed = np.asarray(q_start if q_seed is None else q_seed, dtype=float)
+    attempts = 0
+    for gi in range(len(grasps)) if order is None else order:
+        for pick, put in screen_transport(ctx, T_world_obj_from, T_world_obj_to, grasps.T_obj_tcp[gi], offset, seed):
+            attempts += 1
+            _set_state(ctx, T_world_obj_from, None)
+            reach = ctx.rrt(q_start, pick.q_pregrasp)
+            if reach.success:
+                _set_state(ctx, None, pick.T_tcp_obj)
+                carry = ctx.rrt(pick.lift[-1], put.q_preput)
+                _set_state(ctx, T_world_obj_from, None)
+                if carry.success:
+                    assert reach.path is not None and carry.path is not None
+                    return TransportPlan(gi, pick, put, reach.path, carry.path, time.perf_counter() - t0)
+            if attempts >= ctx.config.max_transport_candidates:
+                return None
+            break  # another yaw of the same grasp rarely fixes an RRT failure; try the next grasp
+    _set_state(ctx, T_world_obj_from, None)
+    return None
+
+
+def replan_put(
+    ctx: MotionContext, plan: TransportPlan, T_tcp_obj: np.ndarray, T_world_obj_to: np.ndarray, offset: np.ndarray
+) -> tuple[np.ndarray, PutPlan] | None:
+    """Adapts the transfer and put of a plan to the grasp actually made (T_tcp_obj (7,) measured after suction).
+
+    Returns:
+      (transfer path, put plan) for the measured grasp, or None if neither the adapted nor a new path works.
+    """
+    T_obj_tcp = pose_inv(T_tcp_obj)
+    put = _plan_put(ctx, T_world_obj_to, T_obj_tcp, offset, plan.put.q_preput, free_yaw=False)
+    if put is None:
+        return None
+    _set_state(ctx, None, T_tcp_obj)
+    transfer = plan.transfer.copy()
+    transfer[0] = plan.pick.lift[-1]
+    transfer = np.vstack([transfer, put.q_preput[None]])
+    if ctx.checker.path_valid(transfer, 0.01, margin=0.0) is not None:
+        r = ctx.rrt(plan.pick.lift[-1], put.q_preput)
+        if not r.success or r.path is None:
+            _set_state(ctx, None, None)
+            return None
+        transfer = r.path
+    _set_state(ctx, None, None)
+    return transfer, put
