@@ -12,7 +12,7 @@ import numpy as np
 from ml_collections import ConfigDict
 
 from rb.errors import ConfigError
-from rb.geometry import mat_to_quat
+from rb.geometry import axis_angle_to_quat, mat_to_quat, quat_mul, quat_normalize
 
 VISIBLE_GROUPS = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
 # The heightmap is orthographic; rays start from one far point so one mj_multiRay call serves all pixels.
@@ -208,3 +208,24 @@ def depth_camera(
         T_world_cam=np.concatenate([origin, mat_to_quat(R)]),
         K=K,
     )
+
+
+def estimated_pose(
+    T_world_obj: np.ndarray, rng: np.random.Generator, pos_std: float = 0.005, rot_std_deg: float = 2.0
+) -> np.ndarray:
+    """A pose estimate (7,) of an object: the true pose with Gaussian noise, standing in for pose estimation.
+
+    Args:
+      T_world_obj: (7,) true pose.
+      rng: Source of the noise.
+      pos_std: Standard deviation (m) of the position error along each axis.
+      rot_std_deg: Standard deviation (deg) of the rotation error about each axis (a small rotation vector,
+        applied in the world frame).
+    """
+    if pos_std < 0 or rot_std_deg < 0:
+        raise ConfigError(f"pose noise must be >= 0, got pos_std={pos_std}, rot_std_deg={rot_std_deg}")
+    T = np.asarray(T_world_obj, dtype=float)
+    rotvec = rng.normal(0.0, np.deg2rad(rot_std_deg), 3)
+    angle = float(np.linalg.norm(rotvec))
+    dq = axis_angle_to_quat(rotvec, angle) if angle > 0 else np.array([1.0, 0.0, 0.0, 0.0])
+    return np.concatenate([T[:3] + rng.normal(0.0, pos_std, 3), quat_normalize(quat_mul(dq, T[3:]))])

@@ -81,3 +81,18 @@ def test_depth_camera_mask_labels_instances(task_scene):
     assert seen <= set(range(task_scene.world.n_objects))
     assert img.mask(next(iter(seen))).any()
     assert np.all(img.depth[img.instance >= 0] > 0)
+
+
+def test_estimated_pose_noise_has_the_requested_spread():
+    from rb.geometry import quat_angle
+
+    truth = np.array([0.5, 0.0, 0.05, 1.0, 0.0, 0.0, 0.0])
+    rng = np.random.default_rng(0)
+    est = np.array([raycast.estimated_pose(truth, rng, pos_std=0.004, rot_std_deg=3.0) for _ in range(4000)])
+    np.testing.assert_allclose(est[:, :3].std(axis=0), 0.004, rtol=0.1)
+    # The angle of a 3-D Gaussian rotation vector has RMS sqrt(3) * sigma.
+    rms = np.sqrt(np.mean(quat_angle(est[:, 3:], truth[3:]) ** 2))
+    assert rms == pytest.approx(np.sqrt(3) * np.deg2rad(3.0), rel=0.1)
+    np.testing.assert_array_equal(raycast.estimated_pose(truth, np.random.default_rng(1), 0.0, 0.0), truth)
+    with pytest.raises(ConfigError):
+        raycast.estimated_pose(truth, rng, pos_std=-1.0)

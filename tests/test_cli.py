@@ -1,0 +1,103 @@
+"""The `rb` command line end to end on tiny sizes: demo/show pictures, pile generation, assets, errors, help."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rb import cli
+
+TINY_PILES = ["--config.n_objects=2", "--config.max_settle_time=1.0"]
+
+
+def _png_ok(path: Path) -> bool:
+    return path.exists() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 500
+
+
+def test_demo_prints_the_summary_and_writes_pictures(tmp_path, capsys):
+    assert cli.main(["demo", "--no-pipeline", "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "task 1000:front" in text and "<- target" in text and "goal:" in text
+    for name in ("heightmap", "depth", "mask", "target_depth", "scene_overview", "scene_pile", "scene_shelf"):
+        assert _png_ok(tmp_path / f"{name}.png"), name
+
+
+def test_show_renders_one_view_with_the_l_gripper(tmp_path):
+    assert (
+        cli.main(["show", "--task", "1003:left", "--gripper", "l_shape", "--views", "pile", "--out", str(tmp_path)])
+        == 0
+    )
+    assert _png_ok(tmp_path / "scene_pile.png") and not (tmp_path / "scene_overview.png").exists()
+
+
+def test_show_without_opengl_says_how_to_install(tmp_path, monkeypatch, capsys):
+    from rb.errors import RenderError
+    from sim import render
+
+    def no_gl(*args, **kwargs):
+        raise RenderError(f"no OpenGL backend for MuJoCo's renderer (MUJOCO_GL=none): test; {render.INSTALL_HINT}")
+
+    monkeypatch.setattr(render, "render_scene", no_gl)
+    assert cli.main(["show", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no OpenGL backend" in err and "apt-get install" in err
+    assert _png_ok(tmp_path / "heightmap.png"), "the ray-cast images need no OpenGL"
+
+
+def test_generate_piles_then_resume_and_refuse_another_config(tmp_path, capsys):
+    out = tmp_path / "piles"
+    args = ["generate", "piles", "--n", "3", "--eval-fraction", "0.34", "--workers", "1", "--out", str(out)]
+    assert cli.main(args + TINY_PILES) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["generated"] == 3 and summary["splits"] == {"train": [0, 2], "eval": [1000, 1001]}
+    assert cli.main(args + TINY_PILES) == 0
+    assert json.loads(capsys.readouterr().out)["kept_from_before"] == 3
+    assert cli.main([*args, "--config.n_objects=3"]) == 2
+    assert "another run" in capsys.readouterr().err
+
+
+def test_pile_folder_feeds_show(tmp_path, capsys):
+    out = tmp_path / "piles"
+    cli.main(["generate", "piles", "--n", "6", "--workers", "1", "--out", str(out), *TINY_PILES])
+    capsys.readouterr()
+    assert (
+        cli.main(["demo", "--no-pipeline", "--task", "1000:right", "--piles", str(out), "--out", str(tmp_path / "d")])
+        == 0
+    )
+    assert "pile seed 1000, 2 objects" in capsys.readouterr().out
+    assert cli.main(["demo", "--no-pipeline", "--task", "1005:right", "--piles", str(out)]) == 2
+    assert "no pile with seed 1005" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["generate", "piles", "--config", "nope.py"], "not found; configs/ has"),
+        (["generate", "piles", "--config.n_objectz=2"], "unknown config field 'n_objectz'"),
+        (["generate", "piles", "--n", "0"], "--n must be >= 1"),
+        (["demo", "--task", "12:up"], "unknown goal face 'up'"),
+        (["assets", "build", "--mesh", "/no/such/file.stl", "--name", "x", "--mass", "0.1"], "does not exist"),
+        (["assets", "build", "--mesh", "/no/such/file.stl"], "needs --name and --mass"),
+    ],
+)
+def test_bad_input_exits_2_with_a_clear_message(argv, words, capsys):
+    assert cli.main(argv) == 2
+    assert words in capsys.readouterr().err
+
+
+def test_assets_list_and_build_skips_existing(capsys):
+    assert cli.main(["assets", "list"]) == 0
+    listing = capsys.readouterr().out
+    assert "035_power_drill" in listing and "036_wood_block" in listing
+    assert cli.main(["assets", "build", "--only", "004_sugar_box"]) == 0
+    assert "already built" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv", [[], ["assets"], ["assets", "build"], ["generate", "piles"], ["demo"], ["show"], ["run"], ["bench"]]
+)
+def test_every_command_has_help(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main([*argv, "--help"])
+    assert e.value.code == 0
+    assert "usage: rb" in capsys.readouterr().out
