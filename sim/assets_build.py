@@ -609,18 +609,24 @@ def _settled_upright(
     """The canonical upright orientation: where the object comes to rest when set down in its nominal one.
 
     Scanned meshes rarely have flat bottoms, so the nominal (native) orientation is not exactly at rest; the
-    object is released 1 mm above a plane in MuJoCo (2 ms steps, friction 0.7, 3 s) and its resting orientation,
-    turned about z back to the nominal heading, is returned with its angle (deg) from the nominal one.
+    object is released 1 mm above a plane in MuJoCo with the world's physics (:func:`sim.scene.default_config`),
+    left for 3 s, and its resting orientation, turned about z back to the nominal heading, is returned with its
+    angle (deg) from the nominal one.
     """
+    from sim.scene import default_config as physics_config  # sim.scene imports the registry, not this module
+
     try:
         spec = mujoco.MjSpec.from_string(files[MJCF_NAME].decode(), assets=dict(files))
     except ValueError as e:
         raise AssetError(f"the generated MJCF of {name} does not compile: {e}") from e
-    spec.option.timestep = 0.002
+    physics = physics_config()
+    spec.option.timestep = physics.timestep
+    spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{physics.cone.upper()}")
+    spec.option.impratio = physics.impratio
     spec.worldbody.add_geom(
         type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[0, 0, 1],
-        friction=[0.7, 0.005, 0.003],
+        friction=[physics.friction, 0.005, 0.0001],  # as the table; contacts take the larger of each coefficient
         contype=7,
         conaffinity=7,
     )
@@ -632,7 +638,7 @@ def _settled_upright(
     body.add_freejoint()
     m = spec.compile()
     d = mujoco.MjData(m)
-    mujoco.mj_step(m, d, nstep=1500)
+    mujoco.mj_step(m, d, nstep=round(3.0 / physics.timestep))
     q = np.asarray(d.qpos[3:7], dtype=float)
     # Remove the heading change: yaw of q * conj(nominal) about world z.
     w, x, y, z = _quat_mul(q, nominal * np.array([1.0, -1.0, -1.0, -1.0]))
