@@ -104,6 +104,44 @@ def bench_piles_mjx(batch: int, config) -> dict:
     }
 
 
+def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) -> dict:
+    """Settles/s of the MJX engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    import jax
+    import numpy as np
+
+    from sim import drops, settle_mjx
+
+    workers = workers or os.cpu_count() or 1
+    out: dict[str, dict] = {}
+    for name in classes:
+        poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
+        engine = settle_mjx.SettleEngine(name, batch=batch)
+        compile_s = engine.compile(n)
+        t = time.perf_counter()
+        r = engine.settle(poses)
+        mjx_s = time.perf_counter() - t
+        n_c = min(n, 200 * workers)
+        chunks = np.array_split(poses[:n_c], workers)
+        t = time.perf_counter()
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            ref = list(pool.map(drops.settle_c, [name] * workers, chunks))
+        c_s = time.perf_counter() - t
+        faces_c = np.concatenate([drops.resting_face(x.poses) for x in ref])
+        out[name] = {
+            "mjx_compile_s": round(compile_s, 1),
+            "mjx_settles_per_s": round(n / mjx_s, 1),
+            "mjx_timeout_fraction": round(float(r.timed_out.mean()), 4),
+            "mjx_mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
+            "c_pool_settles_per_s": round(n_c / c_s, 1),
+            "face_agreement_mjx_vs_c": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
+        }
+        print(name, out[name], flush=True)
+    return {"device": str(jax.devices()[0]), "n": n, "batch": batch, "c_workers": workers, "per_class": out}
+
+
 def bench_heightmap(n: int) -> dict:
     """Ray-cast heightmap (128 x 128) and depth camera (320 x 240) times on the default task scene."""
     from sim import raycast, task
@@ -151,6 +189,10 @@ def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
         result = bench_piles_mjx(args.batch, config)
     elif what == "piles-mjx-steps":
         result = bench_piles_mjx_steps(args.batch, args.n, config)
+    elif what == "settle":
+        from sim import objects
+
+        result = bench_settle(args.n, args.batch, args.classes or list(objects.TARGET_CLASSES), args.workers)
     elif what == "heightmap":
         result = bench_heightmap(args.n)
     else:

@@ -192,12 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(func=_run)
 
     bench = sub.add_parser("bench", help="benchmarks (results go to docs/BENCHMARKS.md)")
-    bench.add_argument("what", choices=["piles", "piles-mjx", "piles-mjx-steps", "heightmap", "assets"])
+    bench.add_argument("what", choices=["piles", "piles-mjx", "piles-mjx-steps", "settle", "heightmap", "assets"])
     bench.add_argument(
         "--n", type=int, default=32, help="piles (piles), steps (piles-mjx-steps) or repetitions (heightmap)"
     )
     bench.add_argument("--workers", type=int, default=None, help="processes for `piles` (default: all cores)")
-    bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx`")
+    bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx` and `settle`")
+    bench.add_argument("--classes", nargs="+", default=None, help="object classes for `settle` (default: targets)")
     bench.add_argument("--config", default="configs/piles.py", help="pile config file")
     bench.add_argument("--json", default=None, help="also write the result to this file")
     bench.set_defaults(func=_bench, takes_overrides=True)

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import SceneError
+from rb.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import robot as robot_lib
 from sim.robot import STATIC_BITS
@@ -30,6 +30,9 @@ def default_config() -> ConfigDict:
     c.friction = 0.7
     c.table_center = (0.4, 0.0)
     c.table_half_size = (0.7, 0.9, 0.025)
+    # "box": a finite slab (objects can fall off); "plane": an infinite plane at z = 0 (collides as infinite,
+    # drawn at the table's size). MJX's box-mesh contacts let resting objects slide; its plane-mesh ones match C.
+    c.table_type = "box"
     c.max_contact_points = 8
     return c
 
@@ -131,7 +134,21 @@ def new_world_spec(config: ConfigDict | None = None, gripper: str | None = None)
     spec.worldbody.add_light(pos=[-0.6, -1.0, 1.5], dir=[0.6, 1.0, -1.0], diffuse=[0.3, 0.3, 0.3])
     tx, ty = c.table_center
     hx, hy, hz = c.table_half_size
-    _add_box(spec, "table", (tx, ty, -hz), (hx, hy, hz), (0.55, 0.45, 0.35, 1.0), c.friction)
+    if c.table_type == "box":
+        _add_box(spec, "table", (tx, ty, -hz), (hx, hy, hz), (0.55, 0.45, 0.35, 1.0), c.friction)
+    elif c.table_type == "plane":
+        spec.worldbody.add_geom(
+            name="table",
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[hx, hy, 0.05],
+            pos=[tx, ty, 0.0],
+            rgba=[0.55, 0.45, 0.35, 1.0],
+            contype=STATIC_BITS[0],
+            conaffinity=STATIC_BITS[1],
+            friction=[c.friction, 0.005, 0.0001],
+        )
+    else:
+        raise SceneError(unknown("table type", c.table_type, ("box", "plane")))
     if gripper is not None:
         # The base links stand on the table top; the first capsule reaches into it by design.
         spec.add_exclude(bodyname1="world", bodyname2="panda/link1")

@@ -1,0 +1,141 @@
+"""Released-object settling ("drops"): the labelling workload of reorientation poses.
+
+A drop releases one object at rest at a pose above the table and simulates it until the window settle test
+(:mod:`sim.settle`) says it rests, it leaves the table, or the horizon passes. This module holds what both
+engines share -- the drop world (table + one object, the world's physics), the result type, resting-face
+classification -- and the MuJoCo C reference engine; :mod:`sim.settle_mjx` is the batched MJX engine.
+"""
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from ml_collections import ConfigDict
+
+from rb.errors import ConfigError
+from sim import scene
+from sim.settle import SettleParams, WindowSettle
+
+
+def default_config() -> ConfigDict:
+    """Drop physics (the world's, :func:`sim.scene.default_config`) and the leave-the-table rule.
+
+    The table is a plane (MJX's box-mesh contacts let resting objects slide, its plane-mesh contacts agree with
+    MuJoCo C), so leaving the table is judged by the footprint ``table_half_size`` around ``table_center``.
+    """
+    c = scene.default_config()
+    c.table_type = "plane"
+    c.min_z = -0.05
+    return c
+
+
+@dataclass(frozen=True)
+class DropResult:
+    """Outcome of N drops.
+
+    Attributes:
+      poses: (N, 7) final T_world_obj.
+      settled: (N,) passed the settle test before the horizon.
+      left_table: (N,) ended below the table top or outside its footprint.
+      time_to_rest: (N,) sim seconds from release to the settle decision (the horizon for timeouts).
+    """
+
+    poses: np.ndarray
+    settled: np.ndarray
+    left_table: np.ndarray
+    time_to_rest: np.ndarray
+
+    @property
+    def timed_out(self) -> np.ndarray:
+        """(N,) neither settled nor left the table within the horizon."""
+        return ~self.settled & ~self.left_table
+
+
+def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World:
+    """Table and one free object (no visual mesh), with the world's physics."""
+    c = config or default_config()
+    spec = scene.new_world_spec(c, gripper=None)
+    slots = [scene.ObjectSlot(class_name, np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]))]
+    scene.add_objects(spec, slots, gripper=None, visuals=False)
+    return scene.compile_world(spec, slots, gripper=None)
+
+
+def off_table(poses: np.ndarray, config: ConfigDict) -> np.ndarray:
+    """(N,) whether poses (N, 7) are off the table top (below ``min_z`` or outside the footprint)."""
+    tx, ty = config.table_center
+    hx, hy, _ = config.table_half_size
+    outside = (np.abs(poses[:, 0] - tx) > hx) | (np.abs(poses[:, 1] - ty) > hy)
+    return outside | (poses[:, 2] < config.min_z)
+
+
+def check_poses(poses: np.ndarray) -> np.ndarray:
+    """Validates drop poses (N, 7): finite, unit quaternions; raises ConfigError naming the first bad row."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 2 or poses.shape[1] != 7:
+        raise ConfigError(f"drop poses must have shape (N, 7), got {poses.shape}")
+    bad = ~np.isfinite(poses).all(axis=1) | (np.abs(np.linalg.norm(poses[:, 3:], axis=1) - 1.0) > 1e-6)
+    if bad.any():
+        raise ConfigError(f"drop pose {int(np.flatnonzero(bad)[0])} is not finite or its quaternion is not unit")
+    return poses
+
+
+def settle_c(
+    class_name: str, poses: np.ndarray, params: SettleParams = SettleParams(), config: ConfigDict | None = None
+) -> DropResult:
+    """The reference engine: each drop simulated one after another with MuJoCo C (``mj_step``)."""
+    c = config or default_config()
+    poses = check_poses(poses)
+    world = drop_world(class_name, c)
+    m = world.model
+    d = mujoco.MjData(m)
+    steps = max(1, round(params.window / m.opt.timestep))
+    n = len(poses)
+    out = np.zeros((n, 7))
+    settled = np.zeros(n, bool)
+    left = np.zeros(n, bool)
+    t_rest = np.zeros(n)
+    for i, pose in enumerate(poses):
+        mujoco.mj_resetData(m, d)
+        world.set_object_poses(d, pose[None])
+        tracker = WindowSettle(1, params)
+        tracker.update(pose[None])
+        while d.time < params.horizon - 1e-9:
+            mujoco.mj_step(m, d, nstep=steps)
+            p = world.object_poses(d)
+            if off_table(p, c)[0]:
+                left[i] = True
+                break
+            if tracker.update(p)[0]:
+                settled[i] = True
+                break
+        out[i] = world.object_poses(d)[0]
+        t_rest[i] = d.time
+    return DropResult(out, settled, left, t_rest)
+
+
+def random_drop_poses(
+    class_name: str, n: int, rng: np.random.Generator, clearance: float = 0.02, area=((0.25, 0.75), (-0.55, -0.25))
+) -> np.ndarray:
+    """Drop poses (n, 7): uniform SO(3) orientations, lowest hull vertex ``clearance`` above the table, uniform xy
+    in ``area`` ((x_lo, x_hi), (y_lo, y_hi)); the default area is the original work's reorientation area."""
+    import trimesh
+
+    from rb.geometry import quat_to_mat, random_quat
+    from sim import objects
+
+    verts = np.concatenate([trimesh.load_mesh(str(p)).vertices for p in objects.load(class_name).hull_paths])
+    q = random_quat(rng, n)
+    low = np.einsum("nij,vj->nvi", quat_to_mat(q), verts)[..., 2].min(axis=1)
+    (x0, x1), (y0, y1) = area
+    xy = np.stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)], axis=1)
+    return np.concatenate([xy, (clearance - low)[:, None], q], axis=1)
+
+
+def resting_face(poses: np.ndarray) -> np.ndarray:
+    """Which object axis points up, (N,) int in 0..5 for +x, -x, +y, -y, +z, -z (the face it rests on is opposite)."""
+    from rb.geometry import quat_to_mat
+
+    up = quat_to_mat(np.asarray(poses)[:, 3:])[:, 2, :]  # world z expressed in each object frame
+    axis = np.argmax(np.abs(up), axis=1)
+    sign = np.take_along_axis(up, axis[:, None], axis=1)[:, 0] < 0
+    return 2 * axis + sign.astype(int)

@@ -1,0 +1,180 @@
+"""The batched settle engine on MJX: thousands of drops of one object class in parallel, continuously batched.
+
+One compiled MJX model per object class (table + object, :func:`sim.drops.drop_world`). The single-drop window
+update is written for ONE slot and batched with ``jax.vmap`` at :meth:`SettleEngine._windows`; ``batch`` slots run
+at once, and a slot whose drop has finished (settled, left the table, or reached the horizon) is refilled with the
+next drop of the queue on the device, so the GPU never idles on finished drops. Runs on CPU (tests, tiny batches)
+and GPU with the same code.
+"""
+
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from ml_collections import ConfigDict
+from mujoco import mjx
+
+from sim import drops
+from sim.settle import SettleParams
+
+
+class _Slots(NamedTuple):
+    """Loop state: per-slot data and bookkeeping, per-drop results, and the queue head."""
+
+    data: mjx.Data  # (B,) batched
+    drop: jax.Array  # (B,) drop index held by each slot, -1 when empty
+    quiet: jax.Array  # (B,) consecutive quiet windows
+    prev: jax.Array  # (B, 7) pose at the last window boundary
+    start: jax.Array  # (B,) sim time at release
+    head: jax.Array  # () next drop to hand out
+    poses: jax.Array  # (N, 7) results
+    settled: jax.Array  # (N,)
+    left: jax.Array  # (N,)
+    t_rest: jax.Array  # (N,)
+
+
+def _quat_angle(a: jax.Array, b: jax.Array) -> jax.Array:
+    return 2.0 * jnp.arccos(jnp.clip(jnp.abs(jnp.sum(a * b, axis=-1)), -1.0, 1.0))
+
+
+class SettleEngine:
+    """Compiled continuous-batching settle simulation for one object class.
+
+    Args:
+      class_name: Object class.
+      batch: Slots simulated at once.
+      params: Window settle test and horizon.
+      config: Drop physics (:func:`sim.drops.default_config`).
+      windows_per_call: Settle windows per device loop iteration between refills.
+    """
+
+    def __init__(
+        self,
+        class_name: str,
+        batch: int,
+        params: SettleParams = SettleParams(),
+        config: ConfigDict | None = None,
+        windows_per_call: int = 1,
+    ):
+        if batch < 1:
+            raise ValueError(f"batch must be >= 1, got {batch}")
+        self.class_name = class_name
+        self.batch = batch
+        self.params = params
+        self.config = config or drops.default_config()
+        self.world = drops.drop_world(class_name, self.config)
+        self.model = mjx.put_model(self.world.model)
+        self.qadr = int(self.world.object_qpos_adr[0])
+        self.vadr = int(self.world.object_dof_adr[0])
+        self.window_steps = max(1, round(params.window / self.world.model.opt.timestep))
+        self.windows_per_call = windows_per_call
+        self._compiled: dict[int, Any] = {}
+        self.compile_seconds = 0.0
+
+    def _reset_slot(self, d: mjx.Data, pose: jax.Array) -> mjx.Data:
+        qpos = d.qpos.at[self.qadr : self.qadr + 7].set(pose)
+        return d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), qacc_warmstart=jnp.zeros_like(d.qacc_warmstart))
+
+    def _window(self, d: mjx.Data) -> mjx.Data:
+        return jax.lax.fori_loop(0, self.window_steps, lambda _, x: mjx.step(self.model, x), d)
+
+    def _run(self, d0: mjx.Data, queue: jax.Array) -> _Slots:
+        p = self.params
+        tx, ty = self.config.table_center
+        hx, hy, _ = self.config.table_half_size
+        n = queue.shape[0]
+        b = self.batch
+        first = jnp.arange(b)
+        drop0 = jnp.where(first < n, first, -1)
+        data0 = jax.vmap(self._reset_slot)(d0, queue[jnp.clip(first, 0, n - 1)])
+        s0 = _Slots(
+            data=data0,
+            drop=drop0,
+            quiet=jnp.zeros(b, jnp.int32),
+            prev=queue[jnp.clip(first, 0, n - 1)],
+            start=data0.time,
+            head=jnp.asarray(min(b, n), jnp.int32),
+            poses=queue,
+            settled=jnp.zeros(n, bool),
+            left=jnp.zeros(n, bool),
+            t_rest=jnp.zeros(n, queue.dtype),
+        )
+
+        def body(s: _Slots) -> _Slots:
+            d = s.data
+            for _ in range(self.windows_per_call):
+                d = jax.vmap(self._window)(d)
+            pose = d.qpos[:, self.qadr : self.qadr + 7]
+            still = (jnp.linalg.norm(pose[:, :3] - s.prev[:, :3], axis=-1) < p.pos_tol) & (
+                _quat_angle(pose[:, 3:], s.prev[:, 3:]) < p.rot_tol
+            )
+            quiet = jnp.where(still, s.quiet + self.windows_per_call, 0)
+            elapsed = d.time - s.start
+            active = s.drop >= 0
+            off = (jnp.abs(pose[:, 0] - tx) > hx) | (jnp.abs(pose[:, 1] - ty) > hy) | (pose[:, 2] < self.config.min_z)
+            rest = quiet >= p.n_windows
+            finished = active & (rest | off | (elapsed >= p.horizon - 1e-6) | ~jnp.isfinite(pose).all(axis=1))
+            where = jnp.where(finished, s.drop, n)  # out-of-range rows are dropped by the scatter
+            poses = s.poses.at[where].set(pose, mode="drop")
+            settled = s.settled.at[where].set(rest & ~off, mode="drop")
+            left = s.left.at[where].set(off, mode="drop")
+            t_rest = s.t_rest.at[where].set(elapsed, mode="drop")
+            # Refill finished slots from the queue, in slot order.
+            rank = jnp.cumsum(finished) - 1
+            new = s.head + rank
+            take = finished & (new < n)
+            drop = jnp.where(finished, jnp.where(take, new, -1), s.drop)
+            fresh = queue[jnp.clip(new, 0, n - 1)]
+            d_new = jax.vmap(self._reset_slot)(d, fresh)
+            d = jax.tree_util.tree_map(
+                lambda a, c: jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), c, a), d, d_new
+            )
+            return _Slots(
+                data=d,
+                drop=drop,
+                quiet=jnp.where(finished, 0, quiet),
+                prev=jnp.where(take[:, None], fresh, pose),
+                start=jnp.where(take, d.time, s.start),
+                head=jnp.minimum(s.head + jnp.sum(finished), n).astype(jnp.int32),
+                poses=poses,
+                settled=settled,
+                left=left,
+                t_rest=t_rest,
+            )
+
+        return jax.lax.while_loop(lambda s: jnp.any(s.drop >= 0), body, s0)
+
+    def _initial(self) -> mjx.Data:
+        d = mujoco.MjData(self.world.model)
+        mujoco.mj_forward(self.world.model, d)
+        d0 = mjx.put_data(self.world.model, d)
+        return jax.device_put(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (self.batch, *x.shape)), d0))
+
+    def compile(self, n: int) -> float:
+        """Compiles the program for a queue of ``n`` drops ahead of time; returns seconds (0 if cached)."""
+        if n in self._compiled:
+            return 0.0
+        t = time.perf_counter()
+        queue = jax.ShapeDtypeStruct((n, 7), self._initial().qpos.dtype)
+        self._compiled[n] = jax.jit(self._run).lower(self._initial(), queue).compile()
+        elapsed = time.perf_counter() - t
+        self.compile_seconds += elapsed
+        return elapsed
+
+    def settle(self, poses: np.ndarray) -> drops.DropResult:
+        """Settles drops released at poses (N, 7); returns their results in the same order."""
+        poses = drops.check_poses(poses)
+        n = len(poses)
+        self.compile(n)
+        d0 = self._initial()
+        queue = jax.device_put(jnp.asarray(poses, dtype=d0.qpos.dtype))
+        s = jax.block_until_ready(self._compiled[n](d0, queue))
+        return drops.DropResult(
+            poses=np.asarray(s.poses, dtype=float),
+            settled=np.asarray(s.settled),
+            left_table=np.asarray(s.left),
+            time_to_rest=np.asarray(s.t_rest, dtype=float),
+        )

@@ -1,0 +1,73 @@
+"""The settle engines: MJX (continuous batching) against MuJoCo C, timeouts and leaving the table.
+
+Compiling the MJX program takes ~15-25 s on CPU per engine; the engines are built once per module.
+"""
+
+import numpy as np
+import pytest
+
+from rb.errors import ConfigError
+from sim import drops
+from sim.settle import SettleParams
+
+CLASS = "036_wood_block"  # two hulls: the cheapest class to compile
+N_DROPS = 24
+FACE_AGREEMENT = 0.9
+
+
+def _drop_poses(n: int, seed: int) -> np.ndarray:
+    return drops.random_drop_poses(CLASS, n, np.random.default_rng(seed))
+
+
+@pytest.fixture(scope="module")
+def engine():
+    from sim import settle_mjx
+
+    return settle_mjx.SettleEngine(CLASS, batch=8)
+
+
+def test_mjx_agrees_with_mujoco_c(engine):
+    poses = _drop_poses(N_DROPS, seed=0)
+    ref = drops.settle_c(CLASS, poses)
+    got = engine.settle(poses)  # 24 drops through 8 slots: every slot is refilled at least twice
+    assert ref.settled.all() and got.settled.all()
+    assert not got.left_table.any() and not got.timed_out.any()
+    agree = np.mean(drops.resting_face(got.poses) == drops.resting_face(ref.poses))
+    assert agree >= FACE_AGREEMENT, f"resting face agrees for {agree:.0%} of drops"
+    # Results come back in queue order: each final pose is near its own release point.
+    assert np.all(np.linalg.norm(got.poses[:, :2] - poses[:, :2], axis=1) < 0.15)
+    assert np.all((got.time_to_rest > 0.2) & (got.time_to_rest < 4.0))
+    np.testing.assert_allclose(np.median(got.time_to_rest), np.median(ref.time_to_rest), atol=0.2)
+
+
+def test_timeout_and_leaving_the_table():
+    from sim import settle_mjx
+
+    params = SettleParams(horizon=0.3)
+    poses = _drop_poses(4, seed=1)
+    poses[0, :2] = (2.0, 0.0)  # beyond the table's footprint
+    for result in (
+        settle_mjx.SettleEngine(CLASS, batch=4, params=params).settle(poses),
+        drops.settle_c(CLASS, poses, params),
+    ):
+        assert result.left_table[0] and not result.settled[0]
+        assert result.timed_out[1:].all(), "0.3 s is too short for any drop to pass two quiet windows"
+        np.testing.assert_allclose(result.time_to_rest[1:], 0.3, atol=1e-4)
+
+
+def test_bad_drop_poses_are_rejected():
+    with pytest.raises(ConfigError, match="shape"):
+        drops.check_poses(np.zeros((3, 6)))
+    bad = _drop_poses(2, seed=2)
+    bad[1, 3:] = (1.0, 1.0, 0.0, 0.0)
+    with pytest.raises(ConfigError, match="drop pose 1"):
+        drops.settle_c(CLASS, bad)
+
+
+def test_resting_face_names_the_up_axis():
+    from rb.geometry import axis_angle_to_quat
+
+    up_z = np.array([[0, 0, 0, 1.0, 0, 0, 0]])
+    flipped = np.concatenate([[0, 0, 0], axis_angle_to_quat(np.array([1.0, 0, 0]), np.pi)])[None]
+    x_up = np.concatenate([[0, 0, 0], axis_angle_to_quat(np.array([0, 1.0, 0]), -np.pi / 2)])[None]
+    assert drops.resting_face(np.concatenate([up_z, flipped, x_up])).tolist() == [4, 5, 0]
