@@ -1,0 +1,122 @@
+"""Labels of the learned scorers, computed with the planner's own tools (IK + collision checking, no JAX).
+
+Pickable (the paper's Sec. IV-B, FACTS "Pickable label"): an object settled at pose T_world_obj is pickable for
+a set of goal-feasible grasps (T_obj_tcp, the grasps that can place it at the goal) if one of them is reachable:
+IK (free yaw about the suction axis) at the pre-grasp ``pregrasp`` metres back along the suction axis and at
+``n_steps`` approach steps of ``step`` metres towards the surface, each solution collision-free against table,
+pile and shelf (and the object itself, except within ``contact_skip`` of the surface, where the cup touches it).
+"""
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from ml_collections import ConfigDict
+
+from plan.collision import CollisionChecker, PlanningScene
+from plan.ik import IKSolver
+from rb.geometry import pose_mul, rotate
+
+_AWAY = (10.0, 0.0, -5.0, 1.0, 0.0, 0.0, 0.0)  # where the target waits until a pose is labelled
+
+
+def default_config() -> ConfigDict:
+    """The pickable test's geometry (the original's: 10 cm pre-grasp, 5 steps of 2 cm)."""
+    c = ConfigDict()
+    c.pregrasp = 0.10
+    c.n_steps = 5
+    c.step = 0.02
+    c.contact_skip = 0.02
+    c.margin = 0.005
+    c.ik_restarts = 3
+    c.max_grasps = 30
+    return c
+
+
+@dataclass(frozen=True)
+class PickableLabel:
+    """Outcome for one settled pose.
+
+    Attributes:
+      pickable: A goal grasp is reachable.
+      grasp: Index of the first reachable grasp, -1 if none.
+      q: (n_steps + 1, 7) joint path from the pre-grasp to contact, or None.
+    """
+
+    pickable: bool
+    grasp: int
+    q: np.ndarray | None
+
+
+class PickableLabeller:
+    """Labels settled poses of one target class in one scene.
+
+    Args:
+      gripper: Gripper variant.
+      target_class: Class of the settled object.
+      heightmap: (128, 128) pile heightmap *without* the target.
+      config: :func:`default_config`.
+    """
+
+    def __init__(self, gripper: str, target_class: str, heightmap: np.ndarray, config: ConfigDict | None = None):
+        self.config = config or default_config()
+        scene = PlanningScene(
+            gripper=gripper, heightmap=heightmap, target_class=target_class, T_world_target=np.array(_AWAY)
+        )
+        self.checker = CollisionChecker(scene, margin=self.config.margin)
+        self.ik = IKSolver(gripper, model=self.checker.model)
+        self._pose = np.zeros(7)
+
+    def waypoints(self, T_world_tcp: np.ndarray) -> np.ndarray:
+        """TCP poses (n_steps + 1, 7): the pre-grasp, then each approach step, the last at contact."""
+        c = self.config
+        axis = rotate(T_world_tcp[3:], np.array([0.0, 0.0, 1.0]))
+        back = c.pregrasp - c.step * np.arange(c.n_steps + 1)
+        back[-1] = max(back[-1], 0.0)
+        poses = np.repeat(T_world_tcp[None], len(back), axis=0)
+        poses[:, :3] -= back[:, None] * axis
+        return poses
+
+    def label(
+        self, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, rng: np.random.Generator, q_seed: np.ndarray
+    ) -> PickableLabel:
+        """Labels one settled pose (7,) against goal grasps T_obj_tcp (K, 7)."""
+        c = self.config
+        self._pose = np.asarray(T_world_obj, dtype=float)
+        self.checker.set_target_pose(self._pose)
+        for k, grasp in enumerate(np.asarray(T_obj_tcp)[: c.max_grasps]):
+            path = self._reach(pose_mul(T_world_obj, grasp), rng, q_seed)
+            if path is not None:
+                return PickableLabel(True, k, path)
+        return PickableLabel(False, -1, None)
+
+    def _valid(self, margin: float | None, q: np.ndarray) -> bool:
+        return self.checker.is_valid(q, margin=margin)
+
+    def _reach(self, T_world_tcp: np.ndarray, rng: np.random.Generator, q_seed: np.ndarray) -> np.ndarray | None:
+        c = self.config
+        wps = self.waypoints(T_world_tcp)
+        dist_to_surface = c.pregrasp - c.step * np.arange(len(wps))
+        q = np.asarray(q_seed, dtype=float)
+        path = []
+        for i, wp in enumerate(wps):
+            near = dist_to_surface[i] < c.contact_skip - 1e-9
+            if near:
+                self.checker.set_target_pose(None)
+            try:
+                r = self.ik.solve(
+                    wp,
+                    q_init=q,
+                    rng=rng,
+                    free_yaw=True,
+                    max_restarts=c.ik_restarts if i == 0 else 0,
+                    accept=functools.partial(self._valid, 0.0 if near else None),
+                )
+            finally:
+                if near:
+                    self.checker.set_target_pose(self._pose)
+            if not r.converged:
+                return None
+            q = r.q
+            path.append(q)
+        return np.asarray(path)
