@@ -167,10 +167,13 @@ def parked_poses(n: int) -> np.ndarray:
     return poses
 
 
-def build_pile_world(classes: Sequence[str], c: ConfigDict, with_bin: bool = True, visuals: bool = True) -> scene.World:
-    """Table (+ bin) and parked objects, no robot, at the pile timestep."""
+def build_pile_world(
+    classes: Sequence[str], c: ConfigDict, with_bin: bool = True, visuals: bool = True, table_type: str = "box"
+) -> scene.World:
+    """Table (+ bin) and parked objects, no robot, at the pile timestep (see ``table_type`` in sim.scene)."""
     wc = scene.default_config()
     wc.timestep = c.timestep
+    wc.table_type = table_type
     spec = scene.new_world_spec(wc, gripper=None)
     bins = scene.add_bin(spec, c.bin_center, c.bin_size, c.bin_height, wc.friction) if with_bin else []
     slots = [scene.ObjectSlot(name, pose) for name, pose in zip(classes, parked_poses(len(classes)), strict=True)]

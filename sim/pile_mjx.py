@@ -62,7 +62,9 @@ class MjxPileSimulator:
         self.classes = tuple(classes)
         self.config = config
         self.params = params
-        self.world = pile_lib.build_pile_world(self.classes, config, with_bin=True, visuals=False)
+        # A plane table: on MJX, box-mesh contacts let resting objects slide (plane-mesh ones agree with C);
+        # leaving the table is judged by its footprint, as for MuJoCo C piles.
+        self.world = pile_lib.build_pile_world(self.classes, config, with_bin=True, visuals=False, table_type="plane")
         self.m_bin = mjx.put_model(self.world.model)
         # MJX fixes the geom set at put_model, so the bin is "removed" by sinking its walls far below the table.
         walls = jnp.asarray(self.world.bin_geoms)
