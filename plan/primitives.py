@@ -9,7 +9,13 @@
   and *reorient* (a pose ``reorient_clearance`` above the table; pre-put ``reorient_above`` higher up).
 * **transport** = pick + transfer + put, for one of a set of grasps (object frame): the suction axis is fixed by
   the grasp normal; its yaw is chosen by a free-yaw IK at the pre-put pose (then a few alternatives), and that
-  yaw fixes the pick's full TCP pose.
+  yaw fixes the pick's full TCP pose. With ``pick_first`` the roles swap: the yaw is chosen by a free-yaw IK at
+  the pre-grasp and fixes the put (for puts onto the open table, where the pick in the clutter is the hard side).
+
+Cheap tests come before costly ones: a grasp whose suction axis points back at the robot base is rejected
+before any IK (:func:`reachable_approach`); a grasp axis without a collision-free free-yaw pre-grasp is not
+tried at fixed yaws (:func:`pregrasp_axis_feasible`); picks and puts are cached per planning context, so the
+many (grasp, pose) combinations of a reorientation search plan each pick and each put once.
 
 Straight-line motions are chains of full-pose IK solutions ``cartesian_step`` apart, each seeded by the
 previous one (a jump of more than ``max_joint_step`` rejects the line), checked segment by segment. Contact is
@@ -53,6 +59,7 @@ def default_config() -> ConfigDict:
     c.max_joint_step = 0.25  # rad per Cartesian step
     c.line_check_step = 0.01  # rad, check resolution along straight lines
     c.ik_restarts = 8
+    c.min_outward_approach = -0.5  # cos; grasps approached more steeply towards the robot base are not tried
     c.extra_yaws = (np.pi / 2, -np.pi / 2, np.pi)
     c.rrt_time_limit = 1.0  # s per RRT-Connect query
     c.max_transport_candidates = 4  # complete (RRT-planned) attempts per transport call
@@ -74,6 +81,9 @@ class MotionContext:
       rrt_times: Wall-clock seconds of each RRT query.
       put_cache: Put plans by (put pose, grasp, offset, free yaw): the put side of a grasp does not depend on
         where the object comes from, so it is planned once (valid while the static scene is unchanged).
+      pick_cache: Pick plans by (object pose, grasp, free yaw): a pick does not depend on where the object goes
+        (valid while the planning scene is unchanged).
+      axis_cache: Whether a grasp axis has a collision-free pre-grasp for some yaw, by (object pose, grasp).
     """
 
     checker: CollisionChecker
@@ -85,6 +95,8 @@ class MotionContext:
     n_rrt: int = 0
     rrt_times: list[float] = field(default_factory=list)
     put_cache: dict[bytes, PutPlan | None] = field(default_factory=dict)
+    pick_cache: dict[bytes, PickPlan | None] = field(default_factory=dict)
+    axis_cache: dict[bytes, bool] = field(default_factory=dict)
 
     def rrt(self, q_start: np.ndarray, q_goal: np.ndarray) -> PlanResult:
         """One seeded RRT-Connect query in the checker's current state."""
@@ -204,6 +216,20 @@ def straight_line(ctx: MotionContext, q_start: np.ndarray, T_world_tcp_end: np.n
     return np.array(path)
 
 
+def reachable_approach(T_world_tcp: np.ndarray, min_outward: float) -> bool:
+    """Cheap pre-filter before IK: the suction axis of a TCP pose (7,) does not point back at the robot base.
+
+    A grasp approached towards the base (from beyond the object) needs the wrist beyond the object, turned
+    back: out of the Panda's reach at table height; ``min_outward`` is the least cosine between the suction
+    axis and the horizontal direction from the base (z axis at the world origin) to the TCP.
+    """
+    radial = np.array([T_world_tcp[0], T_world_tcp[1], 0.0])
+    norm = np.linalg.norm(radial)
+    if norm < 1e-6:
+        return True
+    return bool(float(rotate(T_world_tcp[3:], Z_AXIS) @ radial) / norm >= min_outward)
+
+
 def _line_valid(ctx: MotionContext, path: np.ndarray, first: int = 0, last: int | None = None) -> bool:
     """Segments ``first .. last-1`` of a line path valid at margin 0 in the checker's current state."""
     last = len(path) - 1 if last is None else last
@@ -214,17 +240,38 @@ def _line_valid(ctx: MotionContext, path: np.ndarray, first: int = 0, last: int 
 
 
 def plan_pick(
-    ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray
+    ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool = False
 ) -> PickPlan | None:
-    """Pre-grasp IK, approach and lift for a full grasp pose (7,) on an object at T_world_obj (7,)."""
+    """Pre-grasp IK, approach and lift for a grasp (7,) on an object at T_world_obj (7,) (cached per context).
+
+    With ``free_yaw`` only the grasp's suction axis counts; the returned plan's ``T_obj_tcp`` holds the yaw the
+    IK chose.
+    """
+    key = np.concatenate([T_world_obj, T_obj_tcp, [float(free_yaw)]]).tobytes()
+    if key not in ctx.pick_cache:
+        ctx.pick_cache[key] = _plan_pick(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw)
+    return ctx.pick_cache[key]
+
+
+def _plan_pick(
+    ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool
+) -> PickPlan | None:
+    """Uncached :func:`plan_pick`."""
     c = ctx.config
     T_grasp = pose_mul(T_world_obj, T_obj_tcp)
+    if not reachable_approach(T_grasp, c.min_outward_approach):
+        return None
     T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
-    T_pressed = translate_local(T_grasp, np.array([0.0, 0.0, c.press]))
     _set_state(ctx, T_world_obj, None)
-    r = ctx.ik.solve(T_pre, q_init=q_seed, rng=ctx.rng, max_restarts=c.ik_restarts, accept=ctx.checker.is_valid)
+    r = ctx.ik.solve(
+        T_pre, q_init=q_seed, rng=ctx.rng, free_yaw=free_yaw, max_restarts=c.ik_restarts, accept=ctx.checker.is_valid
+    )
     if not r.converged:
         return None
+    if free_yaw:  # the grasp with the yaw the IK chose (same point and suction axis)
+        T_grasp = np.concatenate([T_grasp[:3], ctx.ik.fk(r.q)[3:]])
+        T_obj_tcp = pose_mul(pose_inv(T_world_obj), T_grasp)
+    T_pressed = translate_local(T_grasp, np.array([0.0, 0.0, c.press]))
     approach = straight_line(ctx, r.q, T_pressed)
     if approach is None:
         return None
@@ -288,6 +335,8 @@ def _plan_put(
     c = ctx.config
     T_obj_pre = translate_world(T_world_obj_put, offset)
     T_tcp_pre = pose_mul(T_obj_pre, T_obj_tcp)
+    if not reachable_approach(T_tcp_pre, c.min_outward_approach):
+        return None
     _set_state(ctx, None, None)
 
     def accept(q: np.ndarray) -> bool:
@@ -332,12 +381,65 @@ def screen_transport(
     T_obj_tcp: np.ndarray,
     offset: np.ndarray,
     q_seed: np.ndarray,
+    pick_first: bool = False,
 ):
-    """(pick, put) pairs for one grasp whose waypoints and straight lines are all feasible (no RRT), lazily."""
+    """(pick, put) pairs for one grasp whose waypoints and straight lines are all feasible (no RRT), lazily.
+
+    The yaw about the suction axis is chosen at the put (default) or, with ``pick_first``, at the pick.
+    """
+    if pick_first:
+        for pick in _pick_variants(ctx, T_world_obj_from, T_obj_tcp, q_seed):
+            put = plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, q_seed, free_yaw=False)
+            if put is not None:
+                yield pick, put
+        return
+    if not pregrasp_axis_feasible(ctx, T_world_obj_from, T_obj_tcp, q_seed):
+        return
     for put in _put_variants(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed):
         pick = plan_pick(ctx, T_world_obj_from, pose_inv(put.T_tcp_obj), q_seed)
         if pick is not None:
             yield pick, put
+
+
+def pregrasp_axis_feasible(
+    ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray
+) -> bool:
+    """A relaxation of :func:`plan_pick` for all yaws at once: a collision-free free-yaw pre-grasp IK exists.
+
+    Cached per context; a grasp axis that fails it is not tried at fixed yaws (each failing fixed-yaw pick costs
+    every IK restart with collision checks).
+    """
+    key = np.concatenate([T_world_obj, T_obj_tcp]).tobytes()
+    if key not in ctx.axis_cache:
+        c = ctx.config
+        T_grasp = pose_mul(T_world_obj, T_obj_tcp)
+        ok = reachable_approach(T_grasp, c.min_outward_approach)
+        if ok:
+            T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
+            _set_state(ctx, T_world_obj, None)
+            r = ctx.ik.solve(
+                T_pre,
+                q_init=q_seed,
+                rng=ctx.rng,
+                free_yaw=True,
+                max_restarts=c.ik_restarts,
+                accept=ctx.checker.is_valid,
+            )
+            ok = r.converged
+        ctx.axis_cache[key] = ok
+    return ctx.axis_cache[key]
+
+
+def _pick_variants(ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray):
+    """Pick plans for one grasp axis: the free-yaw solution, then fixed yaws turned from it (lazily)."""
+    first = plan_pick(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw=True)
+    if first is None:
+        return
+    yield first
+    for angle in ctx.config.extra_yaws:
+        p = plan_pick(ctx, T_world_obj, yawed(first.T_obj_tcp, float(angle)), q_seed)
+        if p is not None:
+            yield p
 
 
 def plan_transport(
@@ -349,6 +451,7 @@ def plan_transport(
     q_start: np.ndarray,
     order: Sequence[int] | None = None,
     q_seed: np.ndarray | None = None,
+    pick_first: bool = False,
 ) -> TransportPlan | None:
     """Pick the object at one pose and put it at another, with the first grasp (in ``order``) that fully plans.
 
@@ -361,6 +464,7 @@ def plan_transport(
       q_start: (7,) current arm configuration (start of the RRT to the pre-grasp).
       order: Grasp indices to try (default: all, in order).
       q_seed: IK seed (default ``q_start``).
+      pick_first: Choose the yaw about the suction axis at the pick rather than at the put.
 
     Returns:
       The plan, or None if no grasp gave one within ``max_transport_candidates`` RRT attempts.
@@ -369,7 +473,9 @@ def plan_transport(
     seed = np.asarray(q_start if q_seed is None else q_seed, dtype=float)
     attempts = 0
     for gi in range(len(grasps)) if order is None else order:
-        for pick, put in screen_transport(ctx, T_world_obj_from, T_world_obj_to, grasps.T_obj_tcp[gi], offset, seed):
+        for pick, put in screen_transport(
+            ctx, T_world_obj_from, T_world_obj_to, grasps.T_obj_tcp[gi], offset, seed, pick_first
+        ):
             attempts += 1
             _set_state(ctx, T_world_obj_from, None)
             reach = ctx.rrt(q_start, pick.q_pregrasp)

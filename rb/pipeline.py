@@ -6,8 +6,9 @@
 2. **Direct**: pick the target with a goal grasp and place it (:func:`plan.primitives.plan_transport`).
 3. Otherwise **reorient** with the heuristic baseline (:mod:`plan.reorient`): for a goal grasp, the upright
    pose yawed so that grasp faces the robot, at a free spot of the reorientation area, accepted when the goal
-   grasp is feasible at the predicted settled pose; pick the target with one of its visible grasps, put it
-   there, release, let it settle; then regrasp it with a goal grasp and place it.
+   grasp is feasible at the predicted settled pose; pick the target with one of its visible grasps (upward
+   normals first; the yaw about the suction axis chosen at the pick, since the put onto the open table is the
+   easy side), put it there, release, let it settle; then regrasp it with a goal grasp and place it.
 4. Every motion is time-parametrised and executed on the simulated Panda (:mod:`plan.execute`) with suction
    (:class:`sim.suction.Suction`); the placed pose is scored by ADD-S AUC (:mod:`plan.metric`).
 
@@ -33,7 +34,7 @@ from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner
 from rb.errors import RenderError
-from rb.geometry import pose_inv, pose_mul
+from rb.geometry import pose_inv, pose_mul, rotate
 from sim import objects as object_registry
 from sim import render, shelf
 from sim.robot import HOME_Q, joint_qpos_adr
@@ -55,6 +56,7 @@ def default_config() -> ConfigDict:
     c.reorient = reorient.default_config()
     c.reorient_goal_grasps = 6  # goal grasps tried for a heuristic reorientation pose
     c.reorient_positions = 2  # free positions tried per goal grasp
+    c.pick_min_normal_z = -0.1  # pick grasps whose world normal points further down are not tried
     c.settle_max = 3.0  # s, letting the reoriented object come to rest
     c.final_hold = 0.5  # s after the final release
     return c
@@ -236,6 +238,15 @@ def pick_grasps(ts: TaskScene, d: mujoco.MjData, rng: np.random.Generator, confi
     return g
 
 
+def pick_grasp_order(T_world_obj: np.ndarray, grasps: grasps_lib.GraspSet, min_normal_z: float) -> list[int]:
+    """Grasp indices by descending world-z of the surface normal, those below ``min_normal_z`` left out.
+
+    Approaching from above keeps the wrist out of the clutter around the object, so those grasps are tried first.
+    """
+    nz = rotate(np.broadcast_to(T_world_obj[3:], (len(grasps), 4)), grasps.normals)[:, 2]
+    return [int(i) for i in np.argsort(-nz, kind="stable") if nz[i] >= min_normal_z]
+
+
 def _tcp_pose(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
     site = m.site("gripper/tcp").id
     quat = np.empty(4)
@@ -314,6 +325,7 @@ def _plan_reorientation(
     pts = obj.points()
     positions = reorient.free_positions(heightmap, obj.longest_extent, config.reorient)[: config.reorient_positions]
     above = np.array([0.0, 0.0, config.primitives.reorient_above])
+    pick_order = pick_grasp_order(T0, picks, config.pick_min_normal_z)
     # Only goal grasps that can be placed at all are worth a reorientation (the put side is cached).
     placeable = [
         gi
@@ -330,7 +342,7 @@ def _plan_reorientation(
             )
             if next(feasible, None) is None:
                 continue
-            plan = primitives.plan_transport(ctx, T0, R, picks, above, HOME_Q)
+            plan = primitives.plan_transport(ctx, T0, R, picks, above, HOME_Q, order=pick_order, pick_first=True)
             if plan is not None:
                 return plan, gi, R
     return None

@@ -3,8 +3,16 @@
 Layout (defaults from the original work): footprint 0.25 m deep x 0.6 m wide, 0.3 m per level, 1 cm boards,
 opening towards -y (the robot side). Objects stand in their canonical upright orientation, turned about z so the
 requested face looks out of the opening. Faces are axes of the object frame: ``front`` = +x, ``left`` = +y,
-``right`` = -y. The goal slot is the one at the row's low-x end (nearest the robot); the rest of the level is
-filled with copies of the class, ``gap`` apart.
+``right`` = -y.
+
+The row is packed from the +x side wall: ``neighbours`` copies of the class stand ``gap`` apart from that wall
+towards -x, and the goal slot is the next slot towards -x (the row's low-x end). The rest of the level beyond
+the goal slot is left open: a goal slot jammed against a side wall leaves no room for the gripper body and
+wrist beside it, and the low-x end of the level lies beside the robot base, where the arm reaches the shelf
+only folded. Fewer neighbours are used when the class is too wide for that many. In depth the row stands
+``front_gap`` behind the opening's edge (the original work does not say; a row at the back of the 0.25 m deep
+level puts the goal ~10 cm further out of the arm's comfortable reach at 0.6 m height, which halved the goal
+grasps that can be placed); ``front_gap = None`` puts it against the back (``back_gap``).
 """
 
 import functools
@@ -37,7 +45,8 @@ def default_config() -> ConfigDict:
     c.goal_level = 2
     c.gap = 0.002
     c.back_gap = 0.01
-    c.max_row = 8
+    c.front_gap = 0.03  # m from the opening's edge to the row's front; None: the row stands at the back
+    c.neighbours = 3  # row objects between the +x side wall and the goal slot
     return c
 
 
@@ -117,15 +126,15 @@ def shelf_goal(class_name: str, face: str, config: ConfigDict | None = None) -> 
     q = goal_orientation(class_name, face)
     pts = rotate(q, _extent_points(class_name))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
-    x0, x1, _, y1 = _inner(c)
+    x0, x1, y0, y1 = _inner(c)
     floor = c.goal_level * c.level_height + c.board / 2
     if hi[2] - lo[2] > c.level_height - c.board:
         raise SceneError(f"{class_name} ({hi[2] - lo[2]:.3f} m tall with face {face}) does not fit a shelf level")
-    y = y1 - c.back_gap - hi[1]
+    y = y1 - c.back_gap - hi[1] if c.front_gap is None else min(y0 + c.front_gap - lo[1], y1 - c.back_gap - hi[1])
     z = floor - lo[2] + 1e-3
     step = (hi[0] - lo[0]) + c.gap
-    xs = x0 + c.gap - lo[0] + step * np.arange(c.max_row + 1)
-    xs = xs[xs + hi[0] <= x1 - c.gap]
+    xs = (x1 - c.gap - hi[0] - step * np.arange(int(c.neighbours) + 1))[::-1]  # low x (goal slot) first
+    xs = xs[xs + lo[0] >= x0 + c.gap]
     if xs.size < 1:
         raise SceneError(f"{class_name} with face {face} does not fit the shelf width {c.width} m")
     poses = np.array([[x, y, z, *q] for x in xs])

@@ -5,8 +5,11 @@ import json
 import numpy as np
 import pytest
 
+from plan import grasps as grasps_lib
+from plan import primitives
 from plan.metric import SUCCESS_AUC
 from rb import cli, pipeline
+from rb.geometry import axis_angle_to_quat, quat_from_two_vectors
 from sim import pile, task
 
 
@@ -68,3 +71,75 @@ def test_heuristic_reorientation_end_to_end():
     stages = {m.name.split("/")[0] for m in r.motions}
     assert stages == {"reorient", "place"}
     assert len(r.arm_motion_times) >= 4
+
+
+def test_pick_grasp_order_tries_upward_normals_first_and_drops_downward_ones():
+    normals = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, 0, -1.0], [0, 0.6, 0.8]])
+    g = grasps_lib.GraspSet(np.zeros((4, 3)), normals, np.zeros((4, 7)), np.zeros((4, 2), dtype=int))
+    upright = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    assert pipeline.pick_grasp_order(upright, g, -0.1) == [1, 3, 0]
+    # The object turned upside down (about x): world normals flip in z.
+    flipped = np.array([0.0, 0.0, 0.0, *axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), np.pi)])
+    assert pipeline.pick_grasp_order(flipped, g, -0.1) == [2, 0]
+
+
+@pytest.mark.parametrize(
+    ("position", "axis", "ok"),
+    [
+        ((0.5, 0.0, 0.2), (0.0, 0.0, -1.0), True),  # from above
+        ((0.5, 0.0, 0.2), (1.0, 0.0, 0.0), True),  # from the robot's side, outwards
+        ((0.5, 0.0, 0.2), (-1.0, 0.0, 0.0), False),  # from beyond the object, back at the base
+        ((0.5, 0.0, 0.2), (-0.3, 0.0, -0.95), True),  # steep, slightly inwards
+        ((0.0, 0.5, 0.7), (0.0, 1.0, 0.0), True),  # into a shelf beside the robot
+    ],
+)
+def test_reachable_approach(position, axis, ok):
+    quat = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array(axis))
+    assert primitives.reachable_approach(np.array([*position, *quat]), -0.5) == ok
+
+
+def test_free_yaw_pick_keeps_the_grasp_point_and_axis_and_fixes_the_put(direct_task):
+    from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
+    from plan.ik import IKSolver
+    from plan.planner import MotionPlanner
+    from rb.geometry import pose_inv, rotate
+    from sim.robot import HOME_Q
+
+    ts = direct_task
+    d = ts.new_data()
+    rng = np.random.default_rng(0)
+    T0 = ts.world.object_poses(d)[ts.target]
+    checker = CollisionChecker(
+        PlanningScene(
+            gripper=ts.gripper,
+            heightmap=pile_heightmap(ts.world, d, exclude=(ts.target,)),
+            target_class=ts.target_class,
+            T_world_target=T0,
+            static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
+        )
+    )
+    ctx = primitives.MotionContext(
+        checker, IKSolver(ts.gripper), MotionPlanner(checker), rng, primitives.default_config(), ts.target_class
+    )
+    c = pipeline.default_config()
+    picks = pipeline.pick_grasps(ts, d, rng, c.grasps)
+    z = np.array([0.0, 0.0, 1.0])
+    R = T0.copy()
+    R[:2] = (0.45, -0.40)
+    R[2] += 0.05
+    n_planned = 0
+    for gi in pipeline.pick_grasp_order(T0, picks, c.pick_min_normal_z)[:6]:
+        pick = primitives.plan_pick(ctx, T0, picks.T_obj_tcp[gi], HOME_Q, free_yaw=True)
+        assert primitives.plan_pick(ctx, T0, picks.T_obj_tcp[gi], HOME_Q, free_yaw=True) is pick  # cached
+        if pick is None:
+            continue
+        n_planned += 1
+        np.testing.assert_allclose(pick.T_obj_tcp[:3], picks.T_obj_tcp[gi, :3], atol=1e-9)
+        cos = rotate(pick.T_obj_tcp[3:], z) @ rotate(picks.T_obj_tcp[gi, 3:], z)
+        assert cos > np.cos(np.deg2rad(1.5))
+        for p, put in primitives.screen_transport(
+            ctx, T0, R, picks.T_obj_tcp[gi], np.array([0.0, 0.0, 0.1]), HOME_Q, pick_first=True
+        ):
+            np.testing.assert_allclose(pose_inv(put.T_tcp_obj), p.T_obj_tcp, atol=5e-3)  # IK tolerances
+            break
+    assert n_planned > 0

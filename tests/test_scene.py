@@ -78,6 +78,32 @@ def test_shelf_goal_fits_and_faces_the_opening(face):
         assert out[1] < -0.9, f"{name} {face}: face direction {out} does not look out of the opening (-y)"
 
 
+@pytest.mark.parametrize("face", shelf.FACES)
+def test_shelf_row_fills_from_the_plus_x_wall_and_leaves_the_goal_slot_open(face):
+    from rb.geometry import rotate
+
+    c = shelf.default_config()
+    x_lo, x_hi = c.center[0] - c.width / 2 + c.board, c.center[0] + c.width / 2 - c.board
+    y_open = c.center[1] - c.depth / 2
+    for name in objects.TARGET_CLASSES:
+        try:
+            g = shelf.shelf_goal(name, face)
+        except SceneError:
+            continue
+        pts = rotate(g.goal_pose[3:], shelf._extent_points(name))
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        xs = np.r_[g.goal_pose[0], g.row_poses[:, 0]]
+        assert xs[-1] + hi[0] == pytest.approx(x_hi - c.gap), f"{name} {face}: the row does not start at the +x wall"
+        assert np.all(np.diff(xs) >= hi[0] - lo[0]), f"{name} {face}: row objects overlap"
+        assert len(g.row_poses) <= c.neighbours
+        free_beyond = xs[0] + lo[0] - x_lo
+        if len(g.row_poses) < c.neighbours:  # too wide for all neighbours: no room for another slot
+            assert free_beyond < hi[0] - lo[0] + c.gap
+        assert free_beyond >= c.gap - 1e-9
+        front = g.goal_pose[1] + lo[1]
+        assert front == pytest.approx(y_open + c.front_gap), f"{name} {face}: the row is not at the opening"
+
+
 def test_task_parse_accepts_and_rejects():
     assert task.Task.parse("1000:front") == task.Task(1000, "front")
     assert task.Task.parse("7:left:2") == task.Task(7, "left", 2)
