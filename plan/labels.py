@@ -1,5 +1,8 @@
 """Labels of the learned scorers, computed with the planner's own tools (IK + collision checking, no JAX).
 
+Reorientable (FACTS "Reorientable labels"): for a grasp on the object in the pile and a reorientation candidate,
+graspable / placable / reorientable and the trajectory length, with the primitives the pipeline executes.
+
 Pickable (the paper's Sec. IV-B, FACTS "Pickable label"): an object settled at pose T_world_obj is pickable for
 a set of goal-feasible grasps (T_obj_tcp, the grasps that can place it at the goal) if one of them is reachable:
 IK (free yaw about the suction axis) at the pre-grasp ``pregrasp`` metres back along the suction axis and at
@@ -9,12 +12,16 @@ pile and shelf (and the object itself, except within ``contact_skip`` of the sur
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from ml_collections import ConfigDict
 
 from plan.collision import CollisionChecker, PlanningScene
 from plan.ik import IKSolver
+
+if TYPE_CHECKING:
+    from plan.primitives import MotionContext
 from rb.geometry import pose_mul, rotate
 
 _AWAY = (10.0, 0.0, -5.0, 1.0, 0.0, 0.0, 0.0)  # where the target waits until a pose is labelled
@@ -120,3 +127,60 @@ class PickableLabeller:
             q = r.q
             path.append(q)
         return np.asarray(path)
+
+
+@dataclass(frozen=True)
+class ReorientableLabel:
+    """Labels of one (grasp in the pile, reorientation candidate) pair.
+
+    Attributes:
+      graspable: The grasp on the object in the pile has a collision-free pre-grasp, approach and lift.
+      placable: Holding the object by that grasp, the candidate pose has a collision-free pre-put and insertion.
+      reorientable: The whole chain plans: reach (RRT-Connect), approach, lift, carry (RRT-Connect, object
+        attached) to the pre-put above the candidate, insertion.
+      length: Trajectory length sum |dq| (rad) of the chain where reorientable, else NaN.
+    """
+
+    graspable: bool
+    placable: bool
+    reorientable: bool
+    length: float
+
+
+def reorientable_label(
+    ctx: "MotionContext",
+    T_world_obj: np.ndarray,
+    T_obj_tcp: np.ndarray,
+    T_world_candidate: np.ndarray,
+    q_start: np.ndarray,
+    preput: float = 0.10,
+) -> ReorientableLabel:
+    """Labels one pair with the pipeline's own primitives (:mod:`plan.primitives`), yaw chosen at the pick.
+
+    Args:
+      ctx: Planning context of the scene (target class = the object; pile heightmap without it).
+      T_world_obj: (7,) the object's pose in the pile.
+      T_obj_tcp: (7,) the grasp (object frame; rotation about the suction axis free).
+      T_world_candidate: (7,) the reorientation candidate pose.
+      q_start: (7,) arm configuration the chain starts from.
+      preput: Height (m) of the pre-put above the candidate.
+    """
+    from plan import primitives
+    from plan.grasps import GraspSet
+
+    offset = np.array([0.0, 0.0, preput])
+    pick = primitives.plan_pick(ctx, T_world_obj, T_obj_tcp, q_start, free_yaw=True)
+    grasp = pick.T_obj_tcp if pick is not None else T_obj_tcp
+    put = primitives.plan_put(ctx, T_world_candidate, grasp, offset, q_start, free_yaw=pick is None)
+    if pick is None or put is None:
+        return ReorientableLabel(pick is not None, put is not None, False, float("nan"))
+    one = GraspSet(
+        points=grasp[None, :3],
+        normals=-rotate(grasp[3:], np.array([0.0, 0.0, 1.0]))[None],
+        T_obj_tcp=grasp[None],
+        pixels=np.zeros((1, 2), int),
+    )
+    plan = primitives.plan_transport(ctx, T_world_obj, T_world_candidate, one, offset, q_start, pick_first=True)
+    if plan is None:
+        return ReorientableLabel(True, True, False, float("nan"))
+    return ReorientableLabel(True, True, True, plan.length)

@@ -180,9 +180,89 @@ def bench_assets() -> dict:
     }
 
 
+def _time_ms(fn, repeats: int) -> float:
+    fn()  # compile and warm up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return round(1e3 * statistics.median(times), 2)
+
+
+def bench_scorer(config, batch: int, repeats: int = 5) -> dict:
+    """Scorer latency on the default JAX device, and training samples/s on synthetic data.
+
+    Latency: one scene (ConvNet once) + 40,960 pickable candidates; one scene + 32 grasps x 1,000 candidates
+    reorientable pairs; randomly initialised weights of ``config.model`` (exported and re-loaded, the planner's
+    path). Training: jitted steps of batch ``batch`` on a synthetic dataset (data loading included).
+    """
+    import jax
+    import numpy as np
+
+    from learn import export, synthetic, train
+    from learn.scorer import Scorer
+    from rb.dataset import ShardDataset
+    from rb.geometry import random_quat
+
+    rng = np.random.default_rng(0)
+    heightmap = rng.uniform(0, 0.1, (128, 128)).astype(np.float32)
+    init = np.array([0.5, 0.0, 0.05, 1, 0, 0, 0], np.float32)
+    out: dict[str, object] = {"device": str(jax.devices()[0]), "model": config.model.to_dict()}
+
+    def candidates(n):
+        pos = rng.uniform([0.3, -0.2, 0.05], [0.7, 0.2, 0.35], (n, 3))
+        return np.concatenate([pos, random_quat(rng, n)], -1).astype(np.float32)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind, n, label in (
+            ("pickable", 40_960, "pickable_40960"),
+            ("reorientable", 32 * 1000, "reorientable_32x1000"),
+        ):
+            seeds = {"train": list(range(4)), "val": [100]}
+            data = synthetic.write_synthetic(Path(tmp) / f"data_{kind}", kind, seeds, samples_per_unit=max(batch, 32))
+            c = apply_overrides(load_config(f"configs/{kind}.py"), [])
+            c.model = config.model
+            c.data_dir, c.batch_size, c.num_epochs, c.eval_batch_size = str(data), batch, 1, 256
+            t = time.perf_counter()
+            train.train_and_evaluate(c, Path(tmp) / f"work_{kind}", log=lambda _: None)
+            first_s = time.perf_counter() - t
+            export.export(Path(tmp) / f"work_{kind}", Path(tmp) / f"scorer_{kind}")
+            scorer = Scorer.load(Path(tmp) / f"scorer_{kind}")
+            cand = candidates(n)
+            gp = rng.uniform(-0.05, 0.05, (n, 3)).astype(np.float32)
+            ga = np.tile(np.array([0, 0, 1], np.float32), (n, 1))
+            emb = scorer.encode_scene(heightmap)
+            out[label] = {
+                "total_ms": _time_ms(lambda: scorer.score(heightmap, 0, init, cand, gp, ga), repeats),  # noqa: B023
+                "encode_scene_ms": _time_ms(lambda: np.asarray(scorer.encode_scene(heightmap)), repeats),  # noqa: B023
+                "score_only_ms": _time_ms(lambda: scorer.score(emb, 0, init, cand, gp, ga), repeats),  # noqa: B023
+            }
+            spec = train.model_spec(c, len(synthetic.CLASSES))
+            tx, train_step, _ = train.make_steps(spec, float(c.learning_rate), float(c.length_loss_weight))
+            params = train.init_params(spec, jax.random.key(0))
+            state = train.TrainState(step=jax.numpy.array(0, jax.numpy.int32), params=params, opt_state=tx.init(params))
+            loader = ShardDataset(data, "train", batch, rng=np.random.default_rng(0), drop_remainder=True)
+            n_steps, loss = 0, None
+            t = time.perf_counter()
+            while n_steps < 20:
+                for b in loader:
+                    state, loss = train_step(state, train.batch_inputs(b), train.batch_targets(b, kind))
+                    n_steps += 1
+            jax.block_until_ready(loss)
+            out[f"train_{kind}"] = {
+                "batch": batch,
+                "first_epoch_s_incl_compile": round(first_s, 2),
+                "steps": n_steps,
+                "samples_per_s": round(n_steps * batch / (time.perf_counter() - t), 1),
+            }
+    return out
+
+
 def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
     """Runs one benchmark by name."""
-    config = apply_overrides(load_config(args.config), overrides)
+    default = "configs/pickable.py" if what == "scorer" else "configs/piles.py"
+    config = apply_overrides(load_config(getattr(args, "config", None) or default), overrides)
     if what == "piles":
         result = bench_piles(args.n, args.workers, config)
     elif what == "piles-mjx":
@@ -195,6 +275,8 @@ def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
         result = bench_settle(args.n, args.batch, args.classes or list(objects.TARGET_CLASSES), args.workers)
     elif what == "heightmap":
         result = bench_heightmap(args.n)
+    elif what == "scorer":
+        result = bench_scorer(config, args.batch)
     else:
         result = bench_assets()
     return {"benchmark": what, "date": time.strftime("%Y-%m-%d"), "machine": _machine(), **result}

@@ -122,6 +122,34 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace, overrides: list[str]) -> int:
+    from learn import train
+
+    config = apply_overrides(load_config(args.config), overrides)
+    result = train.train_and_evaluate(config, Path(args.workdir))
+    print(
+        json.dumps(
+            {
+                "workdir": args.workdir,
+                "start_step": result.start_step,
+                "step": result.step,
+                "best_step": result.best_step,
+                "best_value": result.best_value,
+            },
+            indent=1,
+        )
+    )
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from learn import export
+
+    step_dir = export.export(Path(args.checkpoint), Path(args.out))
+    print(f"exported {step_dir} -> {args.out}")
+    return 0
+
+
 def _pipeline_options(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--seed", type=int, default=0, help="seed of grasp sampling, IK restarts and the planner")
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
@@ -191,15 +219,35 @@ def build_parser() -> argparse.ArgumentParser:
     _pipeline_options(rp)
     rp.set_defaults(func=_run)
 
+    tp = sub.add_parser(
+        "train",
+        help="train a scorer (pickable or reorientable) on a labelled dataset; resumes a killed run",
+        description="Overrides: --config.FIELD=VALUE (learn.train.default_config fields, e.g. --config.batch_size=8).",
+    )
+    tp.add_argument(
+        "--config", default="configs/pickable.py", help="training config (configs/pickable.py, configs/reorientable.py)"
+    )
+    tp.add_argument("--workdir", required=True, help="output folder: checkpoints, metrics.jsonl, curves.png")
+    tp.set_defaults(func=_train, takes_overrides=True)
+
+    ep = sub.add_parser("export", help="export a checkpoint to a scorer folder loadable without orbax or training code")
+    ep.add_argument("checkpoint", help="a workdir (its best checkpoint), its checkpoints/ folder or a step folder")
+    ep.add_argument("--out", required=True, help="output folder (scorer.json + weights.msgpack)")
+    ep.set_defaults(func=_export)
+
     bench = sub.add_parser("bench", help="benchmarks (results go to docs/BENCHMARKS.md)")
-    bench.add_argument("what", choices=["piles", "piles-mjx", "piles-mjx-steps", "settle", "heightmap", "assets"])
+    bench.add_argument(
+        "what", choices=["piles", "piles-mjx", "piles-mjx-steps", "settle", "heightmap", "assets", "scorer"]
+    )
     bench.add_argument(
         "--n", type=int, default=32, help="piles (piles), steps (piles-mjx-steps) or repetitions (heightmap)"
     )
     bench.add_argument("--workers", type=int, default=None, help="processes for `piles` (default: all cores)")
     bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx` and `settle`")
     bench.add_argument("--classes", nargs="+", default=None, help="object classes for `settle` (default: targets)")
-    bench.add_argument("--config", default="configs/piles.py", help="pile config file")
+    bench.add_argument(
+        "--config", default=None, help="config file (default: configs/piles.py; configs/pickable.py for `scorer`)"
+    )
     bench.add_argument("--json", default=None, help="also write the result to this file")
     bench.set_defaults(func=_bench, takes_overrides=True)
     return p

@@ -30,3 +30,11 @@ def unknown(kind: str, name: object, known: Iterable[object]) -> str:
     """Formats the message for an unknown name, listing the valid ones."""
     listed = ", ".join(str(k) for k in known)
     return f"unknown {kind} {name!r}; known: {listed}"
+
+
+class DatasetError(RbError):
+    """A labelled dataset folder is missing, corrupt, or holds another run's data."""
+
+
+class ModelError(RbError):
+    """Model weights or their description are missing, corrupt, or do not match."""

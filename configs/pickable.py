@@ -1,0 +1,13 @@
+"""Pickable model (reorientation pose -> regrasp validity): the paper's setup, Adam lr 1e-3, batch 256."""
+
+from ml_collections import ConfigDict
+
+from learn import train
+
+
+def get_config() -> ConfigDict:
+    """The default pickable training config; see learn.train.default_config for the fields."""
+    c = train.default_config()
+    c.kind = "pickable"
+    c.data_dir = "data/pickable"
+    return c

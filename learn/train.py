@@ -1,0 +1,468 @@
+"""Training and evaluation of the scorers: ``train_and_evaluate(config, workdir)`` (``rb train``).
+
+Workdir layout::
+
+    config.json                      the training config of the run
+    checkpoints/<step>/state/        orbax checkpoint of the TrainState
+    checkpoints/<step>/config/       JSON: model spec, class list, kind, gripper, training config, code version
+    best.json                        {"step", "metric", "value"}: the best checkpoint by the validation metric
+    metrics.jsonl                    one JSON line per evaluation (every epoch)
+    curves.png                       learning curves
+
+A run killed at any point restarts from its latest checkpoint: the data order of epoch ``e`` is drawn from
+``np.random.default_rng([seed, e])`` and an epoch has a fixed number of steps, so the resumed run skips the
+batches already seen and continues exactly where the saved step was.
+"""
+
+import dataclasses
+import functools
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+from flax import struct
+from ml_collections import ConfigDict
+
+from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
+from rb.dataset import Batch, ShardDataset, read_manifest
+from rb.errors import ConfigError, ModelError
+from rb.version import code_version
+
+_SPEC_FROM_CONFIG = tuple(f.name for f in dataclasses.fields(ModelSpec) if f.name not in ("kind", "num_classes"))
+
+
+def default_config() -> ConfigDict:
+    """Defaults shared by ``configs/pickable.py`` and ``configs/reorientable.py``.
+
+    Fields:
+      kind: ``pickable`` or ``reorientable`` (must match the dataset).
+      data_dir: Dataset folder (see :mod:`rb.dataset`).
+      seed: Seed of parameter initialisation and data order.
+      batch_size: Training batch size.
+      eval_batch_size: Validation batch size.
+      learning_rate: Adam learning rate.
+      num_epochs: Epochs to train.
+      num_train_steps: If > 0, stop at this total step (inside an epoch, after checkpointing); -1: all epochs.
+      shuffle_buffer_shards: Shards shuffled together by the loader.
+      checkpoint_every_steps: Extra checkpoints inside epochs every so many steps (0: only at epoch ends).
+      max_checkpoints: Latest checkpoints kept (the best one is kept besides).
+      best_metric: Validation metric that picks the best checkpoint (higher is better); "" for the kind's default
+        (``val/<last head>/auroc``).
+      length_loss_weight: Weight of the L1 trajectory-length loss (reorientable).
+      model: :class:`learn.models.ModelSpec` fields (defaults from there): channels, mlp_features and the
+        normalisation constants.
+    """
+    c = ConfigDict()
+    c.kind = "pickable"
+    c.data_dir = "data/pickable"
+    c.seed = 0
+    c.batch_size = 256
+    c.eval_batch_size = 1024
+    c.learning_rate = 1e-3
+    c.num_epochs = 20
+    c.num_train_steps = -1
+    c.shuffle_buffer_shards = 4
+    c.checkpoint_every_steps = 0
+    c.max_checkpoints = 2
+    c.best_metric = ""
+    c.length_loss_weight = 1.0
+    defaults = {f.name: f.default for f in dataclasses.fields(ModelSpec)}
+    c.model = ConfigDict({k: defaults[k] for k in _SPEC_FROM_CONFIG})
+    return c
+
+
+def model_spec(config: ConfigDict, num_classes: int) -> ModelSpec:
+    """The :class:`ModelSpec` of a training config and a class count."""
+    return ModelSpec(kind=config.kind, num_classes=num_classes, **{k: config.model[k] for k in _SPEC_FROM_CONFIG})
+
+
+@struct.dataclass
+class TrainState:
+    """Training state (a pytree): step (), params, Adam state."""
+
+    step: jax.Array
+    params: Any
+    opt_state: Any
+
+
+class HeadMetrics(NamedTuple):
+    """Validation metrics of one validity head (threshold 0.5 for accuracy and F1)."""
+
+    accuracy: float
+    f1: float
+    auroc: float
+    positive_rate: float
+
+
+class EvalMetrics(NamedTuple):
+    """Validation metrics at one step.
+
+    Attributes:
+      step: Training step.
+      epoch: Epochs completed.
+      train_loss: Mean training loss over the epoch's steps (this process's steps).
+      val_loss: Mean validation loss.
+      heads: Head name -> metrics.
+      length_l1: Mean |predicted - true| length (rad) over reorientable positives (None for pickable).
+    """
+
+    step: int
+    epoch: int
+    train_loss: float
+    val_loss: float
+    heads: dict[str, HeadMetrics]
+    length_l1: float | None
+
+    def flat(self) -> dict[str, float | int | None]:
+        """``{"step", "epoch", "train/loss", "val/loss", "val/<head>/<metric>", "val/length_l1"}``."""
+        out: dict[str, float | int | None] = {
+            "step": self.step,
+            "epoch": self.epoch,
+            "train/loss": self.train_loss,
+            "val/loss": self.val_loss,
+        }
+        for h, m in self.heads.items():
+            out.update({f"val/{h}/{k}": v for k, v in m._asdict().items()})
+        if self.length_l1 is not None:
+            out["val/length_l1"] = self.length_l1
+        return out
+
+
+class TrainResult(NamedTuple):
+    """What a call of :func:`train_and_evaluate` did.
+
+    Attributes:
+      start_step: Step it started at (> 0 when it resumed).
+      step: Step it ended at.
+      best_step: Step of the best checkpoint (-1 if none was evaluated).
+      best_value: Its ``best_metric`` value.
+      history: Evaluations of this call.
+    """
+
+    start_step: int
+    step: int
+    best_step: int
+    best_value: float
+    history: list[EvalMetrics]
+
+
+def auroc(labels: np.ndarray, scores: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney U with mid-ranks for ties); NaN if one class is absent."""
+    labels = np.asarray(labels, bool).reshape(-1)
+    scores = np.asarray(scores, float).reshape(-1)
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    sorted_scores = scores[order]
+    ranks = np.empty(len(scores))
+    ranks[order] = np.arange(1, len(scores) + 1)
+    # Ties share the mean of their ranks.
+    _, start, counts = np.unique(sorted_scores, return_index=True, return_counts=True)
+    for s, c in zip(start, counts, strict=True):
+        if c > 1:
+            ranks[order[s : s + c]] = s + (c + 1) / 2
+    return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def binary_metrics(labels: np.ndarray, probs: np.ndarray) -> HeadMetrics:
+    """Accuracy, F1 (0 when there are no predicted or true positives), AUROC and the positive rate."""
+    labels = np.asarray(labels, bool)
+    pred = np.asarray(probs) >= 0.5
+    tp = int((pred & labels).sum())
+    denom = int(pred.sum() + labels.sum())
+    return HeadMetrics(
+        accuracy=float((pred == labels).mean()) if len(labels) else float("nan"),
+        f1=2 * tp / denom if denom else 0.0,
+        auroc=auroc(labels, probs),
+        positive_rate=float(labels.mean()) if len(labels) else float("nan"),
+    )
+
+
+def batch_inputs(batch: Batch) -> tuple[np.ndarray, ...]:
+    """Network inputs of a batch, in :class:`ScorerNet` argument order."""
+    return (batch.heightmap, batch.class_id, batch.init_pose, batch.candidate_pose, batch.grasp_point, batch.grasp_axis)
+
+
+def batch_targets(batch: Batch, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(labels (B, H) float32, length (B,) float32, length mask (B,) float32) of a batch."""
+    labels = np.stack([np.asarray(getattr(batch, h), np.float32) for h in HEADS[kind]], -1)
+    if kind == "reorientable":
+        assert batch.length is not None and batch.reorientable is not None
+        return labels, batch.length.astype(np.float32), batch.reorientable.astype(np.float32)
+    zeros = np.zeros(len(labels), np.float32)
+    return labels, zeros, zeros
+
+
+def _loss(spec: ModelSpec, length_weight: float, params, inputs, targets) -> jax.Array:
+    labels, length, mask = targets
+    out: Outputs = apply(spec, params, *inputs)
+    loss = optax.sigmoid_binary_cross_entropy(out.logits, labels).mean()
+    if out.length is not None:
+        loss = loss + length_weight * jnp.sum(jnp.abs(out.length - length) * mask) / jnp.maximum(mask.sum(), 1.0)
+    return loss
+
+
+@functools.cache
+def make_steps(spec: ModelSpec, learning_rate: float, length_weight: float):
+    """(optimizer, jitted train step, jitted eval step) of a spec; cached so repeated runs reuse compilations."""
+    tx = optax.adam(learning_rate)
+    loss = functools.partial(_loss, spec, length_weight)
+
+    @functools.partial(jax.jit, donate_argnums=0)
+    def train_step(state: TrainState, inputs, targets) -> tuple[TrainState, jax.Array]:
+        value, grads = jax.value_and_grad(loss)(state.params, inputs, targets)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return TrainState(step=state.step + 1, params=params, opt_state=opt_state), value
+
+    @jax.jit
+    def eval_step(params, inputs, targets):
+        out: Outputs = apply(spec, params, *inputs)
+        return jax.nn.sigmoid(out.logits), out.length, loss(params, inputs, targets)
+
+    return tx, train_step, eval_step
+
+
+def evaluate(
+    spec: ModelSpec, params, data: ShardDataset, eval_step
+) -> tuple[float, dict[str, HeadMetrics], float | None]:
+    """(mean loss, per-head metrics, length L1 on reorientable positives) over a split."""
+    probs, labels, lengths, pred_lengths, masks, losses, sizes = [], [], [], [], [], [], []
+    for batch in data:
+        targets = batch_targets(batch, spec.kind)
+        p, pl, l = eval_step(params, batch_inputs(batch), targets)
+        probs.append(np.asarray(p))
+        labels.append(targets[0])
+        lengths.append(targets[1])
+        masks.append(targets[2])
+        pred_lengths.append(np.asarray(pl) if pl is not None else targets[1])
+        losses.append(float(l))
+        sizes.append(len(targets[0]))
+    if not sizes:
+        raise ConfigError(f"validation split of {data.root} is empty")
+    P, Y = np.concatenate(probs), np.concatenate(labels)
+    heads = {h: binary_metrics(Y[:, i] > 0.5, P[:, i]) for i, h in enumerate(spec.heads)}
+    length_l1 = None
+    if spec.kind == "reorientable":
+        m = np.concatenate(masks) > 0
+        err = np.abs(np.concatenate(pred_lengths) - np.concatenate(lengths))[m]
+        length_l1 = float(err.mean()) if len(err) else float("nan")
+    return float(np.average(losses, weights=sizes)), heads, length_l1
+
+
+def _checkpoint_config(config: ConfigDict, spec: ModelSpec, manifest: dict[str, Any], step: int) -> dict[str, Any]:
+    return {
+        "kind": spec.kind,
+        "gripper": manifest["gripper"],
+        "classes": list(manifest["classes"]),
+        "model": spec.to_json(),
+        "train": json.loads(config.to_json()),
+        "code_version": code_version(),
+        "step": step,
+    }
+
+
+class _Checkpoints:
+    """Orbax checkpoints under ``<workdir>/checkpoints/<step>/`` and the ``best.json`` pointer."""
+
+    def __init__(self, workdir: Path, keep: int):
+        self.workdir = workdir
+        self.keep = max(1, keep)
+        self.manager = ocp.CheckpointManager(
+            (workdir / "checkpoints").absolute(),
+            options=ocp.CheckpointManagerOptions(max_to_keep=None, enable_async_checkpointing=False, create=True),
+        )
+
+    def best(self) -> dict[str, Any] | None:
+        path = self.workdir / "best.json"
+        return json.loads(path.read_text()) if path.exists() else None
+
+    def save(self, state: TrainState, info: dict[str, Any]) -> None:
+        step = int(state.step)
+        if step in self.manager.all_steps():
+            return
+        self.manager.save(
+            step, args=ocp.args.Composite(state=ocp.args.StandardSave(state), config=ocp.args.JsonSave(info))
+        )
+        self.manager.wait_until_finished()
+        best = self.best()
+        keep = set(sorted(self.manager.all_steps())[-self.keep :]) | ({best["step"]} if best else set())
+        for s in self.manager.all_steps():
+            if s not in keep:
+                self.manager.delete(s)
+
+    def set_best(self, step: int, metric: str, value: float) -> None:
+        tmp = self.workdir / "best.json.tmp"
+        tmp.write_text(json.dumps({"step": step, "metric": metric, "value": value}) + "\n")
+        tmp.replace(self.workdir / "best.json")
+
+    def restore_latest(self, template: TrainState) -> TrainState | None:
+        step = self.manager.latest_step()
+        if step is None:
+            return None
+        restored = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(template)))
+        return restored.state
+
+
+def _read_metrics(path: Path, upto_step: int) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in rows if r["step"] <= upto_step]
+
+
+def plot_curves(rows: list[dict[str, Any]], path: Path) -> None:
+    """Learning curves (losses; AUROC per head) from metrics rows to a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [r["step"] for r in rows]
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4))
+    for key in ("train/loss", "val/loss"):
+        ax0.plot(steps, [r[key] for r in rows], marker="o", label=key)
+    ax0.set_xlabel("step")
+    ax0.set_ylabel("loss")
+    ax0.legend()
+    for key in sorted(k for k in rows[-1] if k.endswith("/auroc")):
+        ax1.plot(steps, [r[key] for r in rows], marker="o", label=key)
+    ax1.set_xlabel("step")
+    ax1.set_ylabel("validation AUROC")
+    ax1.set_ylim(0.0, 1.0)
+    ax1.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> TrainResult:
+    """Trains a scorer on ``config.data_dir``, evaluating on its validation split every epoch; resumes a killed run.
+
+    Args:
+      config: A config of :func:`default_config` fields (e.g. ``configs/pickable.py``).
+      workdir: Output folder (see the module docstring); a folder of an earlier run of the same model resumes it.
+      log: Progress printer.
+
+    Returns:
+      What this call did (:class:`TrainResult`).
+    """
+    workdir = Path(workdir)
+    data_dir = Path(config.data_dir)
+    manifest = read_manifest(data_dir)
+    if manifest["kind"] != config.kind:
+        raise ConfigError(f"config.kind is {config.kind!r} but {data_dir} is a {manifest['kind']!r} dataset")
+    spec = model_spec(config, len(manifest["classes"]))
+    metric = config.best_metric or f"val/{spec.heads[-1]}/auroc"
+    workdir.mkdir(parents=True, exist_ok=True)
+    config_path = workdir / "config.json"
+    if config_path.exists():
+        old = json.loads(config_path.read_text())
+        if old.get("kind") != config.kind or old.get("model") != json.loads(config.model.to_json()):
+            raise ModelError(f"{workdir} holds a run of another model (kind/model config differ); use a new workdir")
+    config_path.write_text(config.to_json(indent=1) + "\n")
+
+    tx, train_step, eval_step = make_steps(spec, float(config.learning_rate), float(config.length_loss_weight))
+    params = init_params(spec, jax.random.key(config.seed))
+    state = TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params))
+    ckpt = _Checkpoints(workdir, config.max_checkpoints)
+    restored = ckpt.restore_latest(state)
+    if restored is not None:
+        state = restored
+    start_step = int(state.step)
+    if start_step:
+        log(f"resumed from {workdir / 'checkpoints' / str(start_step)}")
+
+    def make_train(epoch: int) -> ShardDataset:
+        return ShardDataset(
+            data_dir,
+            "train",
+            config.batch_size,
+            rng=np.random.default_rng([config.seed, epoch]),
+            buffer_shards=config.shuffle_buffer_shards,
+            drop_remainder=True,
+        )
+
+    steps_per_epoch = make_train(0).num_batches()
+    if steps_per_epoch == 0:
+        raise ConfigError(f"the train split of {data_dir} has fewer samples than batch_size={config.batch_size}")
+    val = ShardDataset(data_dir, "val", config.eval_batch_size)
+    total = steps_per_epoch * config.num_epochs
+    if config.num_train_steps > 0:
+        total = min(total, config.num_train_steps)
+    metrics_path = workdir / "metrics.jsonl"
+    rows = _read_metrics(metrics_path, start_step)
+    metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    best = ckpt.best()
+    best_step, best_value = (best["step"], best["value"]) if best and best["step"] <= start_step else (-1, -math.inf)
+    history: list[EvalMetrics] = []
+
+    # Host loop: data loading, evaluation, logging and checkpoints; the jitted step does the arithmetic.
+    step = start_step
+    losses: list[jax.Array] = []
+    t0 = time.perf_counter()
+    while True:
+        if step > 0 and step % steps_per_epoch == 0 and not (rows and rows[-1]["step"] == step):
+            # An epoch ended (in this call, or in a killed one before its evaluation was logged).
+            train_loss = float(np.mean([float(x) for x in losses])) if losses else float("nan")
+            val_loss, heads, length_l1 = evaluate(spec, state.params, val, eval_step)
+            m = EvalMetrics(step, step // steps_per_epoch, train_loss, val_loss, heads, length_l1)
+            history.append(m)
+            row = m.flat()
+            ckpt.save(state, _checkpoint_config(config, spec, manifest, step))
+            value = row.get(metric)
+            if value is None:
+                raise ConfigError(f"best_metric {metric!r} unknown; known: {', '.join(k for k in row if '/' in k)}")
+            if isinstance(value, float) and value > best_value:
+                best_step, best_value = step, value
+                ckpt.set_best(step, metric, value)
+            rows.append(row)
+            with metrics_path.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            plot_curves(rows, workdir / "curves.png")
+            rate = len(losses) * config.batch_size / (time.perf_counter() - t0)
+            log(
+                f"epoch {m.epoch} step {step}: train loss {train_loss:.4f} val loss {val_loss:.4f} "
+                f"{metric} {value:.4f} ({rate:.0f} samples/s)"
+            )
+        if step >= total:
+            break
+        epoch, skip = divmod(step, steps_per_epoch)
+        losses, t0 = [], time.perf_counter()
+        for i, batch in enumerate(make_train(epoch)):
+            if i < skip:
+                continue
+            state, loss = train_step(state, batch_inputs(batch), batch_targets(batch, spec.kind))
+            losses.append(loss)
+            step += 1
+            every = config.checkpoint_every_steps
+            if (every > 0 and step % every == 0) or step == total:
+                ckpt.save(state, _checkpoint_config(config, spec, manifest, step))
+            if step >= total:
+                break
+    return TrainResult(start_step, step, best_step, best_value, history)
+
+
+def checkpoint_dir(path: str | Path) -> Path:
+    """A step folder from a step folder, a ``checkpoints/`` folder (latest) or a workdir (best, else latest)."""
+    p = Path(path)
+    if (p / "state").is_dir() and (p / "config").is_dir():
+        return p
+    best = p / "best.json"
+    if best.is_file():
+        step_dir = p / "checkpoints" / str(json.loads(best.read_text())["step"])
+        if step_dir.is_dir():
+            return step_dir
+    root = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+    steps = sorted(int(x.name) for x in root.iterdir() if x.name.isdigit()) if root.is_dir() else []
+    if not steps:
+        raise ModelError(f"no checkpoint in {p} (expected <workdir>, <workdir>/checkpoints or a step folder)")
+    return root / str(steps[-1])

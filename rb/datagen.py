@@ -1,0 +1,305 @@
+"""Labelled data for the learned scorers, generated scene by scene in a process pool.
+
+Pickable (issue: data at scale, part 3): a work unit is (pile seed, target object, goal face). In its task scene,
+the goal-feasible grasps are sampled on the target at its goal pose (visible from the shelf opening), the
+reorientation candidates of the target's class are built against the pile heightmap without the target
+(:mod:`plan.candidates`), ``candidates_per_unit`` of them are released and settled (:mod:`sim.drops`, MuJoCo C
+here; the MJX engine serves the same drops on a GPU), and each settled pose is labelled for ``grasps_per_candidate``
+random goal grasps by :class:`plan.labels.PickableLabeller`. A drop that did not settle or left the table is
+labelled not pickable. Each unit is seeded from ``(config.seed, pile seed, slot, face)`` and written whole
+(:class:`rb.dataset.DatasetWriter`), so a killed run resumes where it stopped.
+"""
+
+import os
+import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from ml_collections import ConfigDict
+from tqdm import tqdm
+
+from rb.dataset import DatasetWriter
+from rb.errors import ConfigError, unknown
+from sim import objects, shelf
+
+SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
+
+
+def default_pickable_config() -> ConfigDict:
+    """Where the piles come from, how many units and samples, and the labelling geometry."""
+    from plan import labels
+
+    c = ConfigDict()
+    c.seed = 0
+    c.gripper = "i_shape"
+    c.piles = ""  # a folder from `rb generate piles`; empty: simulate each pile from its seed
+    c.train_seeds = (0, 900)  # [start, stop) pile seeds per split, disjoint
+    c.val_seeds = (900, 1000)
+    c.test_seeds = (1000, 1050)
+    c.targets_per_pile = 2  # target-class objects labelled per pile (each with a random goal face)
+    c.candidates_per_unit = 64
+    c.grasps_per_candidate = 2
+    c.shard_size = 4096
+    c.labels = labels.default_config()
+    return c
+
+
+def default_reorientable_config() -> ConfigDict:
+    """As the pickable config, with (grasp in the pile, candidate) pairs per unit instead of drops."""
+    from plan import primitives
+
+    c = default_pickable_config()
+    del c.candidates_per_unit, c.grasps_per_candidate, c.labels
+    c.pairs_per_unit = 32
+    c.preput = 0.10
+    c.primitives = primitives.default_config()
+    return c
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One work unit: a pile, the ``slot``-th of its target-class objects (in a seeded order) and a goal face.
+
+    The target is resolved in the worker from the pile, so listing units needs no pile simulation; a pile with
+    fewer target-class objects than slots gives empty units.
+    """
+
+    split: str
+    pile_seed: int
+    slot: int
+    face: str
+
+    @property
+    def unit_id(self) -> str:
+        return f"pile{self.pile_seed}_slot{self.slot}_{self.face}"
+
+
+def _seed_range(c: ConfigDict, field: str) -> range:
+    lo, hi = getattr(c, field)
+    if not 0 <= lo <= hi:
+        raise ConfigError(f"{field} must be [start, stop) with 0 <= start <= stop, got {getattr(c, field)}")
+    return range(int(lo), int(hi))
+
+
+def splits(c: ConfigDict) -> dict[str, list[int]]:
+    """Pile seeds per split; raises ConfigError if they overlap."""
+    out = {f.split("_")[0]: list(_seed_range(c, f)) for f in SPLIT_FIELDS}
+    seen: set[int] = set()
+    for name, seeds in out.items():
+        if seen & set(seeds):
+            raise ConfigError(f"the {name} pile seeds overlap another split's")
+        seen |= set(seeds)
+    return out
+
+
+def _pile(seed: int, c: ConfigDict):
+    from sim import task
+
+    return task.load_or_make_pile(seed, Path(c.piles) if c.piles else None)
+
+
+def units(c: ConfigDict) -> Iterator[Unit]:
+    """The work units of a config, in a fixed order (faces drawn from each pile's seed)."""
+    for split, seeds in splits(c).items():
+        for seed in seeds:
+            rng = np.random.default_rng([c.seed, seed])
+            for slot in range(c.targets_per_pile):
+                yield Unit(split, seed, slot, str(rng.choice(shelf.FACES)))
+
+
+def unit_target(unit: Unit, pile, c: ConfigDict) -> int | None:
+    """The target instance of a unit in its pile, or None if the pile has too few target-class objects."""
+    cands = [i for i, name in enumerate(pile.classes) if name in objects.TARGET_CLASSES]
+    order = np.random.default_rng([c.seed, unit.pile_seed, 1]).permutation(len(cands))
+    return cands[int(order[unit.slot])] if unit.slot < len(cands) else None
+
+
+def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
+    """Samples, the pile heightmap (None for a unit without a target) and stats of one unit (in a worker)."""
+    from plan import candidates as cand_lib
+    from plan.collision import pile_heightmap
+    from plan.labels import PickableLabeller
+    from rb import pipeline
+    from sim import drops, raycast, task
+    from sim.robot import HOME_Q
+
+    rng = np.random.default_rng([c.seed, unit.pile_seed, unit.slot, shelf.FACES.index(unit.face)])
+    empty = _empty("pickable")
+    stats = {"goal_grasps": 0, "candidates": 0, "settled": 0}
+    pile = _pile(unit.pile_seed, c)
+    target = unit_target(unit, pile, c)
+    if target is None:
+        return empty, None, stats
+    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), c.gripper, pile=pile)
+    d = ts.new_data()
+    cls = ts.target_class
+    scene_hm = raycast.heightmap(ts.world.model, d)
+    hm = pile_heightmap(ts.world, d, exclude=(ts.target,))
+    goal = pipeline.goal_grasps(ts, d, rng, pipeline.default_config().grasps)
+    stats["goal_grasps"] = len(goal)
+    if len(goal) == 0:
+        return empty, scene_hm, stats
+    cands = cand_lib.reorientation_candidates(cls, hm)
+    stats["candidates"] = len(cands)
+    if len(cands) == 0:
+        return empty, scene_hm, stats
+    pick = rng.choice(len(cands), size=min(c.candidates_per_unit, len(cands)), replace=False)
+    released = cands.poses[pick]
+    settled = drops.settle_c(cls, released)
+    stats["settled"] = int(settled.settled.sum())
+    labeller = PickableLabeller(c.gripper, cls, hm, c.labels)
+    rows = []
+    for i in range(len(released)):
+        for g in rng.choice(len(goal), size=min(c.grasps_per_candidate, len(goal)), replace=False):
+            ok = (
+                bool(settled.settled[i])
+                and labeller.label(settled.poses[i], goal.T_obj_tcp[g : g + 1], rng, HOME_Q).pickable
+            )
+            rows.append((i, int(g), ok))
+    n = len(rows)
+    idx = np.array([r[0] for r in rows], dtype=int)
+    gi = np.array([r[1] for r in rows], dtype=int)
+    samples = {
+        "pile_seed": np.full(n, unit.pile_seed, np.int64),
+        "class_id": np.full(n, objects.TARGET_CLASSES.index(cls), np.int32),
+        "init_pose": np.repeat(ts.pile.poses[ts.target][None].astype(np.float32), n, axis=0),
+        "candidate_pose": released[idx].astype(np.float32),
+        "grasp_point": goal.points[gi].astype(np.float32),
+        "grasp_axis": (-goal.normals[gi]).astype(np.float32),
+        "pickable": np.array([r[2] for r in rows], dtype=bool),
+    }
+    return samples, scene_hm, stats
+
+
+def _empty(kind: str) -> dict[str, np.ndarray]:
+    from rb.dataset import schema
+
+    return {k: np.zeros((0, *s), dtype=t) for k, (t, s) in schema(kind).items()}
+
+
+def reorientable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
+    """Samples, the pile heightmap (None without a target) and stats of one reorientable unit (in a worker)."""
+    from plan import candidates as cand_lib
+    from plan import primitives
+    from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
+    from plan.ik import IKSolver
+    from plan.labels import reorientable_label
+    from plan.planner import MotionPlanner
+    from rb import pipeline
+    from sim import raycast, task
+    from sim.robot import HOME_Q
+
+    rng = np.random.default_rng([c.seed, unit.pile_seed, unit.slot, shelf.FACES.index(unit.face), 2])
+    stats = {"pick_grasps": 0, "candidates": 0}
+    pile = _pile(unit.pile_seed, c)
+    target = unit_target(unit, pile, c)
+    if target is None:
+        return _empty("reorientable"), None, stats
+    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), c.gripper, pile=pile)
+    d = ts.new_data()
+    cls = ts.target_class
+    T_init = ts.pile.poses[ts.target]
+    scene_hm = raycast.heightmap(ts.world.model, d)
+    hm = pile_heightmap(ts.world, d, exclude=(ts.target,))
+    grasps = pipeline.pick_grasps(ts, d, rng, pipeline.default_config().grasps)
+    cands = cand_lib.reorientation_candidates(cls, hm)
+    stats.update(pick_grasps=len(grasps), candidates=len(cands))
+    if len(grasps) == 0 or len(cands) == 0:
+        return _empty("reorientable"), scene_hm, stats
+    checker = CollisionChecker(
+        PlanningScene(
+            gripper=c.gripper,
+            heightmap=hm,
+            target_class=cls,
+            T_world_target=T_init,
+            static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
+        )
+    )
+    ctx = primitives.MotionContext(
+        checker=checker,
+        ik=IKSolver(c.gripper),
+        planner=MotionPlanner(checker),
+        rng=rng,
+        config=c.primitives,
+        target_class=cls,
+    )
+    g_idx = rng.integers(0, len(grasps), c.pairs_per_unit)
+    c_idx = rng.integers(0, len(cands), c.pairs_per_unit)
+    labels = [
+        reorientable_label(ctx, T_init, grasps.T_obj_tcp[g], cands.poses[k], HOME_Q, c.preput)
+        for g, k in zip(g_idx, c_idx, strict=True)
+    ]
+    n = len(labels)
+    samples = {
+        "pile_seed": np.full(n, unit.pile_seed, np.int64),
+        "class_id": np.full(n, objects.TARGET_CLASSES.index(cls), np.int32),
+        "init_pose": np.repeat(T_init[None].astype(np.float32), n, axis=0),
+        "candidate_pose": cands.poses[c_idx].astype(np.float32),
+        "grasp_point": grasps.points[g_idx].astype(np.float32),
+        "grasp_axis": (-grasps.normals[g_idx]).astype(np.float32),
+        "graspable": np.array([x.graspable for x in labels]),
+        "placable": np.array([x.placable for x in labels]),
+        "reorientable": np.array([x.reorientable for x in labels]),
+        "length": np.array([x.length if x.reorientable else 0.0 for x in labels], np.float32),
+    }
+    return samples, scene_hm, stats
+
+
+_UNIT_FUNCTIONS = {"pickable": pickable_unit, "reorientable": reorientable_unit}
+_LABELS = {"pickable": ("pickable",), "reorientable": ("graspable", "placable", "reorientable")}
+KINDS = tuple(_UNIT_FUNCTIONS)
+
+
+def _work(args: tuple[str, Unit, str]) -> tuple[Unit, dict[str, np.ndarray], np.ndarray | None, dict, float]:
+    import json
+
+    kind, unit, cj = args
+    t = time.perf_counter()
+    samples, hm, stats = _UNIT_FUNCTIONS[kind](unit, ConfigDict(json.loads(cj)))
+    return unit, samples, hm, stats, time.perf_counter() - t
+
+
+def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, progress: bool = True) -> dict:
+    """Generates (or resumes) a dataset of ``kind``; returns a summary (samples, positive rate per label, rate).
+
+    Raises:
+      ConfigError: unknown kind, gripper or overlapping splits; DatasetError: ``out`` holds another run's data.
+    """
+    from sim.robot import gripper as check_gripper
+
+    if kind not in _UNIT_FUNCTIONS:
+        raise ConfigError(unknown("dataset kind", kind, KINDS))
+    check_gripper(c.gripper)
+    seeds = splits(c)
+    writer = DatasetWriter(out, kind, c.to_dict(), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
+    todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
+    workers = workers or os.cpu_count() or 1
+    cj = c.to_json()
+    n_samples = 0
+    positives = dict.fromkeys(_LABELS[kind], 0)
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
+    with writer, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        for unit, samples, hm, _, _ in pool.map(_work, [(kind, u, cj) for u in todo], chunksize=1):
+            writer.write_unit(unit.unit_id, unit.split, samples, {} if hm is None else {unit.pile_seed: hm})
+            n_samples += len(samples["pile_seed"])
+            for k in positives:
+                positives[k] += int(samples[k].sum())
+            bar.update()
+            bar.set_postfix(samples=n_samples)
+    bar.close()
+    seconds = time.perf_counter() - t0
+    return {
+        "kind": kind,
+        "out": str(out),
+        "units": len(todo),
+        "samples": n_samples,
+        "positive_rate": {k: round(v / n_samples, 4) if n_samples else None for k, v in positives.items()},
+        "seconds": round(seconds, 2),
+        "samples_per_s": round(n_samples / seconds, 2) if seconds > 0 else None,
+        "workers": workers,
+    }

@@ -1,0 +1,72 @@
+"""Pickable data generation end to end on a tiny config: labels, splits, resume, loader."""
+
+import numpy as np
+import pytest
+
+from rb import datagen
+from rb.dataset import ShardDataset, read_manifest
+from rb.errors import ConfigError
+
+
+@pytest.fixture(scope="module")
+def tiny_config():
+    c = datagen.default_pickable_config()
+    c.train_seeds, c.val_seeds, c.test_seeds = (0, 2), (2, 3), (3, 3)
+    c.targets_per_pile, c.candidates_per_unit, c.grasps_per_candidate, c.shard_size = 1, 8, 2, 16
+    return c
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory, tiny_config):
+    out = tmp_path_factory.mktemp("pickable")
+    summary = datagen.generate(out, "pickable", tiny_config, workers=2, progress=False)
+    return out, summary
+
+
+def test_generates_labelled_samples_per_split(dataset, tiny_config):
+    out, summary = dataset
+    assert summary["units"] == 3 and summary["samples"] == 3 * 8 * 2
+    assert 0.0 <= summary["positive_rate"]["pickable"] <= 1.0
+    m = read_manifest(out)
+    assert m["kind"] == "pickable" and m["counts"]["train"]["samples"] == 32 and m["counts"]["val"]["samples"] == 16
+    batches = list(ShardDataset(out, "train", batch_size=8, rng=np.random.default_rng(0)))
+    assert sum(len(b.pile_seed) for b in batches) == 32
+    b = batches[0]
+    assert set(np.unique(np.concatenate([x.pile_seed for x in batches]))) <= {0, 1}
+    np.testing.assert_allclose(np.linalg.norm(b.grasp_axis, axis=1), 1.0, atol=1e-5)
+    # Candidates lie 2 cm above the table in the reorientation area beside the pile.
+    assert np.all((b.candidate_pose[:, 1] > -0.56) & (b.candidate_pose[:, 1] < -0.24))
+    assert b.heightmap.shape == (8, 128, 128) and b.heightmap.max() > 0.01
+
+
+def test_rerun_resumes_without_duplicates(dataset, tiny_config):
+    out, _ = dataset
+    again = datagen.generate(out, "pickable", tiny_config, workers=1, progress=False)
+    assert again["units"] == 0 and again["samples"] == 0
+    assert read_manifest(out)["counts"]["train"]["samples"] == 32
+
+
+def test_units_are_deterministic_and_splits_checked(tiny_config):
+    a = list(datagen.units(tiny_config))
+    assert a == list(datagen.units(tiny_config)) and [u.split for u in a] == ["train", "train", "val"]
+    bad = tiny_config.copy_and_resolve_references()
+    bad.val_seeds = (1, 3)
+    with pytest.raises(ConfigError, match="overlap"):
+        datagen.splits(bad)
+
+
+def test_reorientable_labels_are_consistent(tmp_path):
+    c = datagen.default_reorientable_config()
+    c.train_seeds, c.val_seeds, c.test_seeds = (1000, 1001), (1001, 1001), (1001, 1001)
+    c.targets_per_pile, c.pairs_per_unit, c.shard_size = 1, 6, 8
+    summary = datagen.generate(tmp_path / "r", "reorientable", c, workers=1, progress=False)
+    assert summary["samples"] == 6
+    b = next(iter(ShardDataset(tmp_path / "r", "train", batch_size=6)))
+    # The chain plans only if both ends do; lengths are positive exactly where it plans.
+    assert np.all(b.reorientable <= (b.graspable & b.placable))
+    assert np.all((b.length > 0) == b.reorientable)
+
+
+def test_unknown_kind_is_rejected(tmp_path, tiny_config):
+    with pytest.raises(ConfigError, match="known: pickable, reorientable"):
+        datagen.generate(tmp_path, "placeable", tiny_config)

@@ -1,0 +1,234 @@
+"""learn/: a tiny training run learns a separable problem; checkpoints, resume, export, the scorer and its errors.
+
+Tiny sizes on CPU: 4-channel ConvNet on the format's 128 x 128 heightmaps, a few hundred synthetic samples.
+"""
+
+import hashlib
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import serialization
+
+from learn import export, synthetic, train
+from learn.models import ModelSpec, ScorerNet
+from learn.scorer import Scorer, Scores
+from rb import cli
+from rb.dataset import ShardDataset
+from rb.errors import ConfigError, ModelError
+
+TINY_MODEL = {"channels": (4, 4, 4, 4, 4, 4), "mlp_features": (32, 32)}
+
+
+def tiny_config(kind, data_dir, **kw):
+    c = train.default_config()
+    c.kind, c.data_dir, c.batch_size, c.eval_batch_size, c.learning_rate = kind, str(data_dir), 32, 256, 1e-2
+    for k, v in TINY_MODEL.items():
+        c.model[k] = v
+    for k, v in kw.items():
+        c[k] = v
+    return c
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A pickable run of 2 epochs on 768 samples and its validation split."""
+    root = tmp_path_factory.mktemp("learn")
+    data = synthetic.write_synthetic(
+        root / "data", "pickable", {"train": list(range(12)), "val": list(range(100, 104))}, samples_per_unit=32
+    )
+    work = root / "work"
+    result = train.train_and_evaluate(tiny_config("pickable", data, num_epochs=2), work, log=lambda _: None)
+    return data, work, result
+
+
+def test_a_tiny_run_learns_the_separable_problem(trained):
+    _, work, result = trained
+    assert (result.start_step, result.step) == (0, 48) and len(result.history) == 2
+    last = result.history[-1]
+    assert last.heads["pickable"].auroc > 0.9 and last.heads["pickable"].accuracy > 0.8
+    assert last.val_loss < result.history[0].val_loss
+    rows = [json.loads(x) for x in (work / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [24, 48] and rows[-1]["val/pickable/auroc"] == last.heads["pickable"].auroc
+    best = json.loads((work / "best.json").read_text())
+    assert best["metric"] == "val/pickable/auroc" and best["step"] == result.best_step
+    assert (work / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    info = json.loads((work / "checkpoints" / "48" / "config" / "metadata").read_text())
+    assert info["model"]["channels"] == [4] * 6 and info["classes"] == list(synthetic.CLASSES)
+
+
+def test_checkpoint_round_trip_export_and_identical_scores(trained, tmp_path):
+    data, work, _ = trained
+    c = tiny_config("pickable", data, num_epochs=2)
+    spec = train.model_spec(c, len(synthetic.CLASSES))
+    tx, _, _ = train.make_steps(spec, c.learning_rate, c.length_loss_weight)
+    params = train.init_params(spec, jax.random.key(1))
+    template = train.TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params))
+    restored = train._Checkpoints(work, 2).restore_latest(template)
+    assert int(restored.step) == 48
+    assert cli.main(["export", str(work / "checkpoints" / "48"), "--out", str(tmp_path)]) == 0
+    scorer = Scorer.load(tmp_path, kind="pickable")
+    assert scorer.classes == synthetic.CLASSES and scorer.meta["step"] == 48
+    batch = next(iter(ShardDataset(data, "val", 300)))
+    i = (batch.pile_seed == batch.pile_seed[0]) & np.all(batch.init_pose == batch.init_pose[0], axis=1)
+    ref = ScorerNet(spec).apply({"params": restored.params}, *train.batch_inputs(batch))
+    ref_p = np.asarray(jax.nn.sigmoid(ref.logits[:, 0]))[i]
+    s = scorer.score(
+        batch.heightmap[0],
+        int(batch.class_id[0]),
+        batch.init_pose[0],
+        batch.candidate_pose[i],
+        batch.grasp_point[i],
+        batch.grasp_axis[i],
+    )
+    assert isinstance(s, Scores) and s.length is None and s.graspable is None
+    np.testing.assert_allclose(s.pickable, ref_p, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(s.validity, s.pickable)
+    by_name = scorer.score(
+        batch.heightmap[0],
+        synthetic.CLASSES[int(batch.class_id[0])],
+        batch.init_pose[0],
+        batch.candidate_pose[i],
+        batch.grasp_point[i],
+        batch.grasp_axis[i],
+    )
+    np.testing.assert_array_equal(by_name.pickable, s.pickable)
+
+
+def test_resume_after_interruption_continues_from_the_saved_step(tmp_path):
+    data = synthetic.write_synthetic(
+        tmp_path / "data", "reorientable", {"train": [1, 2, 3, 4], "val": [9]}, samples_per_unit=16
+    )
+    full = train.train_and_evaluate(
+        tiny_config("reorientable", data, batch_size=16, num_epochs=2), tmp_path / "a", log=lambda _: None
+    )
+    cut = train.train_and_evaluate(
+        tiny_config("reorientable", data, batch_size=16, num_epochs=2, num_train_steps=5),
+        tmp_path / "b",
+        log=lambda _: None,
+    )
+    assert (cut.step, cut.history) == (5, [])
+    logs: list[str] = []
+    resumed = train.train_and_evaluate(
+        tiny_config("reorientable", data, batch_size=16, num_epochs=2), tmp_path / "b", log=logs.append
+    )
+    assert (resumed.start_step, resumed.step) == (5, 16) and "resumed from" in logs[0]
+    assert [m.step for m in resumed.history] == [8, 16]
+    a, b = full.history[-1], resumed.history[-1]
+    assert set(a.heads) == {"graspable", "placable", "reorientable"} and a.length_l1 is not None
+    np.testing.assert_allclose(b.val_loss, a.val_loss, rtol=1e-5)
+    for h in a.heads:
+        assert a.heads[h].auroc == pytest.approx(b.heads[h].auroc, abs=1e-6)
+    export.export(tmp_path / "b", tmp_path / "scorer")
+    s = Scorer.load(tmp_path / "scorer", kind="reorientable")
+    out = s.score(
+        np.zeros((128, 128)),
+        0,
+        np.array([0.5, 0, 0.05, 1, 0, 0, 0]),
+        np.tile([0.5, 0, 0.3, 1, 0, 0, 0], (3, 1)),
+        np.zeros(3),
+        np.array([0, 0, 1.0]),
+    )
+    assert out.length.shape == (3,) and (out.length >= 0).all() and out.pickable is None
+    np.testing.assert_allclose(out.validity, out.graspable * out.placable * out.reorientable, rtol=1e-6)
+
+
+def test_rb_train_parses_config_overrides(trained, tmp_path, capsys):
+    data, _, _ = trained
+    args = [
+        "train",
+        "--config",
+        "configs/pickable.py",
+        "--workdir",
+        str(tmp_path),
+        f"--config.data_dir={data}",
+        "--config.batch_size=16",
+        "--config.num_train_steps=2",
+        "--config.model.channels=(4,4,4,4,4,4)",
+        "--config.model.mlp_features",
+        "(32,32)",
+        "--config.learning_rate=0.01",
+    ]
+    assert cli.main(args) == 0
+    assert json.loads(capsys.readouterr().out)["step"] == 2
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["batch_size"] == 16 and saved["model"]["channels"] == [4] * 6 and saved["learning_rate"] == 0.01
+    assert cli.main(["train", "--workdir", str(tmp_path), "--config.batch_sise=8"]) == 2
+    assert "unknown config field 'batch_sise'" in capsys.readouterr().err
+    # Another model in the same workdir is refused.
+    assert cli.main([*args[:-4], "--config.model.mlp_features=(16,16)"]) == 2
+    assert "holds a run of another model" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="is a 'pickable' dataset"):
+        train.train_and_evaluate(tiny_config("reorientable", data), tmp_path / "x")
+
+
+def _exported(trained, tmp_path):
+    _, work, _ = trained
+    export.export(work, tmp_path)
+    return tmp_path
+
+
+def test_bad_scorer_files_give_clear_errors(trained, tmp_path, monkeypatch):
+    d = _exported(trained, tmp_path / "s")
+    with pytest.raises(ModelError, match="not an exported scorer"):
+        Scorer.load(tmp_path / "nothing")
+    with pytest.raises(ModelError, match="holds a 'pickable' scorer, not 'reorientable'"):
+        Scorer.load(d, kind="reorientable")
+    with pytest.raises(ModelError, match="trained for the 'i_shape' gripper"):
+        Scorer.load(d, gripper="l_shape")
+    weights = (d / "weights.msgpack").read_bytes()
+    (d / "weights.msgpack").write_bytes(weights[:-10])
+    with pytest.raises(ModelError, match="corrupt"):
+        Scorer.load(d)
+    # Weights of another architecture, with a matching checksum: the shapes are checked.
+    other = ModelSpec(kind="pickable", num_classes=3, channels=(4,) * 6, mlp_features=(16, 16))
+    blob = serialization.msgpack_serialize(jax.tree.map(np.asarray, train.init_params(other, jax.random.key(0))))
+    (d / "weights.msgpack").write_bytes(blob)
+    meta = json.loads((d / "scorer.json").read_text())
+    (d / "scorer.json").write_text(json.dumps({**meta, "weights_sha256": hashlib.sha256(blob).hexdigest()}))
+    with pytest.raises(
+        ModelError, match=r"do not fit the architecture: .*cand_proj/kernel: \(27, 16\) \(expected \(27, 32\)\)"
+    ):
+        Scorer.load(d)
+    (d / "scorer.json").write_text("{not json")
+    with pytest.raises(ModelError, match="not valid JSON"):
+        Scorer.load(d)
+    (d / "scorer.json").write_text(json.dumps({**meta, "model": {**meta["model"], "depth": 3}}))
+    with pytest.raises(ModelError, match="unknown model spec fields \\['depth'\\]"):
+        Scorer.load(d)
+    monkeypatch.setenv("RB_ASSETS", str(tmp_path / "assets"))
+    with pytest.raises(ModelError, match="default pickable scorer weights for the i_shape gripper are not shipped yet"):
+        Scorer.load(kind="pickable")
+    with pytest.raises(ModelError, match="no checkpoint in"):
+        export.export(tmp_path / "assets", tmp_path / "out")
+
+
+def test_scorer_checks_inputs(trained, tmp_path):
+    s = Scorer.load(_exported(trained, tmp_path))
+    pose = np.array([0.5, 0, 0.1, 1, 0, 0, 0])
+    with pytest.raises(ModelError, match="unknown class 'drill'; known: box_a, box_b, bottle"):
+        s.score(np.zeros((128, 128)), "drill", pose, pose[None], np.zeros(3), np.array([0, 0, 1.0]))
+    with pytest.raises(ModelError, match="heightmap must be"):
+        s.encode_scene(np.zeros((64, 64)))
+    # One ConvNet pass serves any number of candidates; chunked scoring matches a single pass.
+    emb = s.encode_scene(np.zeros((128, 128)))
+    many = np.tile(pose, (9000, 1))
+    many[:, 2] = np.linspace(0.05, 0.35, 9000)
+    full = s.score(emb, 0, pose, many, np.zeros(3), np.array([0, 0, 1.0])).pickable
+    part = s.score(emb, 0, pose, many[-100:], np.zeros(3), np.array([0, 0, 1.0])).pickable
+    np.testing.assert_allclose(full[-100:], part, rtol=1e-5, atol=1e-6)
+    assert full[-1] > full[0]  # high candidates are pickable in the synthetic problem
+
+
+def test_auroc_matches_pairwise_counting():
+    rng = np.random.default_rng(0)
+    y = rng.random(200) < 0.3
+    s = np.round(rng.random(200) + 0.5 * y, 1)  # ties on purpose
+    pos, neg = s[y], s[~y]
+    pairs = (pos[:, None] > neg[None]).mean() + 0.5 * (pos[:, None] == neg[None]).mean()
+    assert train.auroc(y, s) == pytest.approx(pairs)
+    assert np.isnan(train.auroc(np.ones(3, bool), np.arange(3.0)))
+    m = train.binary_metrics(np.array([1, 1, 0, 0], bool), np.array([0.9, 0.4, 0.6, 0.1]))
+    assert (m.accuracy, m.f1, m.auroc) == (0.5, 0.5, 0.75)
