@@ -56,6 +56,15 @@ def _generate_piles(args: argparse.Namespace, overrides: list[str]) -> int:
     return 0
 
 
+def _generate_labels(args: argparse.Namespace, overrides: list[str]) -> int:
+    from rb import datagen
+
+    config = apply_overrides(load_config(args.config or f"configs/{args.sub}_data.py"), overrides)
+    summary = datagen.generate(Path(args.out), args.sub, config, workers=args.workers)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
 def _task_scene(args: argparse.Namespace):
     from sim import task
 
@@ -191,6 +200,20 @@ def build_parser() -> argparse.ArgumentParser:
     gp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     gp.add_argument("--eval-fraction", type=float, default=1 / 6, help="share of evaluation piles (default 1/6)")
     gp.set_defaults(func=_generate_piles, takes_overrides=True)
+    for kind, what in (
+        ("pickable", "released reorientation candidates, settled and labelled by goal-grasp reachability"),
+        ("reorientable", "(grasp, candidate) pairs labelled graspable / placable / reorientable + trajectory length"),
+    ):
+        gl = gsub.add_parser(
+            kind,
+            help=f"{kind} dataset: {what}",
+            description=f"Overrides: --config.FIELD=VALUE (fields of configs/{kind}_data.py). Resumable: rerun the "
+            "same command after an interruption.",
+        )
+        gl.add_argument("--config", default=None, help=f"data config file (default configs/{kind}_data.py)")
+        gl.add_argument("--out", required=True, help="dataset folder (new, or this run's to resume it)")
+        gl.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+        gl.set_defaults(func=_generate_labels, takes_overrides=True)
 
     for name, helptext in (
         ("demo", "build the default task, print a summary and write pictures"),

@@ -70,3 +70,25 @@ def test_reorientable_labels_are_consistent(tmp_path):
 def test_unknown_kind_is_rejected(tmp_path, tiny_config):
     with pytest.raises(ConfigError, match="known: pickable, reorientable"):
         datagen.generate(tmp_path, "placeable", tiny_config)
+
+
+def test_cli_generate_pickable_and_foreign_folder(tmp_path, capsys):
+    import json
+
+    from rb import cli
+
+    out = tmp_path / "p"
+    tiny = [
+        "--config.train_seeds=(0,1)",
+        "--config.val_seeds=(1,1)",
+        "--config.test_seeds=(1,1)",
+        "--config.targets_per_pile=1",
+        "--config.candidates_per_unit=4",
+        "--config.grasps_per_candidate=1",
+    ]
+    assert cli.main(["generate", "pickable", "--out", str(out), "--workers", "1", *tiny]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["samples"] == 4 and "pickable" in summary["positive_rate"]
+    other = [*tiny[:-1], "--config.grasps_per_candidate=2"]
+    assert cli.main(["generate", "pickable", "--out", str(out), "--workers", "1", *other]) == 2
+    assert "holds another run's data (differs in: config)" in capsys.readouterr().err
