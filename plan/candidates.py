@@ -8,11 +8,9 @@ height of each orientation puts the lowest collision-hull vertex ``clearance`` a
 per orientation and reused at every position. At most 80 x 512 = 40,960 candidates.
 """
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
-import trimesh
 from ml_collections import ConfigDict
 
 from plan import reorient
@@ -54,10 +52,9 @@ def euler_orientations(n_per_axis: int = 8) -> np.ndarray:
     return euler_xyz_to_quat(grid)
 
 
-@functools.cache
 def hull_vertices(class_name: str) -> np.ndarray:
     """All collision-hull vertices (v, 3) of a class, object frame."""
-    return np.concatenate([np.asarray(trimesh.load_mesh(str(p)).vertices) for p in objects.load(class_name).hull_paths])
+    return objects.load(class_name).hull_vertices()
 
 
 def resting_heights(class_name: str, quats: np.ndarray, clearance: float) -> np.ndarray:

@@ -118,12 +118,10 @@ def random_drop_poses(
 ) -> np.ndarray:
     """Drop poses (n, 7): uniform SO(3) orientations, lowest hull vertex ``clearance`` above the table, uniform xy
     in ``area`` ((x_lo, x_hi), (y_lo, y_hi)); the default area is the original work's reorientation area."""
-    import trimesh
-
     from rb.geometry import quat_to_mat, random_quat
     from sim import objects
 
-    verts = np.concatenate([trimesh.load_mesh(str(p)).vertices for p in objects.load(class_name).hull_paths])
+    verts = objects.load(class_name).hull_vertices()
     q = random_quat(rng, n)
     low = np.einsum("nij,vj->nvi", quat_to_mat(q), verts)[..., 2].min(axis=1)
     (x0, x1), (y0, y1) = area

@@ -101,6 +101,10 @@ class ObjectClass:
         """Surface samples for the ADD-S metric, (n, 3) float32 in the object frame (cached)."""
         return _load_points(self.dir / POINTS_NAME)
 
+    def hull_vertices(self) -> np.ndarray:
+        """All collision-hull vertices, (v, 3) float64 in the object frame (cached, read-only)."""
+        return _load_hull_vertices(tuple(self.hull_paths))
+
     def load_spec(self) -> mujoco.MjSpec:
         """A fresh ``mujoco.MjSpec`` of ``object.xml`` with absolute mesh paths.
 
@@ -131,6 +135,15 @@ class ObjectClass:
 
 
 @functools.lru_cache(maxsize=64)
+@functools.cache
+def _load_hull_vertices(paths: tuple[Path, ...]) -> np.ndarray:
+    import trimesh  # only the few callers that need hull geometry pay for trimesh
+
+    v = np.concatenate([np.asarray(trimesh.load_mesh(str(p)).vertices, dtype=float) for p in paths])
+    v.setflags(write=False)
+    return v
+
+
 def _load_points(path: Path) -> np.ndarray:
     """Loads a points.npy file once; the cached array is read-only."""
     pts = np.load(path)

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-import trimesh
 from ml_collections import ConfigDict
 
 from rb.errors import SceneError, unknown
@@ -103,8 +102,7 @@ def add_shelf(spec: mujoco.MjSpec, config: ConfigDict | None = None) -> list[str
 def _extent_points(class_name: str) -> np.ndarray:
     """Surface samples and collision-hull vertices (n, 3) in the object frame: what must fit the slot."""
     obj = object_registry.load(class_name)
-    hulls = [np.asarray(trimesh.load_mesh(str(p)).vertices) for p in obj.hull_paths]
-    return np.concatenate([obj.points(), *hulls], axis=0)
+    return np.concatenate([obj.points(), obj.hull_vertices()], axis=0)
 
 
 def goal_orientation(class_name: str, face: str) -> np.ndarray:
