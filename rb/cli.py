@@ -164,6 +164,9 @@ def _pipeline_options(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
 
 
+DEMO_TASK = "1006:front"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rb`` (``--config.*`` overrides are split off before parsing)."""
     from sim.robot import DEFAULT_GRIPPER, GRIPPERS
@@ -220,7 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
         ("show", "render a task's scene, heightmap and target depth/mask to PNG"),
     ):
         sp = sub.add_parser(name, help=helptext)
-        sp.add_argument("--task", default="1000:front", help="SEED:FACE[:INDEX] (default 1000:front)")
+        # The demo's task needs a reorientation that the heuristic baseline manages (see README).
+        default_task = DEMO_TASK if name == "demo" else "1000:front"
+        sp.add_argument("--task", default=default_task, help=f"SEED:FACE[:INDEX] (default {default_task})")
         sp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
         sp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
         sp.add_argument("--out", default=f"out/{name}", help=f"output folder (default out/{name})")

@@ -17,7 +17,7 @@ def _png_ok(path: Path) -> bool:
 def test_demo_prints_the_summary_and_writes_pictures(tmp_path, capsys):
     assert cli.main(["demo", "--no-pipeline", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
-    assert "task 1000:front" in text and "<- target" in text and "goal:" in text
+    assert f"task {cli.DEMO_TASK}" in text and "<- target" in text and "goal:" in text
     for name in ("heightmap", "depth", "mask", "target_depth", "scene_overview", "scene_pile", "scene_shelf"):
         assert _png_ok(tmp_path / f"{name}.png"), name
 
