@@ -63,12 +63,24 @@ class PickableLabeller:
       target_class: Class of the settled object.
       heightmap: (128, 128) pile heightmap *without* the target.
       config: :func:`default_config`.
+      shelf_config: The scene's shelf (:func:`sim.shelf.default_config` if None).
     """
 
-    def __init__(self, gripper: str, target_class: str, heightmap: np.ndarray, config: ConfigDict | None = None):
+    def __init__(
+        self,
+        gripper: str,
+        target_class: str,
+        heightmap: np.ndarray,
+        config: ConfigDict | None = None,
+        shelf_config: ConfigDict | None = None,
+    ):
         self.config = config or default_config()
         scene = PlanningScene(
-            gripper=gripper, heightmap=heightmap, target_class=target_class, T_world_target=np.array(_AWAY)
+            gripper=gripper,
+            heightmap=heightmap,
+            target_class=target_class,
+            T_world_target=np.array(_AWAY),
+            shelf_config=shelf_config,
         )
         self.checker = CollisionChecker(scene, margin=self.config.margin)
         self.ik = IKSolver(gripper, model=self.checker.model)

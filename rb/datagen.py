@@ -151,7 +151,7 @@ def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.
     released = cands.poses[pick]
     settled = drops.settle_c(cls, released)
     stats["settled"] = int(settled.settled.sum())
-    labeller = PickableLabeller(c.gripper, cls, hm, c.labels)
+    labeller = PickableLabeller(c.gripper, cls, hm, c.labels, shelf_config=ts.shelf_config)
     rows = []
     for i in range(len(released)):
         for g in rng.choice(len(goal), size=min(c.grasps_per_candidate, len(goal)), replace=False):
@@ -217,6 +217,7 @@ def reorientable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray],
             target_class=cls,
             T_world_target=T_init,
             static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
+            shelf_config=ts.shelf_config,
         )
     )
     ctx = primitives.MotionContext(

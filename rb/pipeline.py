@@ -202,6 +202,7 @@ def _context(
         target_class=ts.target_class,
         T_world_target=T_world_target,
         static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
+        shelf_config=ts.shelf_config,
     )
     checker = CollisionChecker(ps)
     return primitives.MotionContext(

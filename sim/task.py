@@ -70,6 +70,7 @@ class TaskScene:
       world: The compiled world (robot, table, shelf, pile, row).
       target: Instance index of the target object.
       gripper: Gripper name.
+      shelf_config: The shelf's config (None: :func:`sim.shelf.default_config`); planning models use it too.
     """
 
     task: Task
@@ -78,6 +79,7 @@ class TaskScene:
     world: scene.World
     target: int
     gripper: str
+    shelf_config: ConfigDict | None = None
 
     @property
     def target_class(self) -> str:
@@ -139,4 +141,4 @@ def build_task_scene(
     slots += [scene.ObjectSlot(goal.class_name, pose) for pose in goal.row_poses]
     scene.add_objects(spec, slots, gripper)
     world = scene.compile_world(spec, slots, gripper)
-    return TaskScene(Task(task.pile_seed, task.face, target), p, goal, world, target, gripper)
+    return TaskScene(Task(task.pile_seed, task.face, target), p, goal, world, target, gripper, shelf_config)

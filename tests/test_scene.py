@@ -145,3 +145,13 @@ def test_pile_dataset_split_resume_and_foreign_folder(tmp_path, small_pile_confi
         pile_dataset.generate(out, 3, other, workers=1)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["kind"] == "piles" and manifest["splits"]["eval"] == [1000, 1001]
+
+
+def test_task_scene_carries_a_custom_shelf(small_pile):
+    c = shelf.default_config()
+    c.center = (0.3, 0.6)
+    ts = task.build_task_scene(task.Task(3, "front"), "i_shape", pile=small_pile, shelf_config=c)
+    assert ts.shelf_config is c
+    back = ts.world.model.geom("shelf/back").pos
+    assert back[0] == pytest.approx(0.3) and back[1] == pytest.approx(0.6 + c.depth / 2 - c.board / 2)
+    assert abs(ts.goal.goal_pose[1] - 0.6) < c.depth / 2
