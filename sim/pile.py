@@ -219,13 +219,14 @@ def simulate_pile(seed: int, config: ConfigDict | None = None) -> Pile:
         poses = world.object_poses(d)
         poses[i] = plan.release_poses[i]
         world.set_object_poses(d, poses)
+        # The objects still to come stay parked.
+        parked = parked_poses(n)[i + 1 :]
+        qadr = world.object_qpos_adr[i + 1 :, None] + np.arange(7)
+        vadr = world.object_dof_adr[i + 1 :, None] + np.arange(6)
         for _ in range(release_steps):
             mujoco.mj_step(m, d)
-            if i + 1 < n:  # keep the objects still to come parked
-                parked = parked_poses(n)[i + 1 :]
-                qadr = world.object_qpos_adr[i + 1 :, None] + np.arange(7)
-                d.qpos[qadr] = parked
-                d.qvel[world.object_dof_adr[i + 1 :, None] + np.arange(6)] = 0.0
+            d.qpos[qadr] = parked
+            d.qvel[vadr] = 0.0
     settled_bin = _settle(world, d, c, params)
     scene.set_geoms_enabled(m, world.bin_geoms, False)
     settled = _settle(world, d, c, params) and settled_bin

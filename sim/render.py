@@ -67,29 +67,16 @@ def render_scene(
         raise RenderError(
             f"no OpenGL backend for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}; {INSTALL_HINT}"
         ) from e
+    # Object hulls share group 3 with the robot; they are made transparent for the picture only.
+    hidden = np.zeros(0, dtype=int) if show_collision else np.flatnonzero((m.geom_group == 3) & (m.geom_contype == 2))
+    saved = m.geom_rgba[hidden].copy()
+    m.geom_rgba[hidden, 3] = 0.0
     try:
-        if not show_collision:
-            m_hidden = _hide_object_hulls(m)
-            renderer.update_scene(d, camera=cam, scene_option=opt)
-            _restore(m, m_hidden)
-        else:
-            renderer.update_scene(d, camera=cam, scene_option=opt)
+        renderer.update_scene(d, camera=cam, scene_option=opt)
         return renderer.render().copy()
     finally:
+        m.geom_rgba[hidden] = saved
         renderer.close()
-
-
-def _hide_object_hulls(m: mujoco.MjModel) -> np.ndarray:
-    # Object hulls are group 3 with the object contype (2); make them transparent for the picture only.
-    hulls = np.flatnonzero((m.geom_group == 3) & (m.geom_contype == 2))
-    saved = m.geom_rgba[hulls].copy()
-    m.geom_rgba[hulls, 3] = 0.0
-    return np.concatenate([hulls[:, None].astype(float), saved], axis=1)
-
-
-def _restore(m: mujoco.MjModel, saved: np.ndarray) -> None:
-    idx = saved[:, 0].astype(int)
-    m.geom_rgba[idx] = saved[:, 1:]
 
 
 def colormap(values: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> np.ndarray:

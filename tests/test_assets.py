@@ -318,11 +318,6 @@ def test_default_params_respect_the_facts_bounds():
 # ----------------------------------------------------------------------------------- physics
 
 
-def _hull_vertices(obj: objects.ObjectClass) -> np.ndarray:
-    """All collision-hull vertices (v, 3) in the object frame."""
-    return np.concatenate([trimesh.load(p, force="mesh").vertices for p in obj.hull_paths])
-
-
 def _drop_model(obj: objects.ObjectClass, rng: np.random.Generator) -> tuple[mujoco.MjModel, np.ndarray]:
     """N_DROPS copies of the object, each with a free joint, 1 m apart above a plane table at z = 0.
 
@@ -341,7 +336,7 @@ def _drop_model(obj: objects.ObjectClass, rng: np.random.Generator) -> tuple[muj
         contype=1,
         conaffinity=1,
     )
-    hull_vertices = _hull_vertices(obj)
+    hull_vertices = obj.hull_vertices()
     side = int(np.ceil(np.sqrt(N_DROPS)))
     for i, q in enumerate(random_quat(rng, N_DROPS)):
         lowest = float(np.min(hull_vertices @ quat_to_mat(q).T, axis=0)[2])
@@ -377,7 +372,7 @@ def _simulate_drops(name: str) -> DropResult:
     """Drops N_DROPS copies of class ``name`` (the project's physics, sim.scene.default_config) until all rest."""
     obj = objects.load(name, REPO_OBJECTS)
     model, bodies = _drop_model(obj, np.random.default_rng(0))
-    hull_vertices = _hull_vertices(obj)
+    hull_vertices = obj.hull_vertices()
     data = mujoco.MjData(model)
     settle = WindowSettle(N_DROPS, SettleParams(horizon=HORIZON))
     steps_per_window = round(settle.params.window / model.opt.timestep)
