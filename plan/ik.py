@@ -14,6 +14,7 @@ onto the plane normal to the current z axis (rotation about z does not change th
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -100,6 +101,9 @@ class IKSolver:
         self._jacr = np.zeros((3, self.model.nv))
         self._lo = JOINT_LIMITS[:, 0].copy()
         self._hi = JOINT_LIMITS[:, 1].copy()
+        self._free = np.ones(N_JOINTS)
+        self._dq = np.zeros(N_JOINTS)
+        self._J = np.zeros((6, N_JOINTS))
 
     def _fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d = self.data
@@ -120,40 +124,52 @@ class IKSolver:
         return self._jacp[:, self._dadr], self._jacr[:, self._dadr]
 
     def _error(self, p, R, p_t, R_t, free_yaw: bool) -> tuple[np.ndarray, float, float]:
-        e_p = p_t - p
+        # On Python floats: numpy's cross and norm cost more than the arithmetic on 3-vectors (called per iteration).
+        ex, ey, ez = (p_t - p).tolist()
+        pe = math.sqrt(ex * ex + ey * ey + ez * ez)
         if free_yaw:
-            z, z_t = R[:, 2], R_t[:, 2]
-            axis = np.cross(z, z_t)
-            s, c = np.linalg.norm(axis), float(np.dot(z, z_t))
-            angle = float(np.arctan2(s, c))
+            z0, z1, z2 = R[:, 2].tolist()
+            t0, t1, t2 = R_t[:, 2].tolist()
+            r0, r1, r2 = z1 * t2 - z2 * t1, z2 * t0 - z0 * t2, z0 * t1 - z1 * t0  # z x z_t
+            s, c = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), z0 * t0 + z1 * t1 + z2 * t2
+            angle = math.atan2(s, c)
             if s > 1e-12:
-                e_r = axis * (angle / s)
+                k = angle / s
+                r0, r1, r2 = r0 * k, r1 * k, r2 * k
             elif c > 0:
-                e_r = np.zeros(3)
-            else:  # antiparallel: any axis normal to z
-                e_r = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
-                e_r *= np.pi / np.linalg.norm(e_r)
-        else:
-            e_r = _rotvec(R_t @ R.T)
-            angle = float(np.linalg.norm(e_r))
-        return np.concatenate([e_p, e_r]), float(np.linalg.norm(e_p)), angle
+                r0 = r1 = r2 = 0.0
+            else:  # antiparallel: any axis normal to z, turned by pi
+                e_r = np.cross(R[:, 2], [1.0, 0.0, 0.0] if abs(z0) < 0.9 else [0.0, 1.0, 0.0])
+                r0, r1, r2 = (e_r * (np.pi / np.linalg.norm(e_r))).tolist()
+            return np.array([ex, ey, ez, r0, r1, r2]), pe, angle
+        e_r = _rotvec(R_t @ R.T)
+        return np.array([ex, ey, ez, *e_r.tolist()]), pe, float(np.linalg.norm(e_r))
 
     def _step(self, J: np.ndarray, e: np.ndarray, q: np.ndarray, lam: float) -> np.ndarray:
         """Damped step; joints at a limit that the step pushes outward are frozen and the step re-solved."""
-        free = np.ones(N_JOINTS, dtype=bool)
+        free = self._free
+        free[:] = 1.0
+        dq = self._dq
         for _ in range(3):
             Jf = J * free
-            dq = np.linalg.solve(Jf.T @ Jf + lam * np.eye(N_JOINTS), Jf.T @ e)
-            blocked = free & (((q <= self._lo) & (dq < 0)) | ((q >= self._hi) & (dq > 0)))
+            A = Jf.T @ Jf
+            A.flat[:: N_JOINTS + 1] += lam
+            mujoco.mju_cholFactor(A, 0.0)
+            mujoco.mju_cholSolve(dq, A, Jf.T @ e)
+            blocked = ((q <= self._lo) & (dq < 0)) | ((q >= self._hi) & (dq > 0))
+            blocked &= free > 0
             if not blocked.any():
                 break
-            free &= ~blocked
-        return dq
+            free[blocked] = 0.0
+        return dq.copy()
 
     def _attempt(self, q, p_t, R_t, free_yaw, budget):
         """One LM descent from q; returns (q_best, pos_err, rot_err, iterations)."""
-        c = self.config
-        q = np.clip(q, self._lo, self._hi)
+        c = self.config  # read once: ConfigDict lookups are slow in this loop
+        pos_tol, rot_tol, damping = c.pos_tol, c.rot_tol, c.damping
+        max_step, stall_ratio, max_stalls = c.max_step, c.stall_ratio, c.max_stalls
+        lo, hi, J = self._lo, self._hi, self._J
+        q = np.clip(q, lo, hi)
         p, R = self._fk(q)
         e, pe, re = self._error(p, R, p_t, R_t, free_yaw)
         E = float(e @ e)
@@ -161,30 +177,32 @@ class IKSolver:
         it = 0
         boost = 1.0  # grows on rejected steps (classic LM), on top of the adaptive damping
         while it < budget:
-            if pe <= c.pos_tol and re <= c.rot_tol:
+            if pe <= pos_tol and re <= rot_tol:
                 break
             it += 1
             Jp, Jr = self._jacobian()
+            J[:3] = Jp
             if free_yaw:
                 z = R[:, 2]
-                Jr = Jr - np.outer(z, z @ Jr)
-            J = np.vstack([Jp, Jr])
-            dq = self._step(J, e, q, boost * (E + c.damping))
-            step = np.max(np.abs(dq))
-            if step > c.max_step:
-                dq *= c.max_step / step
-            q_new = np.clip(q + dq, self._lo, self._hi)
+                J[3:] = Jr - np.outer(z, z @ Jr)
+            else:
+                J[3:] = Jr
+            dq = self._step(J, e, q, boost * (E + damping))
+            step = float(np.abs(dq).max())
+            if step > max_step:
+                dq *= max_step / step
+            q_new = np.minimum(np.maximum(q + dq, lo), hi)
             p, R = self._fk(q_new)
             e_new, pe_new, re_new = self._error(p, R, p_t, R_t, free_yaw)
             E_new = float(e_new @ e_new)
-            stalls = stalls + 1 if E_new > c.stall_ratio * E else 0
+            stalls = stalls + 1 if E_new > stall_ratio * E else 0
             if E_new < E:
                 q, e, pe, re, E = q_new, e_new, pe_new, re_new, E_new
                 boost = max(1.0, boost * 0.1)
             else:
                 boost *= 10.0
                 p, R = self._fk(q)  # keep the data consistent with q for the next Jacobian
-            if stalls >= c.max_stalls:
+            if stalls >= max_stalls:
                 break
         return q, pe, re, it
 
