@@ -10,4 +10,5 @@ def get_config() -> ConfigDict:
     c = train.default_config()
     c.kind = "pickable"
     c.data_dir = "data/pickable"
+    c.num_epochs = 10  # the default dataset has ~4x the reorientable samples; 10 epochs reach its plateau
     return c

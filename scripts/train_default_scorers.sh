@@ -20,6 +20,8 @@ workers=${WORKERS:-$(nproc)}
 scorers=${SCORERS:-assets/scorers}  # where the exported scorers go
 # shellcheck disable=SC2206  # GEN_ARGS: extra data-config overrides for both datasets (tests use tiny seeds)
 gen_args=(${GEN_ARGS:-})
+# The two trainings may overlap on one GPU: each takes at most this share of its memory.
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.45}
 mkdir -p "$work"
 
 $rb generate pickable --out "$work/data_pickable_$gripper" --workers "$workers" \
