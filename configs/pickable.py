@@ -10,5 +10,5 @@ def get_config() -> ConfigDict:
     c = train.default_config()
     c.kind = "pickable"
     c.data_dir = "data/pickable"
-    c.num_epochs = 10  # the default dataset has ~4x the reorientable samples; 10 epochs reach its plateau
+    c.num_epochs = 10  # the default pickable dataset has 4x the reorientable samples: more steps in fewer epochs
     return c
