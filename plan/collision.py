@@ -426,10 +426,29 @@ class CollisionChecker:
             tb = m.body(f"{TARGET_BODY}/{ps.target_class}").id
             self._target_geoms = np.flatnonzero((m.geom_bodyid == tb) & (self._contype != 0))
             self._target_mocap = int(m.body_mocapid[m.body(TARGET_BODY).id])
+        self._hf: tuple[np.ndarray, float, float, float] | None = None
+        if ps.heightmap is not None:  # the height field as built (dilated), image convention
+            hc = ps.heightmap_config or raycast.heightmap_config()
+            xs, ys = raycast.heightmap_grid(hc)
+            hf = _max_filter(np.maximum(np.asarray(ps.heightmap, dtype=float), 0.0), ps.dilate_px)
+            self._hf = (hf, float(xs[0]), float(ys[0]), float(hc.resolution))
         self._applied_margin = -1.0
         self._apply_margin(self.margin)
         if self._held is not None:
             self.attach(*self._held)
+
+    def surface_height(self, x: float, y: float) -> float:
+        """Height (m) of what the robot knows at world (x, y): the table top (0), or the pile's height field there.
+
+        A cheap pre-test for poses whose TCP point would lie inside the table or the pile (no IK can fix those).
+        """
+        if self._hf is None:
+            return 0.0
+        hf, x0, y0, res = self._hf
+        col, row = round((x - x0) / res), round((y0 - y) / res)
+        if 0 <= row < hf.shape[0] and 0 <= col < hf.shape[1]:
+            return float(hf[row, col])
+        return 0.0
 
     def _enable(self, geoms: np.ndarray, on: bool) -> None:
         self.model.geom_contype[geoms] = self._contype[geoms] if on else 0

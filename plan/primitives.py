@@ -230,6 +230,12 @@ def reachable_approach(T_world_tcp: np.ndarray, min_outward: float) -> bool:
     return bool(float(rotate(T_world_tcp[3:], Z_AXIS) @ radial) / norm >= min_outward)
 
 
+def tcp_point_blocked(ctx: MotionContext, T_world_tcp: np.ndarray) -> bool:
+    """Cheap pre-filter before IK: the TCP point of a pose (7,) lies below the table top or inside the pile."""
+    x, y, z = T_world_tcp[:3]
+    return bool(z < ctx.checker.surface_height(float(x), float(y)))
+
+
 def _line_valid(ctx: MotionContext, path: np.ndarray, first: int = 0, last: int | None = None) -> bool:
     """Segments ``first .. last-1`` of a line path valid at margin 0 in the checker's current state."""
     last = len(path) - 1 if last is None else last
@@ -262,6 +268,8 @@ def _plan_pick(
     if not reachable_approach(T_grasp, c.min_outward_approach):
         return None
     T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
+    if tcp_point_blocked(ctx, T_pre):
+        return None
     _set_state(ctx, T_world_obj, None)
     r = ctx.ik.solve(
         T_pre, q_init=q_seed, rng=ctx.rng, free_yaw=free_yaw, max_restarts=c.ik_restarts, accept=ctx.checker.is_valid
@@ -388,6 +396,10 @@ def screen_transport(
     The yaw about the suction axis is chosen at the put (default) or, with ``pick_first``, at the pick.
     """
     if pick_first:
+        # The suction axis at the pre-put does not depend on the yaw the pick will choose: test it before any IK.
+        T_tcp_pre = pose_mul(translate_world(T_world_obj_to, offset), T_obj_tcp)
+        if not reachable_approach(T_tcp_pre, ctx.config.min_outward_approach):
+            return
         for pick in _pick_variants(ctx, T_world_obj_from, T_obj_tcp, q_seed):
             put = plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, q_seed, free_yaw=False)
             if put is not None:
@@ -413,9 +425,9 @@ def pregrasp_axis_feasible(
     if key not in ctx.axis_cache:
         c = ctx.config
         T_grasp = pose_mul(T_world_obj, T_obj_tcp)
-        ok = reachable_approach(T_grasp, c.min_outward_approach)
+        T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
+        ok = reachable_approach(T_grasp, c.min_outward_approach) and not tcp_point_blocked(ctx, T_pre)
         if ok:
-            T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
             _set_state(ctx, T_world_obj, None)
             r = ctx.ik.solve(
                 T_pre,

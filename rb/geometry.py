@@ -5,6 +5,8 @@ Conventions (see :mod:`rb`): ``pose: (7,) [x, y, z, qw, qx, qy, qz]``; quaternio
 batch dimension where noted.
 """
 
+import math
+
 import numpy as np
 
 IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
@@ -14,12 +16,28 @@ IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Normalises quaternions q: (..., 4) and picks the w >= 0 hemisphere."""
     q = np.asarray(q, dtype=float)
+    if q.ndim == 1:  # single quaternion: Python floats beat numpy's per-call overhead (planning calls this a lot)
+        w, x, y, z = q.tolist()
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        n = -n if w < 0 else n
+        return np.array([w / n, x / n, y / n, z / n])
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b of quaternions (..., 4)."""
+    if np.ndim(a) == 1 and np.ndim(b) == 1:
+        aw, ax, ay, az = np.asarray(a, dtype=float).tolist()
+        bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
+        return np.array(
+            [
+                aw * bw - ax * bx - ay * by - az * bz,
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+            ]
+        )
     aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
     bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
     return np.stack(
@@ -147,6 +165,13 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotates vectors v: (..., 3) by unit quaternions q: (..., 4)."""
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
+    if q.ndim == 1 and v.ndim == 1:  # v + 2w (u x v) + 2 u x (u x v) on Python floats
+        w, x, y, z = q.tolist()
+        vx, vy, vz = v.tolist()
+        tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+        return np.array(
+            [vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)]
+        )
     u = q[..., 1:]
     w = q[..., :1]
     t = 2.0 * np.cross(u, v)

@@ -19,6 +19,7 @@ simulated time of the arm's motions and of letting the object settle.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -327,13 +328,13 @@ def _plan_reorientation(
     positions = reorient.free_positions(heightmap, obj.longest_extent, config.reorient)[: config.reorient_positions]
     above = np.array([0.0, 0.0, config.primitives.reorient_above])
     pick_order = pick_grasp_order(T0, picks, config.pick_min_normal_z)
-    # Only goal grasps that can be placed at all are worth a reorientation (the put side is cached).
-    placeable = [
+    # Only goal grasps that can be placed at all are worth a reorientation (the put side is cached); lazily.
+    placeable = (
         gi
         for gi in range(len(goal))
         if primitives.plan_put(ctx, ts.goal.goal_pose, goal.T_obj_tcp[gi], place_offset, HOME_Q) is not None
-    ]
-    for gi in placeable[: config.reorient_goal_grasps]:
+    )
+    for gi in itertools.islice(placeable, config.reorient_goal_grasps):
         quat = reorient.heuristic_orientation(obj.upright_quat, goal.normals[gi])
         for xy in positions:
             R = reorient.pose_on_table(quat, xy, pts, config.reorient.clearance)
