@@ -1,14 +1,16 @@
 """Pipeline benchmark on evaluation piles: success rates, planning time per arm motion and per task, checks/s.
 
 Run ``python benchmarks/bench_pipeline.py [--n 50] [--first-seed 1000] [--face cycle|front|right|left]
-[--gripper i_shape] [--seed 0] [--piles DIR]``; prints one JSON object. Piles are simulated per seed unless a pile
-folder is given. One process, one thread (planning is single-core).
+[--gripper i_shape] [--seed 0] [--piles DIR] [--config.FIELD=VALUE ...]``; prints one JSON object. Overrides
+are fields of :func:`rb.pipeline.default_config` (e.g. ``--config.primitives.ik_restarts=4``). Piles are
+simulated per seed unless a pile folder is given. One process, one thread (planning is single-core).
 """
 
 import argparse
 import json
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -16,6 +18,7 @@ import numpy as np
 
 from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
 from rb import pipeline
+from rb.config import apply_overrides, split_overrides
 from sim import shelf, task
 from sim.robot import JOINT_LIMITS
 
@@ -55,7 +58,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--piles", default=None)
     p.add_argument("--per-task", action="store_true", help="also list every task's result")
-    a = p.parse_args()
+    rest, overrides = split_overrides(sys.argv[1:])
+    a = p.parse_args(rest)
+    config = apply_overrides(pipeline.default_config(), overrides)
     results: list[pipeline.TaskResult] = []
     cps: list[float] = []
     t_start = time.perf_counter()
@@ -65,7 +70,7 @@ def main() -> None:
         ts = task.build_task_scene(t, a.gripper, pile_dir=Path(a.piles) if a.piles else None)
         if k < 5:
             cps.append(checks_per_second(ts))
-        results.append(pipeline.run_task(ts, seed=a.seed))
+        results.append(pipeline.run_task(ts, seed=a.seed, config=config))
     n = len(results)
     direct = [r for r in results if r.direct]
     needs = [r for r in results if not r.direct]
@@ -75,6 +80,7 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d"),
         "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version()},
         "gripper": a.gripper,
+        "overrides": overrides,
         "tasks": f"seeds {a.first_seed}..{a.first_seed + a.n - 1}, face {a.face}",
         "n_tasks": n,
         "wall_s": round(time.perf_counter() - t_start, 1),

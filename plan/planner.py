@@ -43,6 +43,7 @@ def default_config() -> ConfigDict:
     c.shortcut_rounds = 3
     c.dense_step = 0.002  # rad, infinity norm
     c.dense_margin = 0.0  # m
+    c.try_direct = True  # first test the straight joint-space segment (bisection order, dense_step); keep it if free
     return c
 
 
@@ -212,7 +213,9 @@ class MotionPlanner:
                 return done(status, _describe(what, report))
 
         _seed_ompl(seed)
-        _, si, pdef, planner, _ = self._setup(q_start, q_goal)
+        _, si, pdef, planner, valid = self._setup(q_start, q_goal)
+        if c.try_direct and _segment_free(q_start, q_goal, c.dense_step, lambda q: valid(_State(q))):
+            return done(PlanStatus.EXACT, "", np.stack([q_start, q_goal]))
         solved = planner.solve(float(c.time_limit if time_limit is None else time_limit))
         kind = solved.getStatus()
         if kind != ob.PlannerStatus.EXACT_SOLUTION or not pdef.hasExactSolution():
@@ -234,6 +237,34 @@ class MotionPlanner:
             if self.checker.path_valid(candidate, c.dense_step, c.dense_margin) is None:
                 return done(PlanStatus.EXACT, "", candidate)
         return done(PlanStatus.DENSE_INVALID, "the path collides between the edge checks' samples")
+
+
+class _State:
+    """An indexable stand-in for an OMPL state, so the planner's validity function can test numpy configurations."""
+
+    def __init__(self, q: np.ndarray):
+        self.q = q
+
+    def __getitem__(self, i: int) -> float:
+        return float(self.q[i])
+
+
+def _segment_free(q0: np.ndarray, q1: np.ndarray, step: float, valid) -> bool:
+    """Whether ``valid`` accepts every configuration on q0 -> q1 at ``step`` (rad, infinity norm).
+
+    Samples are tested in bisection order (midpoint first), so a blocked segment usually fails within a few checks.
+    """
+    n = max(1, int(np.ceil(float(np.max(np.abs(q1 - q0))) / step)))
+    order: list[int] = []
+    queue = [(0, n)]
+    while queue:
+        lo, hi = queue.pop(0)
+        if hi - lo < 2:
+            continue
+        mid = (lo + hi) // 2
+        order.append(mid)
+        queue += [(lo, mid), (mid, hi)]
+    return all(valid(q0 + (q1 - q0) * (k / n)) for k in order)
 
 
 def _to_array(path: og.PathGeometric) -> np.ndarray:

@@ -58,7 +58,7 @@ def default_config() -> ConfigDict:
     c.cartesian_step = 0.02
     c.max_joint_step = 0.25  # rad per Cartesian step
     c.line_check_step = 0.01  # rad, check resolution along straight lines
-    c.ik_restarts = 8
+    c.ik_restarts = 4  # 3-8 gave the same pipeline success on 50 tasks; each failing IK costs every restart
     c.min_outward_approach = -0.5  # cos; grasps approached more steeply towards the robot base are not tried
     c.extra_yaws = (np.pi / 2, -np.pi / 2, np.pi)
     c.rrt_time_limit = 1.0  # s per RRT-Connect query
@@ -400,7 +400,11 @@ def screen_transport(
         T_tcp_pre = pose_mul(translate_world(T_world_obj_to, offset), T_obj_tcp)
         if not reachable_approach(T_tcp_pre, ctx.config.min_outward_approach):
             return
-        for pick in _pick_variants(ctx, T_world_obj_from, T_obj_tcp, q_seed):
+        for k, pick in enumerate(_pick_variants(ctx, T_world_obj_from, T_obj_tcp, q_seed)):
+            # Relaxation (cached), once the pick is known to work: without a collision-free pre-put for some yaw
+            # about the axis, no fixed yaw will have one.
+            if k == 0 and plan_put(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed, free_yaw=True) is None:
+                return
             put = plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, q_seed, free_yaw=False)
             if put is not None:
                 yield pick, put

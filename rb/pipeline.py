@@ -390,7 +390,7 @@ def run_task(
     else:
         with _Clock(run):
             picks = pick_grasps(ts, d, rng, c.grasps)
-            heightmap = pile_heightmap(ts.world, d, exclude=(ts.target,))
+            heightmap = ctx.checker.scene.heightmap  # the scene has not changed since the context was made
             found = _plan_reorientation(ctx, ts, heightmap, T0, goal, picks, place_offset, c) if len(picks) else None
         if found is None:
             failure = "no heuristic reorientation could be planned"
