@@ -96,6 +96,12 @@ def test_pile_heightfield_orientation(ik):
     assert mirrored.valid
     assert cc.check(_q_at(ik, (corner[0], corner[1], 0.21)), margin=0.0).valid
 
+    # The pre-IK test reads the same (dilated) field: the block's height inside, the table top beside it.
+    assert cc.surface_height(*corner) == pytest.approx(0.2)
+    assert cc.surface_height(corner[0], -corner[1]) == 0.0
+    assert cc.surface_height(2.0, 2.0) == 0.0  # off the map
+    assert CollisionChecker(PlanningScene(shelf=False)).surface_height(*corner) == 0.0  # no pile
+
 
 def test_pile_heightmap_excludes_target():
     slots = [

@@ -39,3 +39,13 @@ def test_two_vector_quaternion_including_antiparallel():
         q = g.quat_from_two_vectors(np.array(a, float), np.array(b, float))
         out = g.rotate(q, np.array(a, float) / np.linalg.norm(a))
         np.testing.assert_allclose(out, np.array(b) / np.linalg.norm(b), atol=1e-9)
+
+
+def test_single_vector_fast_paths_match_batched():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q, r, v = g.random_quat(rng), g.random_quat(rng), rng.normal(size=3)
+        np.testing.assert_allclose(g.rotate(q, v), g.rotate(q[None], v[None])[0], atol=1e-12)
+        np.testing.assert_allclose(g.quat_mul(q, r), g.quat_mul(q[None], r[None])[0], atol=1e-12)
+        np.testing.assert_allclose(g.quat_normalize(-3.0 * q), g.quat_normalize(-3.0 * q[None])[0], atol=1e-12)
+        assert g.quat_normalize(-q)[0] >= 0

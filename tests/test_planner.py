@@ -5,7 +5,7 @@ import pytest
 
 from plan.collision import Box, CollisionChecker, PlanningScene
 from plan.ik import IKSolver
-from plan.planner import MotionPlanner, PlanStatus, default_config, path_length
+from plan.planner import MotionPlanner, PlanStatus, _segment_free, default_config, path_length
 from rb.geometry import quat_from_two_vectors
 from sim.robot import HOME_Q, JOINT_LIMITS
 
@@ -95,3 +95,27 @@ def test_config_edge_resolution_is_used(setup):
     fine = MotionPlanner(cc)
     few = MotionPlanner(cc, coarse)
     assert few.plan(qa, qb, seed=2).n_checks < fine.plan(qa, qb, seed=2).n_checks
+
+
+def test_free_straight_segment_is_taken_directly(setup):
+    cc, planner, qa, _ = setup
+    qc = qa + np.array([-0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # turn the base away from the wall
+    assert cc.first_invalid_on_segment(qa, qc, max_step=0.002) is None
+    r = planner.plan(qa, qc, seed=0)
+    assert r.status == PlanStatus.EXACT and len(r.path) == 2
+    no_direct = default_config()
+    no_direct.try_direct = False
+    assert MotionPlanner(cc, no_direct).plan(qa, qc, seed=0).status == PlanStatus.EXACT
+
+
+def test_segment_samples_in_bisection_order():
+    seen: list[float] = []
+
+    def valid(q):
+        seen.append(float(q[0]))
+        return True
+
+    assert _segment_free(np.zeros(7), np.full(7, 1.0), 0.1, valid)
+    assert seen[0] == pytest.approx(0.5)  # the midpoint first
+    assert sorted(seen) == pytest.approx([k / 10 for k in range(1, 10)])  # every inner sample once
+    assert not _segment_free(np.zeros(7), np.full(7, 1.0), 0.1, lambda q: q[0] < 0.85)
