@@ -38,7 +38,7 @@ from rb.errors import RenderError
 from rb.geometry import pose_inv, pose_mul, rotate
 from sim import objects as object_registry
 from sim import render, shelf
-from sim.robot import HOME_Q, joint_qpos_adr
+from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
 from sim.settle import SettleParams, WindowSettle
 from sim.suction import Suction
 from sim.task import TaskScene
@@ -57,6 +57,7 @@ def default_config() -> ConfigDict:
     c.reorient = reorient.default_config()
     c.reorient_goal_grasps = 6  # goal grasps tried for a heuristic reorientation pose
     c.reorient_positions = 2  # free positions tried per goal grasp
+    c.regrasp_ik_restarts = 8  # IK restarts of the regrasp after a reorientation (the search before uses fewer)
     c.pick_min_normal_z = -0.1  # pick grasps whose world normal points further down are not tried
     c.settle_max = 3.0  # s, letting the reoriented object come to rest
     c.final_hold = 0.5  # s after the final release
@@ -148,6 +149,11 @@ class _Run:
     def q(self) -> np.ndarray:
         return self.d.qpos[joint_qpos_adr(self.m)].copy()
 
+    def q_plan(self) -> np.ndarray:
+        """The arm's configuration as a planning start: clipped into the joint limits, which the position servos
+        can overshoot by a little after a motion that ends at a limit (execution starts from the true q)."""
+        return np.clip(self.q(), JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1])
+
     def target_pose(self) -> np.ndarray:
         return self.ts.world.object_poses(self.d)[self.ts.target]
 
@@ -190,10 +196,12 @@ def _context(
     rng: np.random.Generator,
     T_world_target: np.ndarray,
     put_cache: dict[bytes, primitives.PutPlan | None] | None = None,
+    ik_restarts: int | None = None,
 ) -> primitives.MotionContext:
     """A fresh planning scene from the current simulation state (heightmap without the target, shelf row).
 
-    ``put_cache`` carries put plans over from an earlier context (the shelf does not change).
+    ``put_cache`` carries put plans over from an earlier context (the shelf does not change); ``ik_restarts``
+    overrides the primitives' IK effort.
     """
     ts = run.ts
     hm = pile_heightmap(ts.world, run.d, exclude=(ts.target,))
@@ -211,10 +219,16 @@ def _context(
         ik=IKSolver(ts.gripper),
         planner=MotionPlanner(checker),
         rng=rng,
-        config=run.config.primitives,
+        config=run.config.primitives if ik_restarts is None else _with_restarts(run.config.primitives, ik_restarts),
         target_class=ts.target_class,
         put_cache={} if put_cache is None else put_cache,
     )
+
+
+def _with_restarts(primitives_config: ConfigDict, ik_restarts: int) -> ConfigDict:
+    c = ConfigDict(primitives_config.to_dict())
+    c.ik_restarts = int(ik_restarts)
+    return c
 
 
 def goal_grasps(ts: TaskScene, d: mujoco.MjData, rng: np.random.Generator, config: ConfigDict) -> grasps_lib.GraspSet:
@@ -274,9 +288,9 @@ def _execute_transport(
     if not run.move(f"{stage}/approach", plan.pick.approach, until=touching):
         # The hulls the simulation collides with need not coincide with the sampled visual surface: push on.
         with _Clock(run):
-            T = ctx.ik.fk(run.q())
+            q = run.q_plan()
             seek = primitives.straight_line(
-                ctx, run.q(), primitives.translate_local(T, np.array([0.0, 0.0, ctx.config.seek]))
+                ctx, q, primitives.translate_local(ctx.ik.fk(q), np.array([0.0, 0.0, ctx.config.seek]))
             )
         if seek is not None:
             run.move(f"{stage}/seek", seek, until=touching)
@@ -406,9 +420,14 @@ def run_task(
                 run.n_checks += ctx.checker.n_checks
                 with _Clock(run):
                     T1 = run.target_pose()
-                    ctx = _context(run, rng, T1, ctx.put_cache)
+                    # Committed now (the object was moved): search the regrasp harder, and keep only the put
+                    # plans that were found (a put that failed with less IK effort may succeed now).
+                    found_puts = {k: v for k, v in ctx.put_cache.items() if v is not None}
+                    ctx = _context(run, rng, T1, found_puts, c.regrasp_ik_restarts)
                     order = [gi] + [i for i in range(len(goal)) if i != gi]
-                    plan = primitives.plan_transport(ctx, T1, goal_pose, goal, place_offset, run.q(), order, HOME_Q)
+                    plan = primitives.plan_transport(
+                        ctx, T1, goal_pose, goal, place_offset, run.q_plan(), order, HOME_Q
+                    )
                 reorient_success = plan is not None
                 if plan is None:
                     failure = "regrasp: no goal grasp could be planned on the reoriented object"

@@ -11,6 +11,8 @@ from plan.metric import SUCCESS_AUC
 from rb import cli, pipeline
 from rb.geometry import axis_angle_to_quat, quat_from_two_vectors
 from sim import pile, task
+from sim.robot import JOINT_LIMITS, joint_qpos_adr
+from sim.suction import Suction
 
 
 @pytest.fixture(scope="module")
@@ -143,3 +145,15 @@ def test_free_yaw_pick_keeps_the_grasp_point_and_axis_and_fixes_the_put(direct_t
             np.testing.assert_allclose(pose_inv(put.T_tcp_obj), p.T_obj_tcp, atol=5e-3)  # IK tolerances
             break
     assert n_planned > 0
+
+
+def test_planning_start_is_clipped_into_the_joint_limits():
+    # The servos overshoot a limit a little after a motion that ends there; planning from that q must not fail.
+    ts = task.build_task_scene(task.Task(1006, "front"), "i_shape")
+    d = ts.new_data()
+    run = pipeline._Run(ts, d, Suction(ts.world), pipeline.default_config(), None)
+    adr = joint_qpos_adr(ts.world.model)
+    d.qpos[adr[6]] = JOINT_LIMITS[6, 1] + 0.004
+    assert run.q()[6] > JOINT_LIMITS[6, 1]
+    assert run.q_plan()[6] == JOINT_LIMITS[6, 1]
+    np.testing.assert_array_equal(run.q_plan()[:6], run.q()[:6])
