@@ -57,6 +57,7 @@ def default_reorientable_config() -> ConfigDict:
     c.pairs_per_unit = 32
     c.preput = 0.10
     c.primitives = primitives.default_config()
+    c.primitives.ik_restarts = 8  # labels search harder than the online pipeline (fewer false negatives)
     return c
 
 
