@@ -405,7 +405,8 @@ def screen_transport(
             # about the axis, no fixed yaw will have one.
             if k == 0 and plan_put(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed, free_yaw=True) is None:
                 return
-            put = plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, q_seed, free_yaw=False)
+            # Seeded at the end of the lift: a pre-put near it makes a short transfer.
+            put = plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, pick.lift[-1], free_yaw=False)
             if put is not None:
                 yield pick, put
         return

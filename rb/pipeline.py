@@ -405,6 +405,7 @@ def run_task(
         with _Clock(run):
             picks = pick_grasps(ts, d, rng, c.grasps)
             heightmap = ctx.checker.scene.heightmap  # the scene has not changed since the context was made
+            assert heightmap is not None  # _context always passes the pile heightmap
             found = _plan_reorientation(ctx, ts, heightmap, T0, goal, picks, place_offset, c) if len(picks) else None
         if found is None:
             failure = "no heuristic reorientation could be planned"
@@ -422,12 +423,12 @@ def run_task(
                     T1 = run.target_pose()
                     # Committed now (the object was moved): search the regrasp harder, and keep only the put
                     # plans that were found (a put that failed with less IK effort may succeed now).
-                    found_puts = {k: v for k, v in ctx.put_cache.items() if v is not None}
+                    found_puts: dict[bytes, primitives.PutPlan | None] = {
+                        k: v for k, v in ctx.put_cache.items() if v is not None
+                    }
                     ctx = _context(run, rng, T1, found_puts, c.regrasp_ik_restarts)
                     order = [gi] + [i for i in range(len(goal)) if i != gi]
-                    plan = primitives.plan_transport(
-                        ctx, T1, goal_pose, goal, place_offset, run.q_plan(), order, HOME_Q
-                    )
+                    plan = primitives.plan_transport(ctx, T1, goal_pose, goal, place_offset, run.q_plan(), order)
                 reorient_success = plan is not None
                 if plan is None:
                     failure = "regrasp: no goal grasp could be planned on the reoriented object"
