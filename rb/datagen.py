@@ -41,7 +41,7 @@ def default_pickable_config() -> ConfigDict:
     c.val_seeds = (900, 1000)
     c.test_seeds = (1000, 1050)
     c.targets_per_pile = 2  # target-class objects labelled per pile (each with a random goal face)
-    c.candidates_per_unit = 32  # 1,050 piles x 2 targets x 32 x 2 grasps = 134,400 samples (~2 min on 16 cores)
+    c.candidates_per_unit = 32  # 1,050 piles x 2 targets x 32 drops x 2 grasps = 134,400 samples at most
     c.grasps_per_candidate = 2
     c.shard_size = 4096
     c.labels = labels.default_config()
