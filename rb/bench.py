@@ -190,12 +190,54 @@ def _time_ms(fn, repeats: int) -> float:
     return round(1e3 * statistics.median(times), 2)
 
 
+_LATENCY_SIZES = {"pickable": (40_960, "pickable_40960"), "reorientable": (32 * 1000, "reorientable_32x1000")}
+
+
+def scorer_latency(scorer, repeats: int = 5, seed: int = 0) -> dict:
+    """Latency (ms, median of ``repeats`` after a warm-up) of one scene's candidates on a loaded scorer.
+
+    Pickable: 40,960 candidates; reorientable: 32 grasps x 1,000 candidates; random poses and grasps in the
+    workspace, a random heightmap. Returns total (ConvNet + MLP), ConvNet-only and MLP-only times.
+    """
+    import numpy as np
+
+    from rb.geometry import random_quat
+
+    rng = np.random.default_rng(seed)
+    heightmap = rng.uniform(0, 0.1, (128, 128)).astype(np.float32)
+    init = np.array([0.5, 0.0, 0.05, 1, 0, 0, 0], np.float32)
+    n, _ = _LATENCY_SIZES[scorer.kind]
+    pos = rng.uniform([0.3, -0.2, 0.05], [0.7, 0.2, 0.35], (n, 3))
+    cand = np.concatenate([pos, random_quat(rng, n)], -1).astype(np.float32)
+    gp = rng.uniform(-0.05, 0.05, (n, 3)).astype(np.float32)
+    ga = np.tile(np.array([0, 0, 1], np.float32), (n, 1))
+    emb = scorer.encode_scene(heightmap)
+    return {
+        "candidates": n,
+        "total_ms": _time_ms(lambda: scorer.score(heightmap, 0, init, cand, gp, ga), repeats),
+        "encode_scene_ms": _time_ms(lambda: np.asarray(scorer.encode_scene(heightmap)), repeats),
+        "score_only_ms": _time_ms(lambda: scorer.score(emb, 0, init, cand, gp, ga), repeats),
+    }
+
+
+def bench_scorer_dirs(dirs: list[str]) -> dict:
+    """Latency of exported scorers (folders with scorer.json + weights.msgpack), e.g. the shipped defaults."""
+    import jax
+
+    from learn.scorer import Scorer
+
+    out: dict[str, object] = {"device": str(jax.devices()[0])}
+    for d in dirs:
+        scorer = Scorer.load(d)
+        out[d] = {"kind": scorer.kind, **scorer_latency(scorer)}
+    return out
+
+
 def bench_scorer(config, batch: int, repeats: int = 5) -> dict:
     """Scorer latency on the default JAX device, and training samples/s on synthetic data.
 
-    Latency: one scene (ConvNet once) + 40,960 pickable candidates; one scene + 32 grasps x 1,000 candidates
-    reorientable pairs; randomly initialised weights of ``config.model`` (exported and re-loaded, the planner's
-    path). Training: jitted steps of batch ``batch`` on a synthetic dataset (data loading included).
+    Latency (:func:`scorer_latency`) of randomly initialised weights of ``config.model`` (exported and re-loaded,
+    the planner's path). Training: jitted steps of batch ``batch`` on a synthetic dataset (data loading included).
     """
     import jax
     import numpy as np
@@ -203,22 +245,10 @@ def bench_scorer(config, batch: int, repeats: int = 5) -> dict:
     from learn import export, synthetic, train
     from learn.scorer import Scorer
     from rb.dataset import ShardDataset
-    from rb.geometry import random_quat
 
-    rng = np.random.default_rng(0)
-    heightmap = rng.uniform(0, 0.1, (128, 128)).astype(np.float32)
-    init = np.array([0.5, 0.0, 0.05, 1, 0, 0, 0], np.float32)
     out: dict[str, object] = {"device": str(jax.devices()[0]), "model": config.model.to_dict()}
-
-    def candidates(n):
-        pos = rng.uniform([0.3, -0.2, 0.05], [0.7, 0.2, 0.35], (n, 3))
-        return np.concatenate([pos, random_quat(rng, n)], -1).astype(np.float32)
-
     with tempfile.TemporaryDirectory() as tmp:
-        for kind, n, label in (
-            ("pickable", 40_960, "pickable_40960"),
-            ("reorientable", 32 * 1000, "reorientable_32x1000"),
-        ):
+        for kind, (_, label) in _LATENCY_SIZES.items():
             seeds = {"train": list(range(4)), "val": [100]}
             data = synthetic.write_synthetic(Path(tmp) / f"data_{kind}", kind, seeds, samples_per_unit=max(batch, 32))
             c = apply_overrides(load_config(f"configs/{kind}.py"), [])
@@ -228,16 +258,8 @@ def bench_scorer(config, batch: int, repeats: int = 5) -> dict:
             train.train_and_evaluate(c, Path(tmp) / f"work_{kind}", log=lambda _: None)
             first_s = time.perf_counter() - t
             export.export(Path(tmp) / f"work_{kind}", Path(tmp) / f"scorer_{kind}")
-            scorer = Scorer.load(Path(tmp) / f"scorer_{kind}")
-            cand = candidates(n)
-            gp = rng.uniform(-0.05, 0.05, (n, 3)).astype(np.float32)
-            ga = np.tile(np.array([0, 0, 1], np.float32), (n, 1))
-            emb = scorer.encode_scene(heightmap)
-            out[label] = {
-                "total_ms": _time_ms(lambda: scorer.score(heightmap, 0, init, cand, gp, ga), repeats),  # noqa: B023
-                "encode_scene_ms": _time_ms(lambda: np.asarray(scorer.encode_scene(heightmap)), repeats),  # noqa: B023
-                "score_only_ms": _time_ms(lambda: scorer.score(emb, 0, init, cand, gp, ga), repeats),  # noqa: B023
-            }
+            latency = scorer_latency(Scorer.load(Path(tmp) / f"scorer_{kind}"), repeats)
+            out[label] = {k: v for k, v in latency.items() if k != "candidates"}
             spec = train.model_spec(c, len(synthetic.CLASSES))
             tx, train_step, _ = train.make_steps(spec, float(c.learning_rate), float(c.length_loss_weight))
             params = train.init_params(spec, jax.random.key(0))
@@ -276,7 +298,7 @@ def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
     elif what == "heightmap":
         result = bench_heightmap(args.n)
     elif what == "scorer":
-        result = bench_scorer(config, args.batch)
+        result = bench_scorer_dirs(args.scorers) if args.scorers else bench_scorer(config, args.batch)
     else:
         result = bench_assets()
     return {"benchmark": what, "date": time.strftime("%Y-%m-%d"), "machine": _machine(), **result}

@@ -274,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx` and `settle`")
     bench.add_argument("--classes", nargs="+", default=None, help="object classes for `settle` (default: targets)")
     bench.add_argument(
+        "--scorers", nargs="+", default=None, help="`scorer`: time these exported scorer folders instead (no training)"
+    )
+    bench.add_argument(
         "--config", default=None, help="config file (default: configs/piles.py; configs/pickable.py for `scorer`)"
     )
     bench.add_argument("--json", default=None, help="also write the result to this file")

@@ -232,3 +232,11 @@ def test_auroc_matches_pairwise_counting():
     assert np.isnan(train.auroc(np.ones(3, bool), np.arange(3.0)))
     m = train.binary_metrics(np.array([1, 1, 0, 0], bool), np.array([0.9, 0.4, 0.6, 0.1]))
     assert (m.accuracy, m.f1, m.auroc) == (0.5, 0.5, 0.75)
+
+
+def test_rb_bench_scorer_times_exported_folders(trained, tmp_path, capsys):
+    d = _exported(trained, tmp_path / "s")
+    assert cli.main(["bench", "scorer", "--scorers", str(d), "--json", str(tmp_path / "b.json")]) == 0
+    r = json.loads((tmp_path / "b.json").read_text())[str(d)]
+    assert r["kind"] == "pickable" and r["candidates"] == 40_960
+    assert r["total_ms"] > 0 and r["encode_scene_ms"] > 0 and r["score_only_ms"] > 0
