@@ -131,6 +131,13 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
     return 0
 
 
+def _dataset(args: argparse.Namespace) -> int:
+    from rb import dataset
+
+    print(json.dumps(dataset.stats(args.path), indent=1))
+    return 0
+
+
 def _train(args: argparse.Namespace, overrides: list[str]) -> int:
     from learn import train
 
@@ -246,6 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-pictures", action="store_true", help="write no pictures")
     _pipeline_options(rp)
     rp.set_defaults(func=_run)
+
+    dp = sub.add_parser(
+        "dataset", help="summarise a labelled dataset: samples and positive rates per split and class, size on disk"
+    )
+    dp.add_argument("path", help="a dataset folder from `rb generate pickable|reorientable`")
+    dp.set_defaults(func=_dataset)
 
     tp = sub.add_parser(
         "train",

@@ -354,6 +354,41 @@ class DatasetWriter:
             self.close()
 
 
+def stats(root: str | Path) -> dict[str, Any]:
+    """What a dataset folder holds: samples and positive rate of each label per split, per class (train split),
+    the median trajectory length of reorientable positives, and the size on disk. Reads one shard at a time."""
+    root = Path(root)
+    m = read_manifest(root)
+    kind, classes = m["kind"], list(m["classes"])
+    labels = [f for f, (t, _) in LABEL_FIELDS[kind].items() if t == "bool"]
+    out: dict[str, Any] = {"kind": kind, "gripper": m["gripper"], "code_version": m["code_version"]}
+    for split in SPLITS:
+        n, pos = 0, dict.fromkeys(labels, 0)
+        per_class = np.zeros((len(classes), 2))  # (samples, positives of the last label)
+        lengths: list[np.ndarray] = []
+        for path in shard_paths(root, split):
+            z = _load_npz(path)
+            n += len(z["class_id"])
+            for label in labels:
+                pos[label] += int(z[label].sum())
+            np.add.at(per_class, (z["class_id"], 0), 1)
+            np.add.at(per_class, (z["class_id"], 1), z[labels[-1]].astype(float))
+            if kind == "reorientable":
+                lengths.append(z["length"][z["reorientable"]])
+        rates = {k: round(v / n, 4) if n else None for k, v in pos.items()}
+        row: dict[str, Any] = {"samples": n, "positive_rate": rates}
+        if split == "train":
+            row[f"{labels[-1]}_rate_per_class"] = {
+                c: round(float(k / s), 4) for c, (s, k) in zip(classes, per_class, strict=True) if s
+            }
+        if lengths and sum(len(x) for x in lengths):
+            row["length_median_rad"] = round(float(np.median(np.concatenate(lengths))), 3)
+        out[split] = row
+    out["scenes"] = len(list((root / "scenes").glob("*.npz")))
+    out["bytes_on_disk"] = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    return out
+
+
 class Batch(NamedTuple):
     """A batch of B samples. Label fields not of the dataset's kind are None.
 

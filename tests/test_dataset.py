@@ -163,3 +163,20 @@ def test_streaming_order_is_seeded_and_shuffles_across_shards(tmp_path):
     assert not np.array_equal(first, np.concatenate([b.candidate_pose for b in ds]))
     dropped = list(dataset.ShardDataset(tmp_path, "train", 32, rng=np.random.default_rng(0), drop_remainder=True))
     assert [len(b.pile_seed) for b in dropped] == [32, 32] and ds.num_samples == 80
+
+
+def test_stats_count_samples_and_positives_per_split(tmp_path, capsys):
+    import json
+
+    from rb import cli
+
+    root = synthetic.write_synthetic(tmp_path / "d", "reorientable", {"train": [0, 1], "val": [2]}, samples_per_unit=16)
+    s = dataset.stats(root)
+    assert s["kind"] == "reorientable" and s["scenes"] == 3 and s["bytes_on_disk"] > 0
+    train = dataset.ShardDataset(root, "train", 8)
+    assert s["train"]["samples"] == train.num_samples == 64 and s["val"]["samples"] == 32 and s["test"]["samples"] == 0
+    labels = np.concatenate([b.reorientable for b in train])
+    assert s["train"]["positive_rate"]["reorientable"] == pytest.approx(labels.mean(), abs=1e-4)
+    assert set(s["train"]["reorientable_rate_per_class"]) <= set(synthetic.CLASSES)
+    assert cli.main(["dataset", str(root)]) == 0
+    assert json.loads(capsys.readouterr().out)["val"]["samples"] == 32
