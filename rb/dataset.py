@@ -364,15 +364,16 @@ def stats(root: str | Path) -> dict[str, Any]:
     out: dict[str, Any] = {"kind": kind, "gripper": m["gripper"], "code_version": m["code_version"]}
     for split in SPLITS:
         n, pos = 0, dict.fromkeys(labels, 0)
-        per_class = np.zeros((len(classes), 2))  # (samples, positives of the last label)
+        per_class = np.zeros((len(classes), 2))  # per class: samples, positives of the last label
         lengths: list[np.ndarray] = []
         for path in shard_paths(root, split):
             z = _load_npz(path)
             n += len(z["class_id"])
             for label in labels:
                 pos[label] += int(z[label].sum())
-            np.add.at(per_class, (z["class_id"], 0), 1)
-            np.add.at(per_class, (z["class_id"], 1), z[labels[-1]].astype(float))
+            cid = z["class_id"].astype(np.intp)
+            per_class[:, 0] += np.bincount(cid, minlength=len(classes))
+            per_class[:, 1] += np.bincount(cid, weights=z[labels[-1]].astype(float), minlength=len(classes))
             if kind == "reorientable":
                 lengths.append(z["length"][z["reorientable"]])
         rates = {k: round(v / n, 4) if n else None for k, v in pos.items()}
