@@ -284,6 +284,12 @@ def _max_filter(a: np.ndarray, k: int) -> np.ndarray:
     return np.max([p[i : i + n0, j : j + n1] for i in range(2 * k + 1) for j in range(2 * k + 1)], axis=0)
 
 
+def _pile_field(ps: PlanningScene) -> np.ndarray:
+    """The pile's collision height field (image convention, m): the heightmap clipped at 0 and max-filtered."""
+    assert ps.heightmap is not None
+    return _max_filter(np.maximum(np.asarray(ps.heightmap, dtype=float), 0.0), ps.dilate_px)
+
+
 def _add_object(parent: mujoco.MjsBody, class_name: str, prefix: str, pose: np.ndarray | None) -> None:
     """Attaches a class's body (hulls + visual) under ``parent`` via a frame at ``pose`` (None: identity)."""
     obj_spec = object_registry.load(class_name).load_spec()
@@ -318,7 +324,7 @@ def build_planning_spec(ps: PlanningScene) -> mujoco.MjSpec:
         if hm.ndim != 2 or hm.shape[0] != hm.shape[1] or hm.shape[0] != hc.size:
             raise SceneError(f"heightmap must have shape ({hc.size}, {hc.size}), got {hm.shape}")
         # MuJoCo's height-field row 0 is the -y edge; the heightmap's row 0 is the +y edge.
-        hf = _max_filter(np.maximum(hm, 0.0), ps.dilate_px)[::-1]
+        hf = _pile_field(ps)[::-1]
         top = max(float(hf.max()), _EMPTY_PILE_HEIGHT)
         half = (hc.size - 1) / 2 * hc.resolution
         spec.add_hfield(
@@ -430,8 +436,7 @@ class CollisionChecker:
         if ps.heightmap is not None:  # the height field as built (dilated), image convention
             hc = ps.heightmap_config or raycast.heightmap_config()
             xs, ys = raycast.heightmap_grid(hc)
-            hf = _max_filter(np.maximum(np.asarray(ps.heightmap, dtype=float), 0.0), ps.dilate_px)
-            self._hf = (hf, float(xs[0]), float(ys[0]), float(hc.resolution))
+            self._hf = (_pile_field(ps), float(xs[0]), float(ys[0]), float(hc.resolution))
         self._applied_margin = -1.0
         self._apply_margin(self.margin)
         if self._held is not None:

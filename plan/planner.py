@@ -149,16 +149,23 @@ class MotionPlanner:
             s0[i], s1[i] = float(q0[i]), float(q1[i])
         return bool(si.checkMotion(s0, s1))
 
-    def _setup(self, q_start: np.ndarray, q_goal: np.ndarray):
-        c = self.config
+    def _validity(self, q_start: np.ndarray, q_goal: np.ndarray):
+        """The query's validity test of a configuration (7,): checker margin, none near the start and goal."""
         checker = self.checker
-        relax = c.endpoint_relax
+        relax = self.config.endpoint_relax
 
-        def valid(state) -> bool:
-            q = np.array([state[i] for i in range(N_JOINTS)])
+        def valid(q: np.ndarray) -> bool:
             if min(np.max(np.abs(q - q_start)), np.max(np.abs(q - q_goal))) <= relax:
                 return checker.is_valid_unbounded(q, 0.0)
             return checker.is_valid_unbounded(q)
+
+        return valid
+
+    def _setup(self, q_start: np.ndarray, q_goal: np.ndarray, valid_q):
+        c = self.config
+
+        def valid(state) -> bool:
+            return valid_q(np.array([state[i] for i in range(N_JOINTS)]))
 
         space, si = self._space_information(valid)
         start, goal = space.allocState(), space.allocState()
@@ -172,7 +179,7 @@ class MotionPlanner:
             planner.setRange(c.range)
         planner.setProblemDefinition(pdef)
         planner.setup()
-        return space, si, pdef, planner, valid
+        return space, si, pdef, planner
 
     def plan(
         self, q_start: np.ndarray, q_goal: np.ndarray, seed: int = 0, time_limit: float | None = None
@@ -212,10 +219,11 @@ class MotionPlanner:
             if not report.valid:
                 return done(status, _describe(what, report))
 
-        _seed_ompl(seed)
-        _, si, pdef, planner, valid = self._setup(q_start, q_goal)
-        if c.try_direct and _segment_free(q_start, q_goal, c.dense_step, lambda q: valid(_State(q))):
+        valid_q = self._validity(q_start, q_goal)
+        if c.try_direct and _segment_free(q_start, q_goal, c.dense_step, valid_q):
             return done(PlanStatus.EXACT, "", np.stack([q_start, q_goal]))
+        _seed_ompl(seed)
+        _, si, pdef, planner = self._setup(q_start, q_goal, valid_q)
         solved = planner.solve(float(c.time_limit if time_limit is None else time_limit))
         kind = solved.getStatus()
         if kind != ob.PlannerStatus.EXACT_SOLUTION or not pdef.hasExactSolution():
@@ -237,16 +245,6 @@ class MotionPlanner:
             if self.checker.path_valid(candidate, c.dense_step, c.dense_margin) is None:
                 return done(PlanStatus.EXACT, "", candidate)
         return done(PlanStatus.DENSE_INVALID, "the path collides between the edge checks' samples")
-
-
-class _State:
-    """An indexable stand-in for an OMPL state, so the planner's validity function can test numpy configurations."""
-
-    def __init__(self, q: np.ndarray):
-        self.q = q
-
-    def __getitem__(self, i: int) -> float:
-        return float(self.q[i])
 
 
 def _segment_free(q0: np.ndarray, q1: np.ndarray, step: float, valid) -> bool:

@@ -236,6 +236,14 @@ def tcp_point_blocked(ctx: MotionContext, T_world_tcp: np.ndarray) -> bool:
     return bool(z < ctx.checker.surface_height(float(x), float(y)))
 
 
+def _preput_reachable(
+    ctx: MotionContext, T_world_obj_put: np.ndarray, T_obj_tcp: np.ndarray, offset: np.ndarray
+) -> bool:
+    """:func:`reachable_approach` at the pre-put of a grasp (7,); yaw-independent, so it may run before a pick."""
+    T_tcp_pre = pose_mul(translate_world(T_world_obj_put, offset), T_obj_tcp)
+    return reachable_approach(T_tcp_pre, ctx.config.min_outward_approach)
+
+
 def _line_valid(ctx: MotionContext, path: np.ndarray, first: int = 0, last: int | None = None) -> bool:
     """Segments ``first .. last-1`` of a line path valid at margin 0 in the checker's current state."""
     last = len(path) - 1 if last is None else last
@@ -341,10 +349,10 @@ def _plan_put(
 ) -> PutPlan | None:
     """Uncached :func:`plan_put`."""
     c = ctx.config
+    if not _preput_reachable(ctx, T_world_obj_put, T_obj_tcp, offset):
+        return None
     T_obj_pre = translate_world(T_world_obj_put, offset)
     T_tcp_pre = pose_mul(T_obj_pre, T_obj_tcp)
-    if not reachable_approach(T_tcp_pre, c.min_outward_approach):
-        return None
     _set_state(ctx, None, None)
 
     def accept(q: np.ndarray) -> bool:
@@ -397,8 +405,7 @@ def screen_transport(
     """
     if pick_first:
         # The suction axis at the pre-put does not depend on the yaw the pick will choose: test it before any IK.
-        T_tcp_pre = pose_mul(translate_world(T_world_obj_to, offset), T_obj_tcp)
-        if not reachable_approach(T_tcp_pre, ctx.config.min_outward_approach):
+        if not _preput_reachable(ctx, T_world_obj_to, T_obj_tcp, offset):
             return
         for k, pick in enumerate(_pick_variants(ctx, T_world_obj_from, T_obj_tcp, q_seed)):
             # Relaxation (cached), once the pick is known to work: without a collision-free pre-put for some yaw

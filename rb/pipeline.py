@@ -226,7 +226,7 @@ def _context(
 
 
 def _with_restarts(primitives_config: ConfigDict, ik_restarts: int) -> ConfigDict:
-    c = ConfigDict(primitives_config.to_dict())
+    c = primitives_config.copy_and_resolve_references()
     c.ik_restarts = int(ik_restarts)
     return c
 
