@@ -32,7 +32,7 @@ from ml_collections import ConfigDict
 
 from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
 from rb.dataset import Batch, ShardDataset, read_manifest
-from rb.errors import ConfigError, ModelError
+from rb.errors import ConfigError, ModelError, unknown
 from rb.version import code_version
 
 _SPEC_FROM_CONFIG = tuple(f.name for f in dataclasses.fields(ModelSpec) if f.name not in ("kind", "num_classes"))
@@ -47,7 +47,9 @@ def default_config() -> ConfigDict:
       seed: Seed of parameter initialisation and data order.
       batch_size: Training batch size.
       eval_batch_size: Validation batch size.
-      learning_rate: Adam learning rate.
+      learning_rate: Adam learning rate (the peak of the schedule).
+      lr_schedule: ``constant``, or ``cosine``: decays from ``learning_rate`` to 0 over all epochs' steps.
+      weight_decay: Decoupled weight decay (AdamW) if > 0.
       num_epochs: Epochs to train.
       num_train_steps: If > 0, stop at this total step (inside an epoch, after checkpointing); -1: all epochs.
       shuffle_buffer_shards: Shards shuffled together by the loader.
@@ -66,6 +68,8 @@ def default_config() -> ConfigDict:
     c.batch_size = 256
     c.eval_batch_size = 1024
     c.learning_rate = 1e-3
+    c.lr_schedule = "constant"
+    c.weight_decay = 0.0
     c.num_epochs = 20
     c.num_train_steps = -1
     c.shuffle_buffer_shards = 4
@@ -210,10 +214,30 @@ def _loss(spec: ModelSpec, length_weight: float, params, inputs, targets) -> jax
     return loss
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate_schedule(learning_rate: float, schedule: str, decay_steps: int) -> float | optax.Schedule:
+    """A config's ``lr_schedule``: the constant rate itself, or a step -> rate function."""
+    if schedule == "constant":
+        return learning_rate
+    if schedule == "cosine":
+        return optax.cosine_decay_schedule(learning_rate, max(1, decay_steps))
+    raise ConfigError(unknown("lr_schedule", schedule, LR_SCHEDULES))
+
+
 @functools.cache
-def make_steps(spec: ModelSpec, learning_rate: float, length_weight: float):
+def make_steps(
+    spec: ModelSpec,
+    learning_rate: float,
+    length_weight: float,
+    schedule: str = "constant",
+    decay_steps: int = 0,
+    weight_decay: float = 0.0,
+):
     """(optimizer, jitted train step, jitted eval step) of a spec; cached so repeated runs reuse compilations."""
-    tx = optax.adam(learning_rate)
+    lr = learning_rate_schedule(learning_rate, schedule, decay_steps)
+    tx = optax.adamw(lr, weight_decay=weight_decay) if weight_decay > 0 else optax.adam(lr)
     loss = functools.partial(_loss, spec, length_weight)
 
     @functools.partial(jax.jit, donate_argnums=0)
@@ -360,6 +384,8 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     manifest = read_manifest(data_dir)
     if manifest["kind"] != config.kind:
         raise ConfigError(f"config.kind is {config.kind!r} but {data_dir} is a {manifest['kind']!r} dataset")
+    if config.lr_schedule not in LR_SCHEDULES:
+        raise ConfigError(unknown("lr_schedule", config.lr_schedule, LR_SCHEDULES))
     spec = model_spec(config, len(manifest["classes"]))
     metric = config.best_metric or f"val/{spec.heads[-1]}/auroc"
     workdir.mkdir(parents=True, exist_ok=True)
@@ -368,18 +394,10 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         old = json.loads(config_path.read_text())
         if old.get("kind") != config.kind or old.get("model") != json.loads(config.model.to_json()):
             raise ModelError(f"{workdir} holds a run of another model (kind/model config differ); use a new workdir")
+        optimizer = ("lr_schedule", "weight_decay")
+        if any(old.get(k, default_config()[k]) != config[k] for k in optimizer):
+            raise ModelError(f"{workdir} has another optimizer ({', '.join(optimizer)}); use a new workdir")
     config_path.write_text(config.to_json(indent=1) + "\n")
-
-    tx, train_step, eval_step = make_steps(spec, float(config.learning_rate), float(config.length_loss_weight))
-    params = init_params(spec, jax.random.key(config.seed))
-    state = TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params))
-    ckpt = _Checkpoints(workdir, config.max_checkpoints)
-    restored = ckpt.restore_latest(state)
-    if restored is not None:
-        state = restored
-    start_step = int(state.step)
-    if start_step:
-        log(f"resumed from {workdir / 'checkpoints' / str(start_step)}")
 
     def make_train(epoch: int) -> ShardDataset:
         return ShardDataset(
@@ -398,6 +416,23 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     total = steps_per_epoch * config.num_epochs
     if config.num_train_steps > 0:
         total = min(total, config.num_train_steps)
+    tx, train_step, eval_step = make_steps(
+        spec,
+        float(config.learning_rate),
+        float(config.length_loss_weight),
+        config.lr_schedule,
+        steps_per_epoch * config.num_epochs,
+        float(config.weight_decay),
+    )
+    params = init_params(spec, jax.random.key(config.seed))
+    state = TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params))
+    ckpt = _Checkpoints(workdir, config.max_checkpoints)
+    restored = ckpt.restore_latest(state)
+    if restored is not None:
+        state = restored
+    start_step = int(state.step)
+    if start_step:
+        log(f"resumed from {workdir / 'checkpoints' / str(start_step)}")
     metrics_path = workdir / "metrics.jsonl"
     rows = _read_metrics(metrics_path, start_step)
     metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))

@@ -1,48 +1,61 @@
 #!/usr/bin/env bash
-# Makes the shipped default scorers of one gripper: generates the pickable and reorientable datasets with the
-# default data configs, trains both models with the default training configs, and exports them to
-# assets/scorers/<kind>_<gripper>/. The pickable model trains on the GPU while the reorientable data is generated
-# on the CPU cores.
+# Makes the shipped default scorers. For each JOB (<kind>_<gripper>: pickable_i_shape, reorientable_i_shape,
+# pickable_l_shape, reorientable_l_shape; default: all four, in that order) it generates the dataset with the default
+# data config (configs of rb.datagen), then trains with the default training config (configs/<kind>.py) and exports
+# to assets/scorers/JOB/. A job trains on the GPU in the background while the next job's dataset is generated on the
+# CPU cores; the script waits for all trainings at the end.
 #
-#   scripts/train_default_scorers.sh GRIPPER PILES WORK [extra overrides for both trainings...]
+#   scripts/train_default_scorers.sh PILES WORK [JOB...]
 #
-# GRIPPER: i_shape or l_shape. PILES: a folder from `rb generate piles --n 1200` (the same piles the data configs
-# would simulate from their seeds, made once). WORK: scratch folder for datasets and training workdirs.
+# PILES: a folder from `rb generate piles --n 1200` (the same piles the data configs would simulate from their
+# seeds, made once). WORK: scratch folder for datasets and training workdirs.
 # Summaries (dataset JSON, best checkpoint, metrics, learning curves) are copied beside the exported weights.
-# Environment: WORKERS (default all cores), SCORERS (default assets/scorers), GEN_ARGS (extra data overrides).
+# Environment: WORKERS (default all cores), SCORERS (default assets/scorers), GEN_ARGS (extra data-config overrides
+# for every dataset), TRAIN_ARGS (extra training-config overrides for every training).
 set -euo pipefail
-gripper=${1:?gripper (i_shape or l_shape)}
-piles=${2:?piles folder}
-work=${3:?work folder}
-shift 3
+piles=${1:?piles folder}
+work=${2:?work folder}
+shift 2
+jobs_list=("$@")
+[ ${#jobs_list[@]} -gt 0 ] || jobs_list=(pickable_i_shape reorientable_i_shape pickable_l_shape reorientable_l_shape)
 rb="python3 -m rb.cli"
 workers=${WORKERS:-$(nproc)}
-scorers=${SCORERS:-assets/scorers}  # where the exported scorers go
-# shellcheck disable=SC2206  # GEN_ARGS: extra data-config overrides for both datasets (tests use tiny seeds)
+scorers=${SCORERS:-assets/scorers}
+# shellcheck disable=SC2206  # word-split override lists (tests use tiny seeds)
 gen_args=(${GEN_ARGS:-})
-# The two trainings may overlap on one GPU: each takes at most this share of its memory.
-export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.45}
+# shellcheck disable=SC2206
+train_args=(${TRAIN_ARGS:-})
+# Trainings may overlap on one GPU: each takes at most this share of its memory.
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.3}
+for job in "${jobs_list[@]}"; do
+  case $job in
+    pickable_i_shape | reorientable_i_shape | pickable_l_shape | reorientable_l_shape) ;;
+    *) echo "unknown job $job (expected <pickable|reorientable>_<i_shape|l_shape>)" >&2 && exit 2 ;;
+  esac
+done
 mkdir -p "$work"
 
-$rb generate pickable --out "$work/data_pickable_$gripper" --workers "$workers" \
-  --config.gripper="$gripper" --config.piles="$piles" "${gen_args[@]}" >"$work/gen_pickable_$gripper.json" 2>"$work/gen_pickable_$gripper.log"
-cat "$work/gen_pickable_$gripper.json"
-
-train() {  # kind
-  $rb train --config "configs/$1.py" --workdir "$work/train_$1_$gripper" \
-    --config.data_dir="$work/data_$1_$gripper" "${@:2}" >"$work/train_$1_$gripper.log" 2>&1
-  $rb export "$work/train_$1_$gripper" --out "$scorers/$1_$gripper"
-  cp "$work/gen_$1_$gripper.json" "$scorers/$1_$gripper/dataset.json"
-  cp "$work/train_$1_$gripper/best.json" "$scorers/$1_$gripper/best.json"
-  cp "$work/train_$1_$gripper/metrics.jsonl" "$scorers/$1_$gripper/metrics.jsonl"
-  cp "$work/train_$1_$gripper/curves.png" "$scorers/$1_$gripper/curves.png"
+train() {  # job kind
+  $rb train --config "configs/$2.py" --workdir "$work/train_$1" \
+    --config.data_dir="$work/data_$1" "${train_args[@]}" >"$work/train_$1.log" 2>&1
+  $rb export "$work/train_$1" --out "$scorers/$1"
+  cp "$work/gen_$1.json" "$scorers/$1/dataset.json"
+  for f in best.json metrics.jsonl curves.png; do cp "$work/train_$1/$f" "$scorers/$1/$f"; done
 }
 
-train pickable "$@" &
-pick=$!
-$rb generate reorientable --out "$work/data_reorientable_$gripper" --workers "$((workers > 2 ? workers - 2 : 1))" \
-  --config.gripper="$gripper" --config.piles="$piles" "${gen_args[@]}" >"$work/gen_reorientable_$gripper.json" 2>"$work/gen_reorientable_$gripper.log"
-cat "$work/gen_reorientable_$gripper.json"
-train reorientable "$@"
-wait "$pick"
-tail -n 3 "$work"/train_*_"$gripper".log
+pids=()
+for job in "${jobs_list[@]}"; do
+  kind=${job%%_*}
+  gripper=${job#*_}
+  w=$workers
+  [ ${#pids[@]} -eq 0 ] || w=$((workers > 2 ? workers - 2 : 1))  # leave cores to the running training
+  $rb generate "$kind" --out "$work/data_$job" --workers "$w" --config.gripper="$gripper" --config.piles="$piles" \
+    "${gen_args[@]}" >"$work/gen_$job.json" 2>"$work/gen_$job.log"
+  cat "$work/gen_$job.json"
+  train "$job" "$kind" &
+  pids+=($!)
+done
+status=0
+for p in "${pids[@]}"; do wait "$p" || status=1; done
+for job in "${jobs_list[@]}"; do tail -n 3 "$work/train_$job.log"; done
+exit $status

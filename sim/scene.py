@@ -34,6 +34,10 @@ def default_config() -> ConfigDict:
     # drawn at the table's size). MJX's box-mesh contacts let resting objects slide; its plane-mesh ones match C.
     c.table_type = "box"
     c.max_contact_points = 8
+    # Constraint solver caps (MuJoCo's defaults). Newton converges in a few iterations, so MuJoCo C rarely reaches
+    # them; MJX batches the solver loop and runs until the slowest slot converges, so caps bound its cost.
+    c.iterations = 100
+    c.ls_iterations = 50
     return c
 
 
@@ -120,6 +124,8 @@ def new_world_spec(config: ConfigDict | None = None, gripper: str | None = None)
     spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{c.integrator.upper()}")
     spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{c.cone.upper()}")
     spec.option.impratio = c.impratio
+    spec.option.iterations = c.iterations
+    spec.option.ls_iterations = c.ls_iterations
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]

@@ -1,0 +1,79 @@
+"""Settles/s of the MJX engine under drop-physics variants, and how often each agrees with the default physics.
+
+Each variant overrides fields of :func:`sim.drops.default_config` (``timestep``, ``cone``, ``impratio``,
+``iterations``, ``ls_iterations``, ``max_contact_points``). Per class, the same ``--n`` drops
+(:func:`sim.drops.random_drop_poses`, seed 0) are settled by MJX with each variant; the first ``200 x workers``
+are also settled once by MuJoCo C with the default physics in a process pool, and each variant's resting faces
+are compared with those (the labels' physics). Prints one JSON object per (class, variant) as it goes.
+
+Usage::
+
+  python benchmarks/bench_settle_sweep.py --n 40960 --batch 16384 --classes 003_cracker_box \\
+      --variant it8:iterations=8,ls_iterations=8 --variant dt5:timestep=0.005,iterations=8,ls_iterations=8
+"""
+
+import argparse
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+
+import numpy as np
+
+from rb.config import apply_overrides
+from sim import drops, settle_mjx
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """``name:key=value,key=value`` -> (name, ["key=value", ...])."""
+    name, _, body = text.partition(":")
+    return name, [item for item in body.split(",") if item]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=40960)
+    ap.add_argument("--batch", type=int, default=16384)
+    ap.add_argument("--classes", nargs="+", default=["003_cracker_box"])
+    ap.add_argument("--variant", action="append", default=[], help="name:key=value,... (repeatable)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--json", default=None, help="also write all results to this file")
+    args = ap.parse_args()
+    import jax
+
+    variants = [parse_variant(v) for v in args.variant] or [("default", {})]
+    results = {"device": str(jax.devices()[0]), "n": args.n, "batch": args.batch, "runs": []}
+    for name in args.classes:
+        poses = drops.random_drop_poses(name, args.n, np.random.default_rng(0))
+        n_c = min(args.n, 200 * args.workers)
+        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+            ref = list(pool.map(drops.settle_c, [name] * args.workers, np.array_split(poses[:n_c], args.workers)))
+        faces_c = np.concatenate([drops.resting_face(r.poses) for r in ref])
+        for vname, overrides in variants:
+            config = apply_overrides(drops.default_config(), overrides)
+            engine = settle_mjx.SettleEngine(name, batch=args.batch, config=config)
+            compile_s = engine.compile(args.n)
+            t = time.perf_counter()
+            r = engine.settle(poses)
+            seconds = time.perf_counter() - t
+            row = {
+                "class": name,
+                "variant": vname,
+                "overrides": overrides,
+                "compile_s": round(compile_s, 1),
+                "settles_per_s": round(args.n / seconds, 1),
+                "timeout_fraction": round(float(r.timed_out.mean()), 4),
+                "left_table_fraction": round(float(r.left_table.mean()), 4),
+                "mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
+                "face_agreement_vs_c_default": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
+            }
+            results["runs"].append(row)
+            print(json.dumps(row), flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
