@@ -18,7 +18,7 @@ from sim.settle import SettleParams, WindowSettle
 
 
 def default_config() -> ConfigDict:
-    """Drop physics (the world's, :func:`sim.scene.default_config`) and the leave-the-table rule.
+    """Drop physics (the world's, :func:`sim.scene.default_config`, with solver caps) and the leave-the-table rule.
 
     The table is a plane (MJX's box-mesh contacts let resting objects slide, its plane-mesh contacts agree with
     MuJoCo C), so leaving the table is judged by the footprint ``table_half_size`` around ``table_center``.
@@ -26,6 +26,11 @@ def default_config() -> ConfigDict:
     c = scene.default_config()
     c.table_type = "plane"
     c.min_z = -0.05
+    # Solver caps for the batched engine (MJX runs a batch's solver loop until its slowest slot converges). With
+    # MuJoCo C they change little: 98.7-99.7 % of 300 drops per class (cracker box, drill, pitcher) rest on the same
+    # face as with MuJoCo's 100 / 50, about what C agrees with itself under tiny perturbations; 4 / 6 gave 85-97 %.
+    c.iterations = 8
+    c.ls_iterations = 8
     return c
 
 

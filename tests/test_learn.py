@@ -240,3 +240,22 @@ def test_rb_bench_scorer_times_exported_folders(trained, tmp_path, capsys):
     r = json.loads((tmp_path / "b.json").read_text())[str(d)]
     assert r["kind"] == "pickable" and r["candidates"] == 40_960
     assert r["total_ms"] > 0 and r["encode_scene_ms"] > 0 and r["score_only_ms"] > 0
+
+
+def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
+    assert train.learning_rate_schedule(1e-3, "constant", 100) == 1e-3
+    cosine = train.learning_rate_schedule(1e-3, "cosine", 100)
+    assert float(cosine(0)) == pytest.approx(1e-3) and float(cosine(50)) == pytest.approx(5e-4)
+    assert float(cosine(100)) == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ConfigError, match="lr_schedule.*cosine"):
+        train.learning_rate_schedule(1e-3, "linear", 100)
+    data, _, _ = trained
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        train.train_and_evaluate(tiny_config("pickable", data, lr_schedule="step"), tmp_path / "x", log=print)
+    # A workdir of a constant-rate run refuses to resume with another optimizer (its state would not restore).
+    work = tmp_path / "w"
+    work.mkdir()
+    (work / "config.json").write_text(tiny_config("pickable", data).to_json())
+    for change in ({"lr_schedule": "cosine"}, {"weight_decay": 0.01}):
+        with pytest.raises(ModelError, match="another optimizer"):
+            train.train_and_evaluate(tiny_config("pickable", data, **change), work, log=print)
