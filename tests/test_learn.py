@@ -247,7 +247,7 @@ def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
     cosine = train.learning_rate_schedule(1e-3, "cosine", 100)
     assert float(cosine(0)) == pytest.approx(1e-3) and float(cosine(50)) == pytest.approx(5e-4)
     assert float(cosine(100)) == pytest.approx(0.0, abs=1e-9)
-    with pytest.raises(ConfigError, match="lr_schedule.*cosine"):
+    with pytest.raises(ConfigError, match=r"lr_schedule.*cosine"):
         train.learning_rate_schedule(1e-3, "linear", 100)
     data, _, _ = trained
     with pytest.raises(ConfigError, match="lr_schedule"):
@@ -259,3 +259,28 @@ def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
     for change in ({"lr_schedule": "cosine"}, {"weight_decay": 0.01}):
         with pytest.raises(ModelError, match="another optimizer"):
             train.train_and_evaluate(tiny_config("pickable", data, **change), work, log=print)
+
+
+SHIPPED = [("pickable", "i_shape"), ("reorientable", "i_shape")]
+
+
+@pytest.mark.parametrize(("kind", "gripper"), SHIPPED)
+def test_shipped_default_scorers_load_and_score(kind, gripper):
+    from learn.scorer import default_dir
+    from sim import objects
+
+    scorer = Scorer.load(kind=kind, gripper=gripper)
+    assert (scorer.kind, scorer.gripper, scorer.classes) == (kind, gripper, tuple(objects.TARGET_CLASSES))
+    assert scorer.meta["val_metrics"][f"val/{kind}/auroc"] > 0.5
+    for f in ("dataset.json", "best.json", "metrics.jsonl", "curves.png"):
+        assert (default_dir(kind, gripper) / f).is_file(), f
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(16, 4))
+    cands = np.concatenate(
+        [rng.uniform([0.3, -0.3, 0.02], [0.7, 0.3, 0.2], (16, 3)), q / np.linalg.norm(q, axis=1)[:, None]], 1
+    )
+    args = (np.zeros((128, 128)), 0, np.array([0.5, 0.0, 0.05, 1, 0, 0, 0]), cands, np.zeros(3), np.array([0, 0, 1.0]))
+    s = scorer.score(*args)
+    assert s.validity.shape == (16,) and np.isfinite(s.validity).all() and ((s.validity >= 0) & (s.validity <= 1)).all()
+    assert s.validity.std() > 0  # the candidates' poses matter
+    np.testing.assert_array_equal(scorer.score(*args).validity, s.validity)
