@@ -27,6 +27,7 @@ from rb.errors import ConfigError, unknown
 from sim import objects, shelf
 
 SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
+SETTLE_ENGINES = ("c", "mjx")
 
 
 def default_pickable_config() -> ConfigDict:
@@ -43,6 +44,12 @@ def default_pickable_config() -> ConfigDict:
     c.targets_per_pile = 2  # target-class objects labelled per pile (each with a random goal face)
     c.candidates_per_unit = 32  # 1,050 piles x 2 targets x 32 drops x 2 grasps = 134,400 samples at most
     c.grasps_per_candidate = 2
+    # Settling engine of the released candidates: "c" (MuJoCo C in each worker) or "mjx" (each round's drops
+    # batched by class on the default JAX device, e.g. a GPU, in the main process).
+    c.settle_engine = "c"
+    c.mjx_units_per_round = 256  # units whose drops are settled together (mjx)
+    c.mjx_batch = 4096  # MJX slots per class (mjx)
+    c.mjx_queue = 8192  # drops per compiled MJX call, the last one of a round padded (mjx)
     c.shard_size = 4096
     c.labels = labels.default_config()
     return c
@@ -54,6 +61,7 @@ def default_reorientable_config() -> ConfigDict:
 
     c = default_pickable_config()
     del c.candidates_per_unit, c.grasps_per_candidate, c.labels
+    del c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue
     c.pairs_per_unit = 32
     c.preput = 0.10
     c.primitives = primitives.default_config()
@@ -119,22 +127,35 @@ def unit_target(unit: Unit, pile, c: ConfigDict) -> int | None:
     return cands[int(order[unit.slot])] if unit.slot < len(cands) else None
 
 
-def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
-    """Samples, the pile heightmap (None for a unit without a target) and stats of one unit (in a worker)."""
+@dataclass
+class PickablePrep:
+    """A pickable unit between its two phases: the released candidates to settle and what labelling them needs."""
+
+    unit: Unit
+    rng: np.random.Generator  # the unit's generator, advanced past the candidate choice
+    class_name: str
+    init_pose: np.ndarray  # (7,) the target in the pile
+    released: np.ndarray  # (k, 7) candidate poses to release
+    heightmap: np.ndarray  # the pile without the target (labelling's collision model)
+    shelf_config: ConfigDict | None
+    goal_T_obj_tcp: np.ndarray  # (G, 7) goal-feasible grasps (T_obj_tcp)
+    goal_points: np.ndarray  # (G, 3)
+    goal_normals: np.ndarray  # (G, 3)
+
+
+def pickable_prepare(unit: Unit, c: ConfigDict) -> tuple[PickablePrep | None, np.ndarray | None, dict]:
+    """Phase 1 of a pickable unit (in a worker): (prep, or None if nothing to release; pile heightmap; stats)."""
     from plan import candidates as cand_lib
     from plan.collision import pile_heightmap
-    from plan.labels import PickableLabeller
     from rb import pipeline
-    from sim import drops, raycast, task
-    from sim.robot import HOME_Q
+    from sim import raycast, task
 
     rng = np.random.default_rng([c.seed, unit.pile_seed, unit.slot, shelf.FACES.index(unit.face)])
-    empty = _empty("pickable")
     stats = {"goal_grasps": 0, "candidates": 0, "settled": 0}
     pile = _pile(unit.pile_seed, c)
     target = unit_target(unit, pile, c)
     if target is None:
-        return empty, None, stats
+        return None, None, stats
     ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), c.gripper, pile=pile)
     d = ts.new_data()
     cls = ts.target_class
@@ -143,37 +164,67 @@ def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.
     goal = pipeline.goal_grasps(ts, d, rng, pipeline.default_config().grasps)
     stats["goal_grasps"] = len(goal)
     if len(goal) == 0:
-        return empty, scene_hm, stats
+        return None, scene_hm, stats
     cands = cand_lib.reorientation_candidates(cls, hm)
     stats["candidates"] = len(cands)
     if len(cands) == 0:
-        return empty, scene_hm, stats
+        return None, scene_hm, stats
     pick = rng.choice(len(cands), size=min(c.candidates_per_unit, len(cands)), replace=False)
-    released = cands.poses[pick]
-    settled = drops.settle_c(cls, released)
-    stats["settled"] = int(settled.settled.sum())
-    labeller = PickableLabeller(c.gripper, cls, hm, c.labels, shelf_config=ts.shelf_config)
+    prep = PickablePrep(
+        unit=unit,
+        rng=rng,
+        class_name=cls,
+        init_pose=np.asarray(ts.pile.poses[ts.target], float),
+        released=cands.poses[pick],
+        heightmap=hm,
+        shelf_config=ts.shelf_config,
+        goal_T_obj_tcp=goal.T_obj_tcp,
+        goal_points=goal.points,
+        goal_normals=goal.normals,
+    )
+    return prep, scene_hm, stats
+
+
+def pickable_label(prep: PickablePrep, settled, c: ConfigDict) -> dict[str, np.ndarray]:
+    """Phase 2 of a pickable unit (in a worker): samples from its settled drops (:class:`sim.drops.DropResult`)."""
+    from plan.labels import PickableLabeller
+    from sim.robot import HOME_Q
+
+    rng = prep.rng
+    labeller = PickableLabeller(c.gripper, prep.class_name, prep.heightmap, c.labels, shelf_config=prep.shelf_config)
     rows = []
-    for i in range(len(released)):
-        for g in rng.choice(len(goal), size=min(c.grasps_per_candidate, len(goal)), replace=False):
+    n_goal = len(prep.goal_T_obj_tcp)
+    for i in range(len(prep.released)):
+        for g in rng.choice(n_goal, size=min(c.grasps_per_candidate, n_goal), replace=False):
             ok = (
                 bool(settled.settled[i])
-                and labeller.label(settled.poses[i], goal.T_obj_tcp[g : g + 1], rng, HOME_Q).pickable
+                and labeller.label(settled.poses[i], prep.goal_T_obj_tcp[g : g + 1], rng, HOME_Q).pickable
             )
             rows.append((i, int(g), ok))
     n = len(rows)
     idx = np.array([r[0] for r in rows], dtype=int)
     gi = np.array([r[1] for r in rows], dtype=int)
-    samples = {
-        "pile_seed": np.full(n, unit.pile_seed, np.int64),
-        "class_id": np.full(n, objects.TARGET_CLASSES.index(cls), np.int32),
-        "init_pose": np.repeat(ts.pile.poses[ts.target][None].astype(np.float32), n, axis=0),
-        "candidate_pose": released[idx].astype(np.float32),
-        "grasp_point": goal.points[gi].astype(np.float32),
-        "grasp_axis": (-goal.normals[gi]).astype(np.float32),
+    return {
+        "pile_seed": np.full(n, prep.unit.pile_seed, np.int64),
+        "class_id": np.full(n, objects.TARGET_CLASSES.index(prep.class_name), np.int32),
+        "init_pose": np.repeat(prep.init_pose[None].astype(np.float32), n, axis=0),
+        "candidate_pose": prep.released[idx].astype(np.float32),
+        "grasp_point": prep.goal_points[gi].astype(np.float32),
+        "grasp_axis": (-prep.goal_normals[gi]).astype(np.float32),
         "pickable": np.array([r[2] for r in rows], dtype=bool),
     }
-    return samples, scene_hm, stats
+
+
+def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
+    """Samples, the pile heightmap (None for a unit without a target) and stats of one unit, settled by MuJoCo C."""
+    from sim import drops
+
+    prep, scene_hm, stats = pickable_prepare(unit, c)
+    if prep is None:
+        return _empty("pickable"), scene_hm, stats
+    settled = drops.settle_c(prep.class_name, prep.released)
+    stats["settled"] = int(settled.settled.sum())
+    return pickable_label(prep, settled, c), scene_hm, stats
 
 
 def _empty(kind: str) -> dict[str, np.ndarray]:
@@ -265,6 +316,48 @@ def _work(args: tuple[str, Unit, str]) -> tuple[Unit, dict[str, np.ndarray], np.
     return unit, samples, hm, stats, time.perf_counter() - t
 
 
+def _prepare_work(args: tuple[Unit, str]):
+    import json
+
+    unit, cj = args
+    return pickable_prepare(unit, ConfigDict(json.loads(cj)))
+
+
+def _label_work(args) -> dict[str, np.ndarray]:
+    import json
+
+    prep, settled, cj = args
+    return pickable_label(prep, settled, ConfigDict(json.loads(cj)))
+
+
+def _pickable_mjx(
+    pool: ProcessPoolExecutor, todo: list[Unit], c: ConfigDict, cj: str
+) -> Iterator[tuple[Unit, dict[str, np.ndarray], np.ndarray | None]]:
+    """Pickable units in rounds: scenes and candidates in the pool, every round's drops settled by class on the
+    default JAX device (one compiled :class:`sim.settle_mjx.SettleEngine` per class), labels in the pool."""
+    from sim import drops, settle_mjx
+
+    engines: dict[str, settle_mjx.SettleEngine] = {}
+    step = max(1, c.mjx_units_per_round)
+    for start in range(0, len(todo), step):
+        chunk = todo[start : start + step]
+        preps = list(pool.map(_prepare_work, [(u, cj) for u in chunk]))
+        ready = [i for i, (p, _, _) in enumerate(preps) if p is not None]
+        settled: dict[int, drops.DropResult] = {}
+        for name in sorted({preps[i][0].class_name for i in ready}):
+            mine = [i for i in ready if preps[i][0].class_name == name]
+            if name not in engines:
+                engines[name] = settle_mjx.SettleEngine(name, batch=c.mjx_batch, config=drops.default_config())
+            result = engines[name].settle_queued(np.concatenate([preps[i][0].released for i in mine]), c.mjx_queue)
+            ends = np.cumsum([len(preps[i][0].released) for i in mine])
+            for i, a, b in zip(mine, np.concatenate([[0], ends[:-1]]), ends, strict=True):
+                settled[i] = result[a:b]
+        labelled = pool.map(_label_work, [(preps[i][0], settled[i], cj) for i in ready])
+        samples = dict(zip(ready, labelled, strict=True))
+        for i, unit in enumerate(chunk):
+            yield unit, samples.get(i, _empty("pickable")), preps[i][1]
+
+
 def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, progress: bool = True) -> dict:
     """Generates (or resumes) a dataset of ``kind``; returns a summary (samples, positive rate per label, rate).
 
@@ -276,6 +369,8 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     if kind not in _UNIT_FUNCTIONS:
         raise ConfigError(unknown("dataset kind", kind, KINDS))
     check_gripper(c.gripper)
+    if kind == "pickable" and c.settle_engine not in SETTLE_ENGINES:
+        raise ConfigError(unknown("settle_engine", c.settle_engine, SETTLE_ENGINES))
     seeds = splits(c)
     writer = DatasetWriter(out, kind, c.to_dict(), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
     todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
@@ -286,7 +381,11 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
     with writer, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        for unit, samples, hm, _, _ in pool.map(_work, [(kind, u, cj) for u in todo], chunksize=1):
+        if kind == "pickable" and c.settle_engine == "mjx":
+            results = _pickable_mjx(pool, todo, c, cj)
+        else:
+            results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, [(kind, u, cj) for u in todo], chunksize=1))
+        for unit, samples, hm in results:
             writer.write_unit(unit.unit_id, unit.split, samples, {} if hm is None else {unit.pile_seed: hm})
             n_samples += len(samples["pile_seed"])
             for k in positives:

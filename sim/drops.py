@@ -55,6 +55,21 @@ class DropResult:
         """(N,) neither settled nor left the table within the horizon."""
         return ~self.settled & ~self.left_table
 
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def __getitem__(self, index) -> "DropResult":
+        """The results of a slice (or index array) of the drops."""
+        return DropResult(self.poses[index], self.settled[index], self.left_table[index], self.time_to_rest[index])
+
+    @staticmethod
+    def concatenate(results: "list[DropResult]") -> "DropResult":
+        """One result of several, in order."""
+        return DropResult(*(np.concatenate([getattr(r, f) for r in results]) for f in _RESULT_FIELDS))
+
+
+_RESULT_FIELDS = ("poses", "settled", "left_table", "time_to_rest")
+
 
 def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World:
     """Table and one free object (no visual mesh), with the world's physics."""

@@ -178,3 +178,20 @@ class SettleEngine:
             left_table=np.asarray(s.left),
             time_to_rest=np.asarray(s.t_rest, dtype=float),
         )
+
+    def settle_queued(self, poses: np.ndarray, queue: int) -> drops.DropResult:
+        """Settles any number of drops in queues of exactly ``queue`` drops (the last one padded with copies of its
+        first drop), so one compiled program serves every count; results in the input order."""
+        if queue < 1:
+            raise ValueError(f"queue must be >= 1, got {queue}")
+        poses = drops.check_poses(poses)
+        out = []
+        for start in range(0, len(poses), queue):
+            chunk = poses[start : start + queue]
+            k = len(chunk)
+            if k < queue:
+                chunk = np.concatenate([chunk, np.repeat(chunk[:1], queue - k, axis=0)])
+            out.append(self.settle(chunk)[:k])
+        if not out:
+            return drops.DropResult(np.zeros((0, 7)), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0))
+        return drops.DropResult.concatenate(out)

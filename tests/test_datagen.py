@@ -92,3 +92,23 @@ def test_cli_generate_pickable_and_foreign_folder(tmp_path, capsys):
     other = [*tiny[:-1], "--config.grasps_per_candidate=2"]
     assert cli.main(["generate", "pickable", "--out", str(out), "--workers", "1", *other]) == 2
     assert "holds another run's data (differs in: config)" in capsys.readouterr().err
+
+
+def test_mjx_settling_gives_the_c_engines_samples(dataset, tiny_config, tmp_path):
+    """settle_engine="mjx": the same units, candidates and grasps; labels as with MuJoCo C settling for most drops."""
+    c = tiny_config.copy_and_resolve_references()
+    c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue = "mjx", 2, 8, 16
+    summary = datagen.generate(tmp_path, "pickable", c, workers=2, progress=False)
+    assert summary["units"] == 3 and summary["samples"] == 3 * 8 * 2
+    ref_dir, _ = dataset
+    for split in ("train", "val"):
+        a = next(iter(ShardDataset(ref_dir, split, batch_size=64)))
+        b = next(iter(ShardDataset(tmp_path, split, batch_size=64)))
+        np.testing.assert_array_equal(a.pile_seed, b.pile_seed)
+        np.testing.assert_array_equal(a.candidate_pose, b.candidate_pose)
+        np.testing.assert_array_equal(a.grasp_point, b.grasp_point)
+        assert np.mean(a.pickable == b.pickable) >= 0.75
+    bad = tiny_config.copy_and_resolve_references()
+    bad.settle_engine = "bullet"
+    with pytest.raises(ConfigError, match="settle_engine"):
+        datagen.generate(tmp_path / "x", "pickable", bad, workers=1, progress=False)
