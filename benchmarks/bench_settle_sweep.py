@@ -5,6 +5,8 @@ Each variant overrides fields of :func:`sim.drops.default_config` (``timestep``,
 (:func:`sim.drops.random_drop_poses`, seed 0) are settled by MJX with each variant; the first ``200 x workers``
 are also settled once by MuJoCo C with the default physics in a process pool, and each variant's resting faces
 are compared with those (the labels' physics). Prints one JSON object per (class, variant) as it goes.
+With ``--step-cost K``, it instead times K MJX steps of ``--batch`` drops in contact with the table (after 100 steps
+of falling): env-steps/s per variant, without the settle test or refills.
 
 Usage::
 
@@ -31,6 +33,27 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     return name, [item for item in body.split(",") if item]
 
 
+def step_cost(name: str, config, batch: int, steps: int) -> float:
+    """MJX env-steps/s of ``batch`` drops of ``name`` stepped ``steps`` times in contact (after 100 falling steps)."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    from mujoco import mjx
+
+    world = drops.drop_world(name, config)
+    m = world.model
+    mx = mjx.put_model(m)
+    d0 = mjx.put_data(m, mujoco.MjData(m))
+    adr = int(world.object_qpos_adr[0])
+    poses = jnp.asarray(drops.random_drop_poses(name, batch, np.random.default_rng(0)), d0.qpos.dtype)
+    data = jax.vmap(lambda p: d0.replace(qpos=d0.qpos.at[adr : adr + 7].set(p)))(poses)
+    run = jax.jit(jax.vmap(lambda d, n: jax.lax.fori_loop(0, n, lambda _, x: mjx.step(mx, x), d), (0, None)))
+    data = jax.block_until_ready(run(data, 100))
+    t = time.perf_counter()
+    jax.block_until_ready(run(data, steps))
+    return batch * steps / (time.perf_counter() - t)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=40960)
@@ -39,11 +62,20 @@ def main() -> None:
     ap.add_argument("--variant", action="append", default=[], help="name:key=value,... (repeatable)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--json", default=None, help="also write all results to this file")
+    ap.add_argument("--step-cost", type=int, default=0, help="time this many steps per variant instead of settling")
     args = ap.parse_args()
     import jax
 
     variants = [parse_variant(v) for v in args.variant] or [("default", {})]
     results = {"device": str(jax.devices()[0]), "n": args.n, "batch": args.batch, "runs": []}
+    if args.step_cost:
+        for name in args.classes:
+            for vname, overrides in variants:
+                rate = step_cost(name, apply_overrides(drops.default_config(), overrides), args.batch, args.step_cost)
+                row = {"class": name, "variant": vname, "overrides": overrides, "env_steps_per_s": round(rate, 1)}
+                results["runs"].append(row)
+                print(json.dumps(row), flush=True)
+        args.classes = []
     for name in args.classes:
         poses = drops.random_drop_poses(name, args.n, np.random.default_rng(0))
         n_c = min(args.n, 200 * args.workers)

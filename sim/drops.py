@@ -31,6 +31,9 @@ def default_config() -> ConfigDict:
     # face as with MuJoCo's 100 / 50, about what C agrees with itself under tiny perturbations; 4 / 6 gave 85-97 %.
     c.iterations = 8
     c.ls_iterations = 8
+    # Contact dimensionality of the object's geoms: 0 keeps the assets' (condim 6: sliding, torsional and rolling
+    # friction); 3 is sliding friction only, cheaper (see docs/BENCHMARKS.md for speed and agreement).
+    c.contact_condim = 0
     return c
 
 
@@ -77,6 +80,12 @@ def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World
     spec = scene.new_world_spec(c, gripper=None)
     slots = [scene.ObjectSlot(class_name, np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]))]
     scene.add_objects(spec, slots, gripper=None, visuals=False)
+    condim = c.get("contact_condim", 0)
+    if condim:
+        if condim not in (1, 3, 4, 6):
+            raise ConfigError(f"contact_condim must be 0 (the assets'), 1, 3, 4 or 6, got {condim}")
+        for g in spec.geoms:
+            g.condim = condim
     return scene.compile_world(spec, slots, gripper=None)
 
 
