@@ -71,3 +71,20 @@ def test_resting_face_names_the_up_axis():
     flipped = np.concatenate([[0, 0, 0], axis_angle_to_quat(np.array([1.0, 0, 0]), np.pi)])[None]
     x_up = np.concatenate([[0, 0, 0], axis_angle_to_quat(np.array([0, 1.0, 0]), -np.pi / 2)])[None]
     assert drops.resting_face(np.concatenate([up_z, flipped, x_up])).tolist() == [4, 5, 0]
+
+
+def test_drop_physics_options_and_result_slicing():
+    c = drops.default_config()
+    w = drops.drop_world(CLASS, c)
+    assert (w.model.opt.iterations, w.model.opt.ls_iterations) == (8, 8) and 6 in set(w.model.geom_condim)
+    c.contact_condim = 3
+    assert set(drops.drop_world(CLASS, c).model.geom_condim) == {3}
+    c.contact_condim = 5
+    with pytest.raises(ConfigError, match="contact_condim"):
+        drops.drop_world(CLASS, c)
+    r = drops.DropResult(np.arange(28.0).reshape(4, 7), np.array([1, 0, 1, 0], bool), np.zeros(4, bool), np.arange(4.0))
+    parts = [r[:1], r[1:3], r[3:]]
+    assert [len(p) for p in parts] == [1, 2, 1]
+    joined = drops.DropResult.concatenate(parts)
+    for f in ("poses", "settled", "left_table", "time_to_rest"):
+        np.testing.assert_array_equal(getattr(joined, f), getattr(r, f))
