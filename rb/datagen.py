@@ -49,7 +49,7 @@ def default_pickable_config() -> ConfigDict:
     c.settle_engine = "c"
     c.mjx_units_per_round = 256  # units whose drops are settled together (mjx)
     c.mjx_batch = 4096  # MJX slots per class (mjx)
-    c.mjx_queue = 8192  # drops per compiled MJX call, the last one of a round padded (mjx)
+    c.mjx_queue = 8192  # drops per compiled MJX call: one compilation per class serves any count (mjx)
     c.shard_size = 4096
     c.labels = labels.default_config()
     return c
@@ -348,7 +348,7 @@ def _pickable_mjx(
             mine = [i for i in ready if preps[i][0].class_name == name]
             if name not in engines:
                 engines[name] = settle_mjx.SettleEngine(name, batch=c.mjx_batch, config=drops.default_config())
-            result = engines[name].settle_queued(np.concatenate([preps[i][0].released for i in mine]), c.mjx_queue)
+            result = engines[name].settle(np.concatenate([preps[i][0].released for i in mine]), queue=c.mjx_queue)
             ends = np.cumsum([len(preps[i][0].released) for i in mine])
             for i, a, b in zip(mine, np.concatenate([[0], ends[:-1]]), ends, strict=True):
                 settled[i] = result[a:b]
@@ -371,6 +371,16 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     check_gripper(c.gripper)
     if kind == "pickable" and c.settle_engine not in SETTLE_ENGINES:
         raise ConfigError(unknown("settle_engine", c.settle_engine, SETTLE_ENGINES))
+    if kind == "pickable" and c.settle_engine == "mjx":
+        import jax
+
+        from sim.settle_mjx import CPU_MAX_BATCH
+
+        if jax.default_backend() == "cpu" and c.mjx_batch > CPU_MAX_BATCH:
+            raise ConfigError(
+                f"settle_engine=mjx on the CPU needs mjx_batch <= {CPU_MAX_BATCH} (got {c.mjx_batch}; larger MJX "
+                "batches hang XLA's CPU runtime); MuJoCo C (settle_engine=c) is faster on CPUs anyway"
+            )
     seeds = splits(c)
     writer = DatasetWriter(out, kind, c.to_dict(), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
     todo = [u for u in units(c) if not writer.is_done(u.unit_id)]

@@ -17,8 +17,11 @@ import numpy as np
 from ml_collections import ConfigDict
 from mujoco import mjx
 
+from rb.errors import ConfigError
 from sim import drops
 from sim.settle import SettleParams
+
+CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see SettleEngine)
 
 
 class _Slots(NamedTuple):
@@ -34,6 +37,9 @@ class _Slots(NamedTuple):
     settled: jax.Array  # (N,)
     left: jax.Array  # (N,)
     t_rest: jax.Array  # (N,)
+
+
+_REST_POSE = np.array([0.4, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0])  # padding rows of a queue (never simulated)
 
 
 def _quat_angle(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -61,6 +67,12 @@ class SettleEngine:
     ):
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
+        if jax.default_backend() == "cpu" and batch > CPU_MAX_BATCH:
+            raise ConfigError(
+                f"batch={batch} MJX slots on the CPU: batches above {CPU_MAX_BATCH} wedged XLA's CPU runtime here "
+                f"(jax 0.10, 2 cores: 4096 slots never finished, at 0 % CPU); use batch <= {CPU_MAX_BATCH}, a GPU, or "
+                "MuJoCo C (sim.drops.settle_c, faster on CPUs)"
+            )
         self.class_name = class_name
         self.batch = batch
         self.params = params
@@ -81,14 +93,14 @@ class SettleEngine:
     def _window(self, d: mjx.Data) -> mjx.Data:
         return jax.lax.fori_loop(0, self.window_steps, lambda _, x: mjx.step(self.model, x), d)
 
-    def _run(self, d0: mjx.Data, queue: jax.Array) -> _Slots:
+    def _run(self, d0: mjx.Data, queue: jax.Array, n_valid: jax.Array) -> _Slots:
         p = self.params
         tx, ty = self.config.table_center
         hx, hy, _ = self.config.table_half_size
         n = queue.shape[0]
         b = self.batch
         first = jnp.arange(b)
-        drop0 = jnp.where(first < n, first, -1)
+        drop0 = jnp.where(first < n_valid, first, -1)  # rows from n_valid on are padding, never handed out
         data0 = jax.vmap(self._reset_slot)(d0, queue[jnp.clip(first, 0, n - 1)])
         s0 = _Slots(
             data=data0,
@@ -96,7 +108,7 @@ class SettleEngine:
             quiet=jnp.zeros(b, jnp.int32),
             prev=queue[jnp.clip(first, 0, n - 1)],
             start=data0.time,
-            head=jnp.asarray(min(b, n), jnp.int32),
+            head=jnp.minimum(b, n_valid).astype(jnp.int32),
             poses=queue,
             settled=jnp.zeros(n, bool),
             left=jnp.zeros(n, bool),
@@ -125,7 +137,7 @@ class SettleEngine:
             # Refill finished slots from the queue, in slot order.
             rank = jnp.cumsum(finished) - 1
             new = s.head + rank
-            take = finished & (new < n)
+            take = finished & (new < n_valid)
             drop = jnp.where(finished, jnp.where(take, new, -1), s.drop)
             fresh = queue[jnp.clip(new, 0, n - 1)]
             d_new = jax.vmap(self._reset_slot)(d, fresh)
@@ -138,7 +150,7 @@ class SettleEngine:
                 quiet=jnp.where(finished, 0, quiet),
                 prev=jnp.where(take[:, None], fresh, pose),
                 start=jnp.where(take, d.time, s.start),
-                head=jnp.minimum(s.head + jnp.sum(finished), n).astype(jnp.int32),
+                head=jnp.minimum(s.head + jnp.sum(finished), n_valid).astype(jnp.int32),
                 poses=poses,
                 settled=settled,
                 left=left,
@@ -159,39 +171,37 @@ class SettleEngine:
             return 0.0
         t = time.perf_counter()
         queue = jax.ShapeDtypeStruct((n, 7), self._initial().qpos.dtype)
-        self._compiled[n] = jax.jit(self._run).lower(self._initial(), queue).compile()
+        count = jax.ShapeDtypeStruct((), jnp.int32)
+        self._compiled[n] = jax.jit(self._run).lower(self._initial(), queue, count).compile()
         elapsed = time.perf_counter() - t
         self.compile_seconds += elapsed
         return elapsed
 
-    def settle(self, poses: np.ndarray) -> drops.DropResult:
-        """Settles drops released at poses (N, 7); returns their results in the same order."""
-        poses = drops.check_poses(poses)
-        n = len(poses)
-        self.compile(n)
-        d0 = self._initial()
-        queue = jax.device_put(jnp.asarray(poses, dtype=d0.qpos.dtype))
-        s = jax.block_until_ready(self._compiled[n](d0, queue))
-        return drops.DropResult(
-            poses=np.asarray(s.poses, dtype=float),
-            settled=np.asarray(s.settled),
-            left_table=np.asarray(s.left),
-            time_to_rest=np.asarray(s.t_rest, dtype=float),
-        )
+    def settle(self, poses: np.ndarray, queue: int | None = None) -> drops.DropResult:
+        """Settles drops released at poses (N, 7); returns their results in the same order.
 
-    def settle_queued(self, poses: np.ndarray, queue: int) -> drops.DropResult:
-        """Settles any number of drops in queues of exactly ``queue`` drops (the last one padded with copies of its
-        first drop), so one compiled program serves every count; results in the input order."""
-        if queue < 1:
-            raise ValueError(f"queue must be >= 1, got {queue}")
+        With ``queue``, the drops go through the program compiled for ``queue`` drops, ``queue`` at a time (the last
+        call's unused rows are padding that is never simulated), so one compilation serves every count.
+        """
         poses = drops.check_poses(poses)
+        if queue is not None and queue < 1:
+            raise ValueError(f"queue must be >= 1, got {queue}")
+        size = queue or max(1, len(poses))
+        self.compile(size)
+        d0 = self._initial()
         out = []
-        for start in range(0, len(poses), queue):
-            chunk = poses[start : start + queue]
+        for start in range(0, max(1, len(poses)), size):
+            chunk = poses[start : start + size]
             k = len(chunk)
-            if k < queue:
-                chunk = np.concatenate([chunk, np.repeat(chunk[:1], queue - k, axis=0)])
-            out.append(self.settle(chunk)[:k])
-        if not out:
-            return drops.DropResult(np.zeros((0, 7)), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0))
+            padded = np.concatenate([chunk, np.tile(_REST_POSE, (size - k, 1))]) if k < size else chunk
+            q = jax.device_put(jnp.asarray(padded, dtype=d0.qpos.dtype))
+            s = jax.block_until_ready(self._compiled[size](d0, q, jnp.int32(k)))
+            out.append(
+                drops.DropResult(
+                    poses=np.asarray(s.poses, dtype=float)[:k],
+                    settled=np.asarray(s.settled)[:k],
+                    left_table=np.asarray(s.left)[:k],
+                    time_to_rest=np.asarray(s.t_rest, dtype=float)[:k],
+                )
+            )
         return drops.DropResult.concatenate(out)

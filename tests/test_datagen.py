@@ -112,3 +112,10 @@ def test_mjx_settling_gives_the_c_engines_samples(dataset, tiny_config, tmp_path
     bad.settle_engine = "bullet"
     with pytest.raises(ConfigError, match="settle_engine"):
         datagen.generate(tmp_path / "x", "pickable", bad, workers=1, progress=False)
+    bad.settle_engine, bad.mjx_batch = "mjx", 4096
+    import jax
+
+    if jax.default_backend() != "cpu":
+        return
+    with pytest.raises(ConfigError, match="mjx_batch"):
+        datagen.generate(tmp_path / "y", "pickable", bad, workers=1, progress=False)

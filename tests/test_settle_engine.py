@@ -88,3 +88,14 @@ def test_drop_physics_options_and_result_slicing():
     joined = drops.DropResult.concatenate(parts)
     for f in ("poses", "settled", "left_table", "time_to_rest"):
         np.testing.assert_array_equal(getattr(joined, f), getattr(r, f))
+
+
+def test_large_cpu_batches_are_refused_with_advice():
+    import jax
+
+    from sim import settle_mjx
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the guard is for the CPU backend")
+    with pytest.raises(ConfigError, match="settle_c"):
+        settle_mjx.SettleEngine(CLASS, batch=settle_mjx.CPU_MAX_BATCH + 1)
