@@ -48,7 +48,8 @@ def default_config() -> ConfigDict:
       batch_size: Training batch size.
       eval_batch_size: Validation batch size.
       learning_rate: Adam learning rate (the peak of the schedule).
-      lr_schedule: ``constant``, or ``cosine``: decays from ``learning_rate`` to 0 over all epochs' steps.
+      lr_schedule: ``constant``, or ``cosine``: decays from ``learning_rate`` to 0 over all epochs' steps
+        (``num_train_steps`` only cuts a run short; a resume must keep ``num_epochs`` and ``batch_size``).
       weight_decay: Decoupled weight decay (AdamW) if > 0.
       num_epochs: Epochs to train.
       num_train_steps: If > 0, stop at this total step (inside an epoch, after checkpointing); -1: all epochs.
@@ -394,7 +395,9 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         old = json.loads(config_path.read_text())
         if old.get("kind") != config.kind or old.get("model") != json.loads(config.model.to_json()):
             raise ModelError(f"{workdir} holds a run of another model (kind/model config differ); use a new workdir")
-        optimizer = ("lr_schedule", "weight_decay")
+        optimizer = ("lr_schedule", "weight_decay") + (
+            ("num_epochs", "batch_size") if config.lr_schedule != "constant" else ()
+        )
         if any(old.get(k, default_config()[k]) != config[k] for k in optimizer):
             raise ModelError(f"{workdir} has another optimizer ({', '.join(optimizer)}); use a new workdir")
     config_path.write_text(config.to_json(indent=1) + "\n")
@@ -421,7 +424,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         float(config.learning_rate),
         float(config.length_loss_weight),
         config.lr_schedule,
-        steps_per_epoch * config.num_epochs,
+        steps_per_epoch * config.num_epochs if config.lr_schedule != "constant" else 0,
         float(config.weight_decay),
     )
     params = init_params(spec, jax.random.key(config.seed))

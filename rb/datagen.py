@@ -316,6 +316,20 @@ def _work(args: tuple[str, Unit, str]) -> tuple[Unit, dict[str, np.ndarray], np.
     return unit, samples, hm, stats, time.perf_counter() - t
 
 
+ENGINE_ONLY = ("mjx_units_per_round", "mjx_batch", "mjx_queue")  # how drops are batched, not what they give
+
+
+def identity(c: ConfigDict) -> dict:
+    """What a dataset's samples depend on, recorded in its manifest and compared on resume: the config without the
+    fields that only say how drops are batched, plus the drop physics of :func:`sim.drops.default_config`."""
+    from sim import drops
+
+    out = {k: v for k, v in c.to_dict().items() if k not in ENGINE_ONLY}
+    if "settle_engine" in out:
+        out["drop_physics"] = drops.default_config().to_dict()
+    return out
+
+
 def _prepare_work(args: tuple[Unit, str]):
     import json
 
@@ -382,7 +396,7 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
                 "batches hang XLA's CPU runtime); MuJoCo C (settle_engine=c) is faster on CPUs anyway"
             )
     seeds = splits(c)
-    writer = DatasetWriter(out, kind, c.to_dict(), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
+    writer = DatasetWriter(out, kind, identity(c), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
     todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
     workers = workers or os.cpu_count() or 1
     cj = c.to_json()

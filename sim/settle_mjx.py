@@ -39,7 +39,7 @@ class _Slots(NamedTuple):
     t_rest: jax.Array  # (N,)
 
 
-_REST_POSE = np.array([0.4, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0])  # padding rows of a queue (never simulated)
+_REST_POSE = np.array([0.4, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0])  # padding rows of a queue (never handed to a slot)
 
 
 def _quat_angle(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -180,8 +180,9 @@ class SettleEngine:
     def settle(self, poses: np.ndarray, queue: int | None = None) -> drops.DropResult:
         """Settles drops released at poses (N, 7); returns their results in the same order.
 
-        With ``queue``, the drops go through the program compiled for ``queue`` drops, ``queue`` at a time (the last
-        call's unused rows are padding that is never simulated), so one compilation serves every count.
+        With ``queue``, the drops go through the program compiled for ``queue`` drops, ``queue`` at a time; the last
+        call's unused rows are padding that no slot takes (slots left without a drop still step, their results
+        unused), so one compilation serves every count.
         """
         poses = drops.check_poses(poses)
         if queue is not None and queue < 1:

@@ -259,6 +259,10 @@ def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
     for change in ({"lr_schedule": "cosine"}, {"weight_decay": 0.01}):
         with pytest.raises(ModelError, match="another optimizer"):
             train.train_and_evaluate(tiny_config("pickable", data, **change), work, log=print)
+    # A cosine run's schedule length depends on the epochs and the batch size: they must stay on resume.
+    (work / "config.json").write_text(tiny_config("pickable", data, lr_schedule="cosine", num_epochs=2).to_json())
+    with pytest.raises(ModelError, match="another optimizer"):
+        train.train_and_evaluate(tiny_config("pickable", data, lr_schedule="cosine", num_epochs=3), work, log=print)
 
 
 SHIPPED = [("pickable", "i_shape"), ("reorientable", "i_shape"), ("reorientable", "l_shape")]
