@@ -387,6 +387,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         raise ConfigError(f"config.kind is {config.kind!r} but {data_dir} is a {manifest['kind']!r} dataset")
     if config.lr_schedule not in LR_SCHEDULES:
         raise ConfigError(unknown("lr_schedule", config.lr_schedule, LR_SCHEDULES))
+    scheduled = config.lr_schedule != "constant"  # its length is all epochs' steps
     spec = model_spec(config, len(manifest["classes"]))
     metric = config.best_metric or f"val/{spec.heads[-1]}/auroc"
     workdir.mkdir(parents=True, exist_ok=True)
@@ -395,9 +396,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         old = json.loads(config_path.read_text())
         if old.get("kind") != config.kind or old.get("model") != json.loads(config.model.to_json()):
             raise ModelError(f"{workdir} holds a run of another model (kind/model config differ); use a new workdir")
-        optimizer = ("lr_schedule", "weight_decay") + (
-            ("num_epochs", "batch_size") if config.lr_schedule != "constant" else ()
-        )
+        optimizer = ("lr_schedule", "weight_decay") + (("num_epochs", "batch_size") if scheduled else ())
         if any(old.get(k, default_config()[k]) != config[k] for k in optimizer):
             raise ModelError(f"{workdir} has another optimizer ({', '.join(optimizer)}); use a new workdir")
     config_path.write_text(config.to_json(indent=1) + "\n")
@@ -424,7 +423,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         float(config.learning_rate),
         float(config.length_loss_weight),
         config.lr_schedule,
-        steps_per_epoch * config.num_epochs if config.lr_schedule != "constant" else 0,
+        steps_per_epoch * config.num_epochs if scheduled else 0,
         float(config.weight_decay),
     )
     params = init_params(spec, jax.random.key(config.seed))

@@ -361,7 +361,7 @@ def _pickable_mjx(
         for name in sorted({preps[i][0].class_name for i in ready}):
             mine = [i for i in ready if preps[i][0].class_name == name]
             if name not in engines:
-                engines[name] = settle_mjx.SettleEngine(name, batch=c.mjx_batch, config=drops.default_config())
+                engines[name] = settle_mjx.SettleEngine(name, batch=c.mjx_batch)
             result = engines[name].settle(np.concatenate([preps[i][0].released for i in mine]), queue=c.mjx_queue)
             ends = np.cumsum([len(preps[i][0].released) for i in mine])
             for i, a, b in zip(mine, np.concatenate([[0], ends[:-1]]), ends, strict=True):
@@ -385,16 +385,11 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     check_gripper(c.gripper)
     if kind == "pickable" and c.settle_engine not in SETTLE_ENGINES:
         raise ConfigError(unknown("settle_engine", c.settle_engine, SETTLE_ENGINES))
-    if kind == "pickable" and c.settle_engine == "mjx":
-        import jax
+    mjx = kind == "pickable" and c.settle_engine == "mjx"
+    if mjx:  # before any work: the engines are built once the first round's drops are known
+        from sim.settle_mjx import check_cpu_batch
 
-        from sim.settle_mjx import CPU_MAX_BATCH
-
-        if jax.default_backend() == "cpu" and c.mjx_batch > CPU_MAX_BATCH:
-            raise ConfigError(
-                f"settle_engine=mjx on the CPU needs mjx_batch <= {CPU_MAX_BATCH} (got {c.mjx_batch}; larger MJX "
-                "batches hang XLA's CPU runtime); MuJoCo C (settle_engine=c) is faster on CPUs anyway"
-            )
+        check_cpu_batch(c.mjx_batch, "mjx_batch")
     seeds = splits(c)
     writer = DatasetWriter(out, kind, identity(c), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
     todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
@@ -405,7 +400,7 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
     with writer, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        if kind == "pickable" and c.settle_engine == "mjx":
+        if mjx:
             results = _pickable_mjx(pool, todo, c, cj)
         else:
             results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, [(kind, u, cj) for u in todo], chunksize=1))

@@ -6,7 +6,7 @@ engines share -- the drop world (table + one object, the world's physics), the r
 classification -- and the MuJoCo C reference engine; :mod:`sim.settle_mjx` is the batched MJX engine.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import mujoco
 import numpy as np
@@ -63,15 +63,12 @@ class DropResult:
 
     def __getitem__(self, index) -> "DropResult":
         """The results of a slice (or index array) of the drops."""
-        return DropResult(self.poses[index], self.settled[index], self.left_table[index], self.time_to_rest[index])
+        return DropResult(*(getattr(self, f.name)[index] for f in fields(DropResult)))
 
     @staticmethod
     def concatenate(results: "list[DropResult]") -> "DropResult":
         """One result of several, in order."""
-        return DropResult(*(np.concatenate([getattr(r, f) for r in results]) for f in _RESULT_FIELDS))
-
-
-_RESULT_FIELDS = ("poses", "settled", "left_table", "time_to_rest")
+        return DropResult(*(np.concatenate([getattr(r, f.name) for r in results]) for f in fields(DropResult)))
 
 
 def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World:

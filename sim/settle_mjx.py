@@ -21,7 +21,17 @@ from rb.errors import ConfigError
 from sim import drops
 from sim.settle import SettleParams
 
-CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see SettleEngine)
+CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see check_cpu_batch)
+
+
+def check_cpu_batch(batch: int, name: str) -> None:
+    """Raises ConfigError for more than CPU_MAX_BATCH MJX slots on the CPU backend (``name``: the setting)."""
+    if jax.default_backend() == "cpu" and batch > CPU_MAX_BATCH:
+        raise ConfigError(
+            f"{name}={batch} MJX slots on the CPU: batches above {CPU_MAX_BATCH} wedged XLA's CPU runtime here "
+            f"(jax 0.10, 2 cores: 4096 slots never finished, at 0 % CPU); use {name} <= {CPU_MAX_BATCH}, a GPU, or "
+            "MuJoCo C (sim.drops.settle_c, settle_engine=c; faster on CPUs)"
+        )
 
 
 class _Slots(NamedTuple):
@@ -67,12 +77,7 @@ class SettleEngine:
     ):
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
-        if jax.default_backend() == "cpu" and batch > CPU_MAX_BATCH:
-            raise ConfigError(
-                f"batch={batch} MJX slots on the CPU: batches above {CPU_MAX_BATCH} wedged XLA's CPU runtime here "
-                f"(jax 0.10, 2 cores: 4096 slots never finished, at 0 % CPU); use batch <= {CPU_MAX_BATCH}, a GPU, or "
-                "MuJoCo C (sim.drops.settle_c, faster on CPUs)"
-            )
+        check_cpu_batch(batch, "batch")
         self.class_name = class_name
         self.batch = batch
         self.params = params
