@@ -125,10 +125,12 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
         mjx_s = time.perf_counter() - t
         n_c = min(n, 200 * workers)
         chunks = np.array_split(poses[:n_c], workers)
-        t = time.perf_counter()
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            # Untimed warm-up: starting the processes and importing MuJoCo take seconds, longer than the timed work.
+            list(pool.map(drops.settle_c, [name] * workers, [poses[:1]] * workers))
+            t = time.perf_counter()
             ref = list(pool.map(drops.settle_c, [name] * workers, chunks))
-        c_s = time.perf_counter() - t
+            c_s = time.perf_counter() - t
         faces_c = np.concatenate([drops.resting_face(x.poses) for x in ref])
         out[name] = {
             "mjx_compile_s": round(compile_s, 1),

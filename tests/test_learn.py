@@ -265,7 +265,7 @@ def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
         train.train_and_evaluate(tiny_config("pickable", data, lr_schedule="cosine", num_epochs=3), work, log=print)
 
 
-SHIPPED = [("pickable", "i_shape"), ("reorientable", "i_shape"), ("reorientable", "l_shape")]
+SHIPPED = [("pickable", "i_shape"), ("pickable", "l_shape"), ("reorientable", "i_shape"), ("reorientable", "l_shape")]
 
 
 @pytest.mark.parametrize(("kind", "gripper"), SHIPPED)
