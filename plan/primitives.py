@@ -36,7 +36,7 @@ from ml_collections import ConfigDict
 
 from plan.collision import CollisionChecker
 from plan.grasps import GraspSet
-from plan.ik import IKSolver
+from plan.ik import IKResult, IKSolver
 from plan.planner import MotionPlanner, PlanResult
 from rb.geometry import axis_angle_to_quat, pose_inv, pose_mul, rotate
 
@@ -267,10 +267,14 @@ def plan_pick(
     return ctx.pick_cache[key]
 
 
-def _plan_pick(
+def _pregrasp_ik(
     ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool
-) -> PickPlan | None:
-    """Uncached :func:`plan_pick`."""
+) -> tuple[np.ndarray, IKResult] | None:
+    """A pick's first stage: (T_grasp, converged collision-free IK at the pre-grasp), or None.
+
+    None if the approach points too far inward, the pre-grasp TCP point is inside an obstacle, or no IK restart finds
+    a valid configuration (the object at ``T_world_obj``, nothing held).
+    """
     c = ctx.config
     T_grasp = pose_mul(T_world_obj, T_obj_tcp)
     if not reachable_approach(T_grasp, c.min_outward_approach):
@@ -282,8 +286,18 @@ def _plan_pick(
     r = ctx.ik.solve(
         T_pre, q_init=q_seed, rng=ctx.rng, free_yaw=free_yaw, max_restarts=c.ik_restarts, accept=ctx.checker.is_valid
     )
-    if not r.converged:
+    return (T_grasp, r) if r.converged else None
+
+
+def _plan_pick(
+    ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool
+) -> PickPlan | None:
+    """Uncached :func:`plan_pick`."""
+    c = ctx.config
+    found = _pregrasp_ik(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw)
+    if found is None:
         return None
+    T_grasp, r = found
     if free_yaw:  # the grasp with the yaw the IK chose (same point and suction axis)
         T_grasp = np.concatenate([T_grasp[:3], ctx.ik.fk(r.q)[3:]])
         T_obj_tcp = pose_mul(pose_inv(T_world_obj), T_grasp)
@@ -435,22 +449,7 @@ def pregrasp_axis_feasible(
     """
     key = np.concatenate([T_world_obj, T_obj_tcp]).tobytes()
     if key not in ctx.axis_cache:
-        c = ctx.config
-        T_grasp = pose_mul(T_world_obj, T_obj_tcp)
-        T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
-        ok = reachable_approach(T_grasp, c.min_outward_approach) and not tcp_point_blocked(ctx, T_pre)
-        if ok:
-            _set_state(ctx, T_world_obj, None)
-            r = ctx.ik.solve(
-                T_pre,
-                q_init=q_seed,
-                rng=ctx.rng,
-                free_yaw=True,
-                max_restarts=c.ik_restarts,
-                accept=ctx.checker.is_valid,
-            )
-            ok = r.converged
-        ctx.axis_cache[key] = ok
+        ctx.axis_cache[key] = _pregrasp_ik(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw=True) is not None
     return ctx.axis_cache[key]
 
 
