@@ -15,6 +15,9 @@ Architecture (the original work's, with three changes):
   quaternions; positions and heights are normalised by constants kept in :class:`ModelSpec`; the first MLP layer
   is split into a scene part and a candidate part, so :meth:`ScorerNet.encode_scene` runs the ConvNet and the
   scene projection ONCE per scene and :meth:`ScorerNet.score` broadcasts it over any number of candidates.
+- Option ``grasp_world`` (off in the shipped weights): also feed the grasp point and suction axis in the world frame
+  at the initial and the candidate pose, computed from the inputs, so the MLP need not learn to compose a
+  rotation with a point to know where the gripper must go.
 
 Heads: ``pickable``: one logit. ``reorientable``: graspable, placable, reorientable logits and a trajectory
 length (rad, >= 0).
@@ -49,6 +52,7 @@ class ModelSpec:
       grasp_point_scale: Divisor of object-frame grasp points (m).
       height_scale: Divisor of heightmap values (m).
       length_scale: Scale of predicted trajectory lengths (rad).
+      grasp_world: Add the world-frame grasp point and axis at both poses to the candidate inputs (12 features).
     """
 
     kind: str
@@ -60,6 +64,7 @@ class ModelSpec:
     grasp_point_scale: float = 0.1
     height_scale: float = 0.3
     length_scale: float = 3.0
+    grasp_world: bool = False
 
     def __post_init__(self):
         if self.kind not in HEADS:
@@ -106,6 +111,13 @@ class Outputs(NamedTuple):
     length: jax.Array | None
 
 
+def rotate(quat: jax.Array, v: jax.Array) -> jax.Array:
+    """Vectors (..., 3) rotated by unit quaternions (..., 4) wxyz."""
+    w, u = quat[..., :1], quat[..., 1:]
+    t = 2.0 * jnp.cross(u, v)
+    return v + w * t + jnp.cross(u, t)
+
+
 def rotation_6d(quat: jax.Array) -> jax.Array:
     """First two columns of the rotation matrix of unit quaternions (..., 4) wxyz, as (..., 6)."""
     w, x, y, z = jnp.moveaxis(quat, -1, 0)
@@ -144,30 +156,31 @@ class ScorerNet(nn.Module):
         grasp_point: jax.Array,
         grasp_axis: jax.Array,
     ) -> jax.Array:
-        """Normalised inputs (..., K + 24): class one-hot, init and candidate pose (xyz + 6-D), grasp point, axis."""
+        """Normalised inputs (..., K + 24, + 12 with ``grasp_world``): class one-hot, init and candidate pose
+        (xyz + 6-D), grasp point, axis (and both in the world frame at the init and the candidate pose)."""
         s = self.spec
         center = jnp.asarray(s.position_center, jnp.float32)
         shape = jnp.broadcast_shapes(
             class_id.shape, init_pose.shape[:-1], candidate_pose.shape[:-1], grasp_point.shape[:-1]
         )
 
-        def pose(p):
+        def split(p):
             p = jnp.broadcast_to(p, (*shape, 7))
-            q = p[..., 3:] / jnp.linalg.norm(p[..., 3:], axis=-1, keepdims=True)
-            return jnp.concatenate([(p[..., :3] - center) / s.position_scale, rotation_6d(q)], -1)
+            return p[..., :3], p[..., 3:] / jnp.linalg.norm(p[..., 3:], axis=-1, keepdims=True)
+
+        def pose(p):
+            xyz, q = split(p)
+            return [(xyz - center) / s.position_scale, rotation_6d(q)]
 
         onehot = jax.nn.one_hot(jnp.broadcast_to(class_id, shape), s.num_classes)
-        axis = grasp_axis / jnp.linalg.norm(grasp_axis, axis=-1, keepdims=True)
-        return jnp.concatenate(
-            [
-                onehot,
-                pose(init_pose),
-                pose(candidate_pose),
-                jnp.broadcast_to(grasp_point / s.grasp_point_scale, (*shape, 3)),
-                jnp.broadcast_to(axis, (*shape, 3)),
-            ],
-            -1,
-        )
+        point = jnp.broadcast_to(grasp_point, (*shape, 3))
+        axis = jnp.broadcast_to(grasp_axis / jnp.linalg.norm(grasp_axis, axis=-1, keepdims=True), (*shape, 3))
+        parts = [onehot, *pose(init_pose), *pose(candidate_pose), point / s.grasp_point_scale, axis]
+        if s.grasp_world:
+            for p in (init_pose, candidate_pose):
+                xyz, q = split(p)
+                parts += [(xyz + rotate(q, point) - center) / s.position_scale, rotate(q, axis)]
+        return jnp.concatenate(parts, -1)
 
     def score(
         self,

@@ -59,7 +59,7 @@ def default_config() -> ConfigDict:
       best_metric: Validation metric that picks the best checkpoint (higher is better); "" for the kind's default
         (``val/<last head>/auroc``).
       length_loss_weight: Weight of the L1 trajectory-length loss (reorientable).
-      model: :class:`learn.models.ModelSpec` fields (defaults from there): channels, mlp_features and the
+      model: :class:`learn.models.ModelSpec` fields (defaults from there): channels, mlp_features, grasp_world and the
         normalisation constants.
     """
     c = ConfigDict()

@@ -288,3 +288,51 @@ def test_shipped_default_scorers_load_and_score(kind, gripper):
     assert s.validity.shape == (16,) and np.isfinite(s.validity).all() and ((s.validity >= 0) & (s.validity <= 1)).all()
     assert s.validity.std() > 0  # the candidates' poses matter
     np.testing.assert_array_equal(scorer.score(*args).validity, s.validity)
+
+
+def test_world_frame_grasp_features_match_numpy_and_old_specs_default_to_off(tmp_path):
+    from learn import models
+    from rb.geometry import random_quat, rotate
+
+    rng = np.random.default_rng(0)
+    spec = ModelSpec(kind="reorientable", num_classes=3, grasp_world=True, **TINY_MODEL)
+    init = np.concatenate([rng.uniform(0.2, 0.7, (5, 3)), random_quat(rng, 5)], 1)
+    cand = np.concatenate([rng.uniform(0.2, 0.7, (5, 3)), random_quat(rng, 5)], 1)
+    point, axis = rng.normal(0, 0.05, (5, 3)), rng.normal(size=(5, 3))
+    params = models.init_params(spec, jax.random.key(0))
+    args = (jnp.zeros(5, jnp.int32), init, cand, point, axis)
+    f = np.asarray(models.apply(spec, params, *args, method=ScorerNet.candidate_features))
+    base = 3 + 2 * 9 + 6
+    assert f.shape == (5, base + 12)
+    unit = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    center, scale = np.asarray(spec.position_center), spec.position_scale
+    for k, pose in enumerate((init, cand)):
+        world = np.stack([pose[i, :3] + rotate(pose[i, 3:], point[i]) for i in range(5)])
+        world_axis = np.stack([rotate(pose[i, 3:], unit[i]) for i in range(5)])
+        np.testing.assert_allclose(f[:, base + 6 * k : base + 6 * k + 3], (world - center) / scale, atol=1e-5)
+        np.testing.assert_allclose(f[:, base + 6 * k + 3 : base + 6 * k + 6], world_axis, atol=1e-5)
+    off = {k: v for k, v in spec.to_json().items() if k != "grasp_world"}
+    assert ModelSpec.from_json(off).grasp_world is False  # scorer.json written before the option existed
+    narrow = models.param_shapes(ModelSpec.from_json(off))["cand_proj"]["kernel"].shape
+    assert models.param_shapes(spec)["cand_proj"]["kernel"].shape == (narrow[0] + 12, narrow[1])
+
+
+def test_grasp_world_trains_from_a_config_override(trained, tmp_path):
+    data, _, _ = trained
+    c = tiny_config("pickable", data, num_epochs=1, num_train_steps=3)
+    c.model.grasp_world = True
+    result = train.train_and_evaluate(c, tmp_path / "w", log=lambda _: None)
+    assert result.step == 3
+    assert cli.main(["export", str(tmp_path / "w"), "--out", str(tmp_path / "x")]) == 0
+    scorer = Scorer.load(tmp_path / "x", kind="pickable")
+    assert scorer.spec.grasp_world
+    batch = next(iter(ShardDataset(data, "val", 8)))
+    s = scorer.score(
+        batch.heightmap[0],
+        int(batch.class_id[0]),
+        batch.init_pose[0],
+        batch.candidate_pose,
+        batch.grasp_point,
+        batch.grasp_axis,
+    )
+    assert s.pickable.shape == (8,) and np.all(np.isfinite(s.pickable))
