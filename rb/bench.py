@@ -104,6 +104,13 @@ def bench_piles_mjx(batch: int, config) -> dict:
     }
 
 
+def _pool_worker_ready(barrier) -> None:
+    """Pool initializer: import MuJoCo, then wait until every worker has (so none joins timed work late)."""
+    import mujoco  # noqa: F401
+
+    barrier.wait()
+
+
 def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) -> dict:
     """Settles/s of the MJX engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool."""
     from concurrent.futures import ProcessPoolExecutor
@@ -125,7 +132,10 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
         mjx_s = time.perf_counter() - t
         n_c = min(n, 200 * workers)
         chunks = np.array_split(poses[:n_c], workers)
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        ctx = get_context("spawn")
+        with ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_pool_worker_ready, initargs=(ctx.Barrier(workers),)
+        ) as pool:
             # Untimed warm-up: starting the processes and importing MuJoCo take seconds, longer than the timed work.
             list(pool.map(drops.settle_c, [name] * workers, [poses[:1]] * workers))
             t = time.perf_counter()
