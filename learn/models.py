@@ -164,21 +164,20 @@ class ScorerNet(nn.Module):
             class_id.shape, init_pose.shape[:-1], candidate_pose.shape[:-1], grasp_point.shape[:-1]
         )
 
-        def split(p):
+        def split(p):  # position, unit quaternion
             p = jnp.broadcast_to(p, (*shape, 7))
             return p[..., :3], p[..., 3:] / jnp.linalg.norm(p[..., 3:], axis=-1, keepdims=True)
 
-        def pose(p):
-            xyz, q = split(p)
-            return [(xyz - center) / s.position_scale, rotation_6d(q)]
-
+        poses = [split(init_pose), split(candidate_pose)]
         onehot = jax.nn.one_hot(jnp.broadcast_to(class_id, shape), s.num_classes)
         point = jnp.broadcast_to(grasp_point, (*shape, 3))
         axis = jnp.broadcast_to(grasp_axis / jnp.linalg.norm(grasp_axis, axis=-1, keepdims=True), (*shape, 3))
-        parts = [onehot, *pose(init_pose), *pose(candidate_pose), point / s.grasp_point_scale, axis]
+        parts = [onehot]
+        for xyz, q in poses:
+            parts += [(xyz - center) / s.position_scale, rotation_6d(q)]
+        parts += [point / s.grasp_point_scale, axis]
         if s.grasp_world:
-            for p in (init_pose, candidate_pose):
-                xyz, q = split(p)
+            for xyz, q in poses:
                 parts += [(xyz + rotate(q, point) - center) / s.position_scale, rotate(q, axis)]
         return jnp.concatenate(parts, -1)
 

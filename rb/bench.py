@@ -136,7 +136,8 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
         with ProcessPoolExecutor(
             workers, mp_context=ctx, initializer=_pool_worker_ready, initargs=(ctx.Barrier(workers),)
         ) as pool:
-            # Untimed warm-up: starting the processes and importing MuJoCo take seconds, longer than the timed work.
+            # Untimed: the processes' start and MuJoCo import (the initializer; seconds, longer than the timed work)
+            # and a first drop in each.
             list(pool.map(drops.settle_c, [name] * workers, [poses[:1]] * workers))
             t = time.perf_counter()
             ref = list(pool.map(drops.settle_c, [name] * workers, chunks))

@@ -175,9 +175,10 @@ class SettleEngine:
         if n in self._compiled:
             return 0.0
         t = time.perf_counter()
-        queue = jax.ShapeDtypeStruct((n, 7), self._initial().qpos.dtype)
+        d0 = self._initial()
+        queue = jax.ShapeDtypeStruct((n, 7), d0.qpos.dtype)
         count = jax.ShapeDtypeStruct((), jnp.int32)
-        self._compiled[n] = jax.jit(self._run).lower(self._initial(), queue, count).compile()
+        self._compiled[n] = jax.jit(self._run).lower(d0, queue, count).compile()
         elapsed = time.perf_counter() - t
         self.compile_seconds += elapsed
         return elapsed

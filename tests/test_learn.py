@@ -290,7 +290,7 @@ def test_shipped_default_scorers_load_and_score(kind, gripper):
     np.testing.assert_array_equal(scorer.score(*args).validity, s.validity)
 
 
-def test_world_frame_grasp_features_match_numpy_and_old_specs_default_to_off(tmp_path):
+def test_world_frame_grasp_features_match_numpy_and_old_specs_default_to_off():
     from learn import models
     from rb.geometry import random_quat, rotate
 
