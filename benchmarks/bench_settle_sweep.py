@@ -1,10 +1,11 @@
 """Settles/s of the MJX engine under drop-physics variants, and how often each agrees with the default physics.
 
 Each variant overrides fields of :func:`sim.drops.default_config` (``timestep``, ``cone``, ``impratio``,
-``iterations``, ``ls_iterations``, ``max_contact_points``). Per class, the same ``--n`` drops
+``iterations``, ``ls_iterations``, ``max_contact_points``, ``collision``). Per class, the same ``--n`` drops
 (:func:`sim.drops.random_drop_poses`, seed 0) are settled by MJX with each variant; the first ``200 x workers``
-are also settled once by MuJoCo C with the default physics in a process pool, and each variant's resting faces
-are compared with those (the labels' physics). Prints one JSON object per (class, variant) as it goes.
+are also settled once by MuJoCo C with the default physics (or ``--reference``'s overrides) in a process pool,
+and each variant's resting faces are compared with those (the labels' physics). Prints one JSON object per
+(class, variant) as it goes.
 With ``--step-cost K``, it instead times K MJX steps of ``--batch`` drops in contact with the table (after 100 steps
 of falling): env-steps/s per variant, without the settle test or refills.
 
@@ -25,6 +26,7 @@ import numpy as np
 
 from rb.config import apply_overrides
 from sim import drops, settle_mjx
+from sim.settle import SettleParams
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -62,12 +64,21 @@ def main() -> None:
     ap.add_argument("--variant", action="append", default=[], help="name:key=value,... (repeatable)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--json", default=None, help="also write all results to this file")
+    ap.add_argument("--reference", default="", help="key=value,... overrides of the MuJoCo C reference physics")
     ap.add_argument("--step-cost", type=int, default=0, help="time this many steps per variant instead of settling")
     args = ap.parse_args()
     import jax
 
-    variants = [parse_variant(v) for v in args.variant] or [("default", {})]
-    results = {"device": str(jax.devices()[0]), "n": args.n, "batch": args.batch, "runs": []}
+    variants = [parse_variant(v) for v in args.variant] or [("default", [])]
+    _, ref_overrides = parse_variant(f"reference:{args.reference}")
+    ref_config = apply_overrides(drops.default_config(), ref_overrides)
+    results = {
+        "device": str(jax.devices()[0]),
+        "n": args.n,
+        "batch": args.batch,
+        "reference": ref_overrides,
+        "runs": [],
+    }
     if args.step_cost:
         for name in args.classes:
             for vname, overrides in variants:
@@ -80,7 +91,16 @@ def main() -> None:
         poses = drops.random_drop_poses(name, args.n, np.random.default_rng(0))
         n_c = min(args.n, 200 * args.workers)
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            ref = list(pool.map(drops.settle_c, [name] * args.workers, np.array_split(poses[:n_c], args.workers)))
+            chunks = np.array_split(poses[:n_c], args.workers)
+            ref = list(
+                pool.map(
+                    drops.settle_c,
+                    [name] * args.workers,
+                    chunks,
+                    [SettleParams()] * args.workers,
+                    [ref_config] * args.workers,
+                )
+            )
         faces_c = np.concatenate([drops.resting_face(r.poses) for r in ref])
         for vname, overrides in variants:
             config = apply_overrides(drops.default_config(), overrides)
@@ -98,7 +118,7 @@ def main() -> None:
                 "timeout_fraction": round(float(r.timed_out.mean()), 4),
                 "left_table_fraction": round(float(r.left_table.mean()), 4),
                 "mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
-                "face_agreement_vs_c_default": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
+                "face_agreement_vs_c_reference": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
             }
             results["runs"].append(row)
             print(json.dumps(row), flush=True)

@@ -12,8 +12,8 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import ConfigError
-from sim import scene
+from rb.errors import ConfigError, unknown
+from sim import objects, scene
 from sim.settle import SettleParams, WindowSettle
 
 
@@ -34,7 +34,16 @@ def default_config() -> ConfigDict:
     # Contact dimensionality of the object's geoms: 0 keeps the assets' (condim 6: sliding, torsional and rolling
     # friction); 3 is sliding friction only, cheaper (see docs/BENCHMARKS.md for speed and agreement).
     c.contact_condim = 0
+    # The object's collision shape: "hull", one convex hull of all its convex pieces; "pieces", the assets' pieces.
+    # Against a plane the two are the same body: a plane only ever touches the extreme points of a shape, and those
+    # are the vertices of the union's hull, so the contacts, forces and resting poses agree (mass and inertia are the
+    # assets' explicit ones either way). One hull means one collision pair instead of up to 16, which the batched
+    # engine pays for in every step (docs/BENCHMARKS.md). Objects resting on other objects need the pieces.
+    c.collision = "hull"
     return c
+
+
+COLLISIONS = ("hull", "pieces")
 
 
 @dataclass(frozen=True)
@@ -77,6 +86,11 @@ def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World
     spec = scene.new_world_spec(c, gripper=None)
     slots = [scene.ObjectSlot(class_name, np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]))]
     scene.add_objects(spec, slots, gripper=None, visuals=False)
+    collision = c.get("collision", "pieces")
+    if collision not in COLLISIONS:
+        raise ConfigError(unknown("collision", collision, COLLISIONS))
+    if collision == "hull":
+        _merge_pieces(spec, f"obj0/{class_name}", objects.load(class_name).hull_vertices())
     condim = c.get("contact_condim", 0)
     if condim:
         if condim not in (1, 3, 4, 6):
@@ -84,6 +98,32 @@ def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World
         for g in spec.geoms:
             g.condim = condim
     return scene.compile_world(spec, slots, gripper=None)
+
+
+def _merge_pieces(spec: mujoco.MjSpec, body_name: str, vertices: np.ndarray) -> None:
+    """Replaces a body's collision pieces by one convex mesh of ``vertices`` (its pieces' vertices), with the first
+    piece's contact properties (all pieces share them)."""
+    from scipy.spatial import ConvexHull
+
+    body = spec.body(body_name)
+    pieces = [g for g in body.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH and g.contype != 0]
+    if not pieces:
+        raise ConfigError(f"{body_name} has no collision meshes to merge")
+    first = pieces[0]
+    mesh = spec.add_mesh(name=f"{body_name}/union")
+    mesh.uservert = vertices[ConvexHull(vertices).vertices].astype(np.float32).ravel().tolist()  # MuJoCo hulls them
+    keep = {
+        a: getattr(first, a)
+        for a in ("contype", "conaffinity", "condim", "friction", "solref", "solimp", "solmix", "margin", "gap")
+    }
+    keep.update(priority=first.priority, group=first.group)
+    for g in pieces:
+        mesh_name = g.meshname
+        spec.delete(g)
+        spec.delete(spec.mesh(mesh_name))
+    geom = body.add_geom(name=f"{body_name}/union", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, mass=0)
+    for a, v in keep.items():
+        setattr(geom, a, v)
 
 
 def off_table(poses: np.ndarray, config: ConfigDict) -> np.ndarray:
@@ -145,7 +185,6 @@ def random_drop_poses(
     """Drop poses (n, 7): uniform SO(3) orientations, lowest hull vertex ``clearance`` above the table, uniform xy
     in ``area`` ((x_lo, x_hi), (y_lo, y_hi)); the default area is the original work's reorientation area."""
     from rb.geometry import quat_to_mat, random_quat
-    from sim import objects
 
     verts = objects.load(class_name).hull_vertices()
     q = random_quat(rng, n)

@@ -99,3 +99,40 @@ def test_large_cpu_batches_are_refused_with_advice():
         pytest.skip("the guard is for the CPU backend")
     with pytest.raises(ConfigError, match="settle_c"):
         settle_mjx.SettleEngine(CLASS, batch=settle_mjx.CPU_MAX_BATCH + 1)
+
+
+def test_hull_collision_is_the_pieces_against_a_plane():
+    """The drops' one-hull body has the pieces' mass, inertia and contact properties, and under any rotation its
+    lowest point (where a plane touches it) is the pieces' lowest point; a bad ``collision`` names the choices."""
+    from rb.geometry import quat_to_mat, random_quat
+    from sim import objects
+
+    name = "035_power_drill"  # 16 pieces
+    c = drops.default_config()
+    hull = drops.drop_world(name, c)
+    c.collision = "pieces"
+    pieces = drops.drop_world(name, c)
+    mh, mp = hull.model, pieces.model
+    assert len(hull.object_geoms[0]) == 1 and len(pieces.object_geoms[0]) == 16
+    b = hull.object_bodies[0]
+    np.testing.assert_allclose(mh.body_mass[b], mp.body_mass[b])
+    np.testing.assert_allclose(mh.body_inertia[b], mp.body_inertia[b])
+    gh, gp = hull.object_geoms[0][0], pieces.object_geoms[0][0]
+    for field in ("geom_friction", "geom_condim", "geom_contype", "geom_conaffinity", "geom_solref", "geom_solimp"):
+        np.testing.assert_array_equal(getattr(mh, field)[gh], getattr(mp, field)[gp])
+    mesh = mh.geom_dataid[gh]
+    adr, num = mh.mesh_vertadr[mesh], mh.mesh_vertnum[mesh]
+    # MuJoCo stores mesh vertices about the mesh's centre of volume; geom_pos/quat place them in the body frame.
+    R_geom = quat_to_mat(mh.geom_quat[gh][None])[0]
+    union = mh.mesh_vert[adr : adr + num] @ R_geom.T + mh.geom_pos[gh]
+    every = objects.load(name).hull_vertices()
+    assert num < len(every)
+    R = quat_to_mat(random_quat(np.random.default_rng(0), 200))
+    np.testing.assert_allclose(
+        np.einsum("nij,vj->nvi", R, union)[..., 2].min(1),
+        np.einsum("nij,vj->nvi", R, every)[..., 2].min(1),
+        atol=1e-5,
+    )
+    c.collision = "spheres"
+    with pytest.raises(ConfigError, match=r"collision.*hull"):
+        drops.drop_world(name, c)
