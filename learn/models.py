@@ -15,9 +15,9 @@ Architecture (the original work's, with three changes):
   quaternions; positions and heights are normalised by constants kept in :class:`ModelSpec`; the first MLP layer
   is split into a scene part and a candidate part, so :meth:`ScorerNet.encode_scene` runs the ConvNet and the
   scene projection ONCE per scene and :meth:`ScorerNet.score` broadcasts it over any number of candidates.
-- Option ``grasp_world`` (off in the shipped weights): also feed the grasp point and suction axis in the world frame
-  at the initial and the candidate pose, computed from the inputs, so the MLP need not learn to compose a
-  rotation with a point to know where the gripper must go.
+- Option ``grasp_world`` (on in the default reorientable config, off in the pickable one): also feed the grasp
+  point and suction axis in the world frame at the initial and the candidate pose, computed from the inputs, so
+  the MLP need not learn to compose a rotation with a point to know where the gripper must go.
 
 Heads: ``pickable``: one logit. ``reorientable``: graspable, placable, reorientable logits and a trajectory
 length (rad, >= 0).
