@@ -26,10 +26,12 @@ def default_config() -> ConfigDict:
     c = scene.default_config()
     c.table_type = "plane"
     c.min_z = -0.05
-    # Solver caps for the batched engine (MJX runs a batch's solver loop until its slowest slot converges). With
-    # MuJoCo C they change little: 98.7-99.7 % of 300 drops per class (cracker box, drill, pitcher) rest on the same
-    # face as with MuJoCo's 100 / 50, about what C agrees with itself under tiny perturbations; 4 / 6 gave 85-97 %.
-    c.iterations = 8
+    # Solver caps for the batched engine (MJX runs a batch's solver loop until its slowest slot converges, so every
+    # iteration allowed is paid in every step). With MuJoCo C and the pieces, 8 / 8 rested 98.7-99.7 % of 300 drops
+    # per class on the same face as MuJoCo's 100 / 50, about what C agrees with itself under tiny perturbations. With
+    # one hull (below) 4 / 8 agrees with 8 / 8 as closely (97.7-99.7 % of 300 drops per class, none timed out; C with
+    # every drop 10 um higher: 98.3-100 %); 3 / 8, 4 / 6 and 4 / 4 do not (76-99 %, timeouts). See docs/BENCHMARKS.md.
+    c.iterations = 4
     c.ls_iterations = 8
     # Contact dimensionality of the object's geoms: 0 keeps the assets' (condim 6: sliding, torsional and rolling
     # friction); 3 is sliding friction only, cheaper (see docs/BENCHMARKS.md for speed and agreement).

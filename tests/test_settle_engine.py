@@ -76,7 +76,7 @@ def test_resting_face_names_the_up_axis():
 def test_drop_physics_options_and_result_slicing():
     c = drops.default_config()
     w = drops.drop_world(CLASS, c)
-    assert (w.model.opt.iterations, w.model.opt.ls_iterations) == (8, 8) and 6 in set(w.model.geom_condim)
+    assert (w.model.opt.iterations, w.model.opt.ls_iterations) == (4, 8) and 6 in set(w.model.geom_condim)
     c.contact_condim = 3
     assert set(drops.drop_world(CLASS, c).model.geom_condim) == {3}
     c.contact_condim = 5
