@@ -6,8 +6,8 @@ A dataset folder::
 
     manifest.json                    kind, schema, gripper, classes, generating config, pile seeds per split,
                                      code version, shard size, counts
-    scenes/scene_<pile_seed>.npz     heightmap: float32 (128, 128), stored once per pile
-    shards/<split>/shard_<k>.npz     per-sample arrays (k: 5 digits) + ``units``: the work units it holds
+    scenes/scene_<pile_seed>.npz     heightmap: float32 (128, 128), stored once per pile (compressed)
+    shards/<split>/shard_<k>.npz     per-sample arrays (k: 5 digits) + ``units``: the work units it holds (compressed)
 
 Heightmaps are heights above the table in metres; row 0 is the +y edge, column 0 the -x edge; 4 mm pixels centred
 on the pile at (x, y) = (0.5, 0). Poses follow :mod:`rb.geometry` (``(7,) [x, y, z, qw, qx, qy, qz]``, world frame);
@@ -313,7 +313,7 @@ class DatasetWriter:
             hm = np.asarray(hm, dtype=np.float32)
             if hm.shape != HEIGHTMAP_SHAPE:
                 raise DatasetError(f"heightmap of pile {seed}: expected {HEIGHTMAP_SHAPE}, got {hm.shape}")
-            _atomic_write_bytes(path, lambda f, hm=hm: np.savez(f, heightmap=hm))
+            _atomic_write_bytes(path, lambda f, hm=hm: np.savez_compressed(f, heightmap=hm))
         for seed in np.unique(arrays["pile_seed"]):
             if self._split_of.get(int(seed)) != split:
                 raise DatasetError(
@@ -333,7 +333,7 @@ class DatasetWriter:
         names = np.array([u for u, _ in units], dtype=str)
         path = self.root / "shards" / split / f"shard_{self._next_shard[split]:05d}.npz"
         payload: dict[str, Any] = {"units": names, **arrays}
-        _atomic_write_bytes(path, lambda f: np.savez(f, **payload))
+        _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **payload))
         self._next_shard[split] += 1
         self._done.update(names.tolist())
         self._counts[split]["samples"] += len(arrays["pile_seed"])
