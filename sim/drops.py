@@ -83,7 +83,7 @@ class DropResult:
 
 
 def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World:
-    """Table and one free object (no visual mesh), with the world's physics."""
+    """Table and one free object (no visual mesh; one hull or its pieces, ``collision``), with the drops' physics."""
     c = config or default_config()
     spec = scene.new_world_spec(c, gripper=None)
     slots = [scene.ObjectSlot(class_name, np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]))]
