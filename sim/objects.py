@@ -135,7 +135,6 @@ class ObjectClass:
 
 
 @functools.lru_cache(maxsize=64)
-@functools.cache
 def _load_hull_vertices(paths: tuple[Path, ...]) -> np.ndarray:
     import trimesh  # only the few callers that need hull geometry pay for trimesh
 
