@@ -37,10 +37,11 @@ def default_config() -> ConfigDict:
     # friction); 3 is sliding friction only, cheaper (see docs/BENCHMARKS.md for speed and agreement).
     c.contact_condim = 0
     # The object's collision shape: "hull", one convex hull of all its convex pieces; "pieces", the assets' pieces.
-    # Against a plane the two are the same body: a plane only ever touches the extreme points of a shape, and those
-    # are the vertices of the union's hull, so the contacts, forces and resting poses agree (mass and inertia are the
-    # assets' explicit ones either way). One hull means one collision pair instead of up to 16, which the batched
-    # engine pays for in every step (docs/BENCHMARKS.md). Objects resting on other objects need the pieces.
+    # Against a plane the two are the same shape: a plane only ever touches the extreme points of a body, and those
+    # are the vertices of the union's hull (mass and inertia are the assets' explicit ones either way). MuJoCo makes
+    # contact points per geom pair, so the contact model differs a little: resting faces agree with the pieces' for
+    # 91-100 % of drops per class. One hull means one collision pair instead of up to 16, which the batched engine
+    # pays for in every step (docs/BENCHMARKS.md). Objects resting on other objects need the pieces.
     c.collision = "hull"
     return c
 
@@ -103,22 +104,25 @@ def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World
 
 
 def _merge_pieces(spec: mujoco.MjSpec, body_name: str, vertices: np.ndarray) -> None:
-    """Replaces a body's collision pieces by one convex mesh of ``vertices`` (its pieces' vertices), with the first
-    piece's contact properties (all pieces share them)."""
+    """Replaces a body's collision pieces by one convex mesh of ``vertices`` (its pieces' vertices), with their
+    contact properties (which must be the same for all pieces)."""
     from scipy.spatial import ConvexHull
 
     body = spec.body(body_name)
     pieces = [g for g in body.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH and g.contype != 0]
     if not pieces:
         raise ConfigError(f"{body_name} has no collision meshes to merge")
+    names = ("contype", "conaffinity", "condim", "friction", "solref", "solimp", "solmix", "margin", "gap", "priority")
+
+    def contact(g: mujoco.MjsGeom) -> list:
+        return [np.asarray(getattr(g, a)).tolist() for a in names]
+
     first = pieces[0]
+    if any(contact(g) != contact(first) for g in pieces[1:]):
+        raise ConfigError(f"{body_name}: its pieces differ in contact properties; use collision='pieces'")
     mesh = spec.add_mesh(name=f"{body_name}/union")
     mesh.uservert = vertices[ConvexHull(vertices).vertices].astype(np.float32).ravel().tolist()  # MuJoCo hulls them
-    keep = {
-        a: getattr(first, a)
-        for a in ("contype", "conaffinity", "condim", "friction", "solref", "solimp", "solmix", "margin", "gap")
-    }
-    keep.update(priority=first.priority, group=first.group)
+    keep = {a: getattr(first, a) for a in (*names, "group")}
     for g in pieces:
         mesh_name = g.meshname
         spec.delete(g)

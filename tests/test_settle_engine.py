@@ -136,3 +136,17 @@ def test_hull_collision_is_the_pieces_against_a_plane():
     c.collision = "spheres"
     with pytest.raises(ConfigError, match=r"collision.*hull"):
         drops.drop_world(name, c)
+
+
+def test_hull_merge_refuses_pieces_with_different_contact_properties():
+    from sim import objects, scene
+
+    name = "035_power_drill"
+    spec = scene.new_world_spec(drops.default_config(), gripper=None)
+    scene.add_objects(
+        spec, [scene.ObjectSlot(name, np.array([0.5, 0, 0.5, 1.0, 0, 0, 0]))], gripper=None, visuals=False
+    )
+    pieces = [g for g in spec.body(f"obj0/{name}").geoms if g.contype]
+    pieces[3].friction = [0.3, 0.005, 0.003]
+    with pytest.raises(ConfigError, match="differ in contact properties"):
+        drops._merge_pieces(spec, f"obj0/{name}", objects.load(name).hull_vertices())
