@@ -16,6 +16,7 @@ Usage::
 """
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -26,7 +27,6 @@ import numpy as np
 
 from rb.config import apply_overrides
 from sim import drops, settle_mjx
-from sim.settle import SettleParams
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -92,15 +92,7 @@ def main() -> None:
         n_c = min(args.n, 200 * args.workers)
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
             chunks = np.array_split(poses[:n_c], args.workers)
-            ref = list(
-                pool.map(
-                    drops.settle_c,
-                    [name] * args.workers,
-                    chunks,
-                    [SettleParams()] * args.workers,
-                    [ref_config] * args.workers,
-                )
-            )
+            ref = list(pool.map(functools.partial(drops.settle_c, name, config=ref_config), chunks))
         faces_c = np.concatenate([drops.resting_face(r.poses) for r in ref])
         for vname, overrides in variants:
             config = apply_overrides(drops.default_config(), overrides)
