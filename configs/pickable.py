@@ -1,4 +1,10 @@
-"""Pickable model (reorientation pose -> regrasp validity): the paper's setup, Adam lr 1e-3, batch 256."""
+"""Pickable model (reorientation pose -> regrasp validity): the paper's setup, Adam lr 1e-3, batch 256.
+
+Against the shared defaults of :func:`learn.train.default_config`: a cosine-decayed learning rate. On the H100, on
+the default l_shape dataset, 20 cosine epochs reached a validation AUROC of 0.951 (best at epoch 10, flat to epoch
+14, then overfitting), against 0.945 for 10 constant-rate epochs on the earlier dataset; world-frame grasp inputs
+gave 0.950 (no gain). See docs/BENCHMARKS.md.
+"""
 
 from ml_collections import ConfigDict
 
@@ -10,5 +16,6 @@ def get_config() -> ConfigDict:
     c = train.default_config()
     c.kind = "pickable"
     c.data_dir = "data/pickable"
-    c.num_epochs = 10  # the default pickable dataset has 4x the reorientable samples: more steps in fewer epochs
+    c.num_epochs = 20
+    c.lr_schedule = "cosine"
     return c

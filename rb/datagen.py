@@ -13,7 +13,7 @@ labelled not pickable. Each unit is seeded from ``(config.seed, pile seed, slot,
 import os
 import time
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -347,15 +347,29 @@ def _label_work(args) -> dict[str, np.ndarray]:
 def _pickable_mjx(
     pool: ProcessPoolExecutor, todo: list[Unit], c: ConfigDict, cj: str
 ) -> Iterator[tuple[Unit, dict[str, np.ndarray], np.ndarray | None]]:
-    """Pickable units in rounds: scenes and candidates in the pool, every round's drops settled by class on the
-    default JAX device (one compiled :class:`sim.settle_mjx.SettleEngine` per class), labels in the pool."""
+    """Pickable units in rounds of ``mjx_units_per_round``: scenes and candidates in the pool, every round's drops
+    settled by class on the default JAX device (one compiled :class:`sim.settle_mjx.SettleEngine` per class),
+    labels in the pool. Pipelined: while the device settles round k, the pool labels round k - 1 and prepares round
+    k + 1, so neither the device nor the CPU cores wait for the other's whole round. Units come out in order."""
     from sim import drops, settle_mjx
 
     engines: dict[str, settle_mjx.SettleEngine] = {}
     step = max(1, c.mjx_units_per_round)
-    for start in range(0, len(todo), step):
-        chunk = todo[start : start + step]
-        preps = list(pool.map(_prepare_work, [(u, cj) for u in chunk]))
+    rounds = [todo[start : start + step] for start in range(0, len(todo), step)]
+
+    def prepare(chunk: list[Unit]) -> list[Future]:
+        return [pool.submit(_prepare_work, (u, cj)) for u in chunk]
+
+    def finish(chunk: list[Unit], preps: list, labels: dict[int, Future]):
+        for i, unit in enumerate(chunk):
+            yield unit, labels[i].result() if i in labels else _empty("pickable"), preps[i][1]
+
+    prepared = prepare(rounds[0]) if rounds else []
+    previous = None
+    for k, chunk in enumerate(rounds):
+        preps = [f.result() for f in prepared]
+        if k + 1 < len(rounds):
+            prepared = prepare(rounds[k + 1])
         ready = [i for i, (p, _, _) in enumerate(preps) if p is not None]
         settled: dict[int, drops.DropResult] = {}
         for name in sorted({preps[i][0].class_name for i in ready}):
@@ -366,10 +380,12 @@ def _pickable_mjx(
             ends = np.cumsum([len(preps[i][0].released) for i in mine])
             for i, a, b in zip(mine, np.concatenate([[0], ends[:-1]]), ends, strict=True):
                 settled[i] = result[a:b]
-        labelled = pool.map(_label_work, [(preps[i][0], settled[i], cj) for i in ready])
-        samples = dict(zip(ready, labelled, strict=True))
-        for i, unit in enumerate(chunk):
-            yield unit, samples.get(i, _empty("pickable")), preps[i][1]
+        labels = {i: pool.submit(_label_work, (preps[i][0], settled[i], cj)) for i in ready}
+        if previous is not None:
+            yield from finish(*previous)
+        previous = (chunk, preps, labels)
+    if previous is not None:
+        yield from finish(*previous)
 
 
 def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, progress: bool = True) -> dict:

@@ -7,7 +7,9 @@ A dataset folder::
     manifest.json                    kind, schema, gripper, classes, generating config, pile seeds per split,
                                      code version, shard size, counts
     scenes/scene_<pile_seed>.npz     heightmap: float32 (128, 128), stored once per pile (compressed)
-    shards/<split>/shard_<k>.npz     per-sample arrays (k: 5 digits) + ``units``: the work units it holds (compressed)
+    shards/<split>/shard_<k>.npz     per-sample arrays (k: 5 digits) + ``units``: the work units it holds, in
+                                     order, and ``unit_rows``: each unit's sample count (compressed; folders
+                                     written before ``unit_rows`` lack it)
 
 Heightmaps are heights above the table in metres; row 0 is the +y edge, column 0 the -x edge; 4 mm pixels centred
 on the pile at (x, y) = (0.5, 0). Poses follow :mod:`rb.geometry` (``(7,) [x, y, z, qw, qx, qy, qz]``, world frame);
@@ -332,7 +334,8 @@ class DatasetWriter:
         arrays = {k: np.concatenate([a[k] for _, a in units]) for k in self.schema}
         names = np.array([u for u, _ in units], dtype=str)
         path = self.root / "shards" / split / f"shard_{self._next_shard[split]:05d}.npz"
-        payload: dict[str, Any] = {"units": names, **arrays}
+        rows = np.array([len(a["pile_seed"]) for _, a in units], dtype=np.int64)
+        payload: dict[str, Any] = {"units": names, "unit_rows": rows, **arrays}
         _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **payload))
         self._next_shard[split] += 1
         self._done.update(names.tolist())

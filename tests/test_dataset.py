@@ -180,3 +180,32 @@ def test_stats_count_samples_and_positives_per_split(tmp_path, capsys):
     assert set(s["train"]["reorientable_rate_per_class"]) <= set(synthetic.CLASSES)
     assert cli.main(["dataset", str(root)]) == 0
     assert json.loads(capsys.readouterr().out)["val"]["samples"] == 32
+
+
+def _write_units(root, sizes, flip=()):
+    """pile 1's units u0, u1, ... with sizes[i] synthetic rows each; labels of units in ``flip`` inverted."""
+    hm = np.zeros((128, 128), np.float32)
+    with dataset.DatasetWriter(root, "pickable", {"t": 1}, "i_shape", synthetic.CLASSES, 1000, SEEDS) as w:
+        for i, n in enumerate(sizes):
+            u = synthetic.synthetic_unit(np.random.default_rng([1, i]), "pickable", 1, n)
+            if i in flip:
+                u["pickable"] = ~u["pickable"]
+            w.write_unit(f"u{i}", "train", u, {1: hm})
+
+
+def test_shards_record_each_units_rows_and_two_datasets_compare_by_unit(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    sizes = [3, 0, 5, 4]
+    _write_units(tmp_path / "a", sizes)
+    with np.load(dataset.shard_paths(tmp_path / "a", "train")[0]) as z:
+        assert z["units"].tolist() == ["u0", "u1", "u2", "u3"] and z["unit_rows"].tolist() == sizes
+    _write_units(tmp_path / "b", sizes, flip={2})
+    path = Path(__file__).parents[1] / "benchmarks" / "compare_datasets.py"
+    spec = importlib.util.spec_from_file_location("compare_datasets", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    r = mod.compare(str(tmp_path / "a"), str(tmp_path / "b"))
+    assert r["matched_units"] == 4 and r["samples"] == 12 and r["same_input_fraction"] == 1.0
+    assert r["labels"]["pickable"]["same_label"] == round(7 / 12, 4)
