@@ -66,6 +66,8 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write all results to this file")
     ap.add_argument("--reference", default="", help="key=value,... overrides of the MuJoCo C reference physics")
     ap.add_argument("--step-cost", type=int, default=0, help="time this many steps per variant instead of settling")
+    ap.add_argument("--tail-shrink", type=int, default=None, help="SettleEngine tail_shrink (1: no tail stages)")
+    ap.add_argument("--min-tail-batch", type=int, default=512, help="SettleEngine min_tail_batch")
     args = ap.parse_args()
     import jax
 
@@ -96,7 +98,10 @@ def main() -> None:
         faces_c = np.concatenate([drops.resting_face(r.poses) for r in ref])
         for vname, overrides in variants:
             config = apply_overrides(drops.default_config(), overrides)
-            engine = settle_mjx.SettleEngine(name, batch=args.batch, config=config)
+            tail = {"min_tail_batch": args.min_tail_batch}
+            if args.tail_shrink is not None:
+                tail["tail_shrink"] = args.tail_shrink
+            engine = settle_mjx.SettleEngine(name, batch=args.batch, config=config, **tail)
             compile_s = engine.compile(args.n)
             t = time.perf_counter()
             r = engine.settle(poses)
@@ -111,6 +116,7 @@ def main() -> None:
                 "left_table_fraction": round(float(r.left_table.mean()), 4),
                 "mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
                 "face_agreement_vs_c_reference": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
+                "stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.stage_log],
             }
             results["runs"].append(row)
             print(json.dumps(row), flush=True)

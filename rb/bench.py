@@ -150,6 +150,7 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
             "mjx_mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
             "c_pool_settles_per_s": round(n_c / c_s, 1),
             "face_agreement_mjx_vs_c": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
+            "mjx_stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.stage_log],
         }
         print(name, out[name], flush=True)
     return {"device": str(jax.devices()[0]), "n": n, "batch": batch, "c_workers": workers, "per_class": out}

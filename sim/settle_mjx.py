@@ -3,8 +3,9 @@
 One compiled MJX model per object class (table + object, :func:`sim.drops.drop_world`). The single-drop window
 update is written for ONE slot and batched with ``jax.vmap`` at :meth:`SettleEngine._windows`; ``batch`` slots run
 at once, and a slot whose drop has finished (settled, left the table, or reached the horizon) is refilled with the
-next drop of the queue on the device, so the GPU never idles on finished drops. Runs on CPU (tests, tiny batches)
-and GPU with the same code.
+next drop of the queue on the device, so the GPU never idles on finished drops. Once the queue is empty, the
+slots still busy are moved to smaller batches (*tail stages*, ``tail_shrink``): the last, slowest drops no longer
+step a whole batch of finished slots. Runs on CPU (tests, tiny batches) and GPU with the same code.
 """
 
 import time
@@ -32,6 +33,14 @@ def check_cpu_batch(batch: int, name: str) -> None:
             f"(jax 0.10, 2 cores: 4096 slots never finished, at 0 % CPU); use {name} <= {CPU_MAX_BATCH}, a GPU, or "
             "MuJoCo C (sim.drops.settle_c, settle_engine=c; faster on CPUs)"
         )
+
+
+class StageRun(NamedTuple):
+    """One stage of one :meth:`SettleEngine.settle` queue: its slots, the drops busy as it began, wall seconds."""
+
+    slots: int
+    busy_at_start: int
+    seconds: float
 
 
 class _Slots(NamedTuple):
@@ -65,6 +74,11 @@ class SettleEngine:
       params: Window settle test and horizon.
       config: Drop physics (:func:`sim.drops.default_config`).
       windows_per_call: Settle windows per device loop iteration between refills.
+      tail_shrink: Once the queue is empty and at most ``batch // tail_shrink`` slots are busy, they continue in a
+        batch that much smaller, and so on while a stage holds at least ``min_tail_batch`` slots (each stage is
+        one more compiled program). 1 turns tail stages off. The results are the same either way: a drop's state
+        moves with it, and each slot is simulated on its own.
+      min_tail_batch: Smallest tail stage.
     """
 
     def __init__(
@@ -74,9 +88,13 @@ class SettleEngine:
         params: SettleParams = SettleParams(),
         config: ConfigDict | None = None,
         windows_per_call: int = 1,
+        tail_shrink: int = 8,
+        min_tail_batch: int = 512,
     ):
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
+        if tail_shrink < 1 or min_tail_batch < 1:
+            raise ValueError(f"tail_shrink and min_tail_batch must be >= 1, got {tail_shrink}, {min_tail_batch}")
         check_cpu_batch(batch, "batch")
         self.class_name = class_name
         self.batch = batch
@@ -88,7 +106,11 @@ class SettleEngine:
         self.vadr = int(self.world.object_dof_adr[0])
         self.window_steps = max(1, round(params.window / self.world.model.opt.timestep))
         self.windows_per_call = windows_per_call
-        self._compiled: dict[int, Any] = {}
+        self.stages = [batch]  # slots per stage: the batch, then the tail stages
+        while tail_shrink > 1 and self.stages[-1] // tail_shrink >= min_tail_batch:
+            self.stages.append(self.stages[-1] // tail_shrink)
+        self._compiled: dict[int, list[Any]] = {}
+        self.stage_log: list[StageRun] = []  # the stages the last settle() ran, in order
         self.compile_seconds = 0.0
 
     def _reset_slot(self, d: mjx.Data, pose: jax.Array) -> mjx.Data:
@@ -98,16 +120,14 @@ class SettleEngine:
     def _window(self, d: mjx.Data) -> mjx.Data:
         return jax.lax.fori_loop(0, self.window_steps, lambda _, x: mjx.step(self.model, x), d)
 
-    def _run(self, d0: mjx.Data, queue: jax.Array, n_valid: jax.Array) -> _Slots:
-        p = self.params
-        tx, ty = self.config.table_center
-        hx, hy, _ = self.config.table_half_size
+    def _start(self, d0: mjx.Data, queue: jax.Array, n_valid: jax.Array) -> _Slots:
+        """The first stage's state: slot i holds drop i (rows from ``n_valid`` on are padding, never handed out)."""
         n = queue.shape[0]
         b = self.batch
         first = jnp.arange(b)
-        drop0 = jnp.where(first < n_valid, first, -1)  # rows from n_valid on are padding, never handed out
+        drop0 = jnp.where(first < n_valid, first, -1)
         data0 = jax.vmap(self._reset_slot)(d0, queue[jnp.clip(first, 0, n - 1)])
-        s0 = _Slots(
+        return _Slots(
             data=data0,
             drop=drop0,
             quiet=jnp.zeros(b, jnp.int32),
@@ -120,49 +140,85 @@ class SettleEngine:
             t_rest=jnp.zeros(n, queue.dtype),
         )
 
-        def body(s: _Slots) -> _Slots:
-            d = s.data
-            for _ in range(self.windows_per_call):
-                d = jax.vmap(self._window)(d)
-            pose = d.qpos[:, self.qadr : self.qadr + 7]
-            still = (jnp.linalg.norm(pose[:, :3] - s.prev[:, :3], axis=-1) < p.pos_tol) & (
-                _quat_angle(pose[:, 3:], s.prev[:, 3:]) < p.rot_tol
-            )
-            quiet = jnp.where(still, s.quiet + self.windows_per_call, 0)
-            elapsed = d.time - s.start
-            active = s.drop >= 0
-            off = (jnp.abs(pose[:, 0] - tx) > hx) | (jnp.abs(pose[:, 1] - ty) > hy) | (pose[:, 2] < self.config.min_z)
-            rest = quiet >= p.n_windows
-            finished = active & (rest | off | (elapsed >= p.horizon - 1e-6) | ~jnp.isfinite(pose).all(axis=1))
-            where = jnp.where(finished, s.drop, n)  # out-of-range rows are dropped by the scatter
-            poses = s.poses.at[where].set(pose, mode="drop")
-            settled = s.settled.at[where].set(rest & ~off, mode="drop")
-            left = s.left.at[where].set(off, mode="drop")
-            t_rest = s.t_rest.at[where].set(elapsed, mode="drop")
-            # Refill finished slots from the queue, in slot order.
-            rank = jnp.cumsum(finished) - 1
-            new = s.head + rank
-            take = finished & (new < n_valid)
-            drop = jnp.where(finished, jnp.where(take, new, -1), s.drop)
-            fresh = queue[jnp.clip(new, 0, n - 1)]
-            d_new = jax.vmap(self._reset_slot)(d, fresh)
-            d = jax.tree_util.tree_map(
-                lambda a, c: jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), c, a), d, d_new
-            )
-            return _Slots(
-                data=d,
-                drop=drop,
-                quiet=jnp.where(finished, 0, quiet),
-                prev=jnp.where(take[:, None], fresh, pose),
-                start=jnp.where(take, d.time, s.start),
-                head=jnp.minimum(s.head + jnp.sum(finished), n_valid).astype(jnp.int32),
-                poses=poses,
-                settled=settled,
-                left=left,
-                t_rest=t_rest,
-            )
+    def _body(self, s: _Slots, queue: jax.Array, n_valid: jax.Array) -> _Slots:
+        """Advances every slot by ``windows_per_call`` windows, records finished drops and refills their slots."""
+        p = self.params
+        tx, ty = self.config.table_center
+        hx, hy, _ = self.config.table_half_size
+        n = queue.shape[0]
+        d = s.data
+        for _ in range(self.windows_per_call):
+            d = jax.vmap(self._window)(d)
+        pose = d.qpos[:, self.qadr : self.qadr + 7]
+        still = (jnp.linalg.norm(pose[:, :3] - s.prev[:, :3], axis=-1) < p.pos_tol) & (
+            _quat_angle(pose[:, 3:], s.prev[:, 3:]) < p.rot_tol
+        )
+        quiet = jnp.where(still, s.quiet + self.windows_per_call, 0)
+        elapsed = d.time - s.start
+        active = s.drop >= 0
+        off = (jnp.abs(pose[:, 0] - tx) > hx) | (jnp.abs(pose[:, 1] - ty) > hy) | (pose[:, 2] < self.config.min_z)
+        rest = quiet >= p.n_windows
+        finished = active & (rest | off | (elapsed >= p.horizon - 1e-6) | ~jnp.isfinite(pose).all(axis=1))
+        where = jnp.where(finished, s.drop, n)  # out-of-range rows are dropped by the scatter
+        poses = s.poses.at[where].set(pose, mode="drop")
+        settled = s.settled.at[where].set(rest & ~off, mode="drop")
+        left = s.left.at[where].set(off, mode="drop")
+        t_rest = s.t_rest.at[where].set(elapsed, mode="drop")
+        # Refill finished slots from the queue, in slot order.
+        rank = jnp.cumsum(finished) - 1
+        new = s.head + rank
+        take = finished & (new < n_valid)
+        drop = jnp.where(finished, jnp.where(take, new, -1), s.drop)
+        fresh = queue[jnp.clip(new, 0, n - 1)]
+        d_new = jax.vmap(self._reset_slot)(d, fresh)
+        d = jax.tree_util.tree_map(lambda a, c: jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), c, a), d, d_new)
+        return _Slots(
+            data=d,
+            drop=drop,
+            quiet=jnp.where(finished, 0, quiet),
+            prev=jnp.where(take[:, None], fresh, pose),
+            start=jnp.where(take, d.time, s.start),
+            head=jnp.minimum(s.head + jnp.sum(finished), n_valid).astype(jnp.int32),
+            poses=poses,
+            settled=settled,
+            left=left,
+            t_rest=t_rest,
+        )
 
-        return jax.lax.while_loop(lambda s: jnp.any(s.drop >= 0), body, s0)
+    def _loop(self, s: _Slots, queue: jax.Array, n_valid: jax.Array, stop_at: int) -> _Slots:
+        """Runs until no slot is busy, or (``stop_at`` >= 0) the queue is empty with at most ``stop_at`` busy."""
+
+        def running(s: _Slots) -> jax.Array:
+            busy = jnp.sum(s.drop >= 0)
+            return (busy > 0) & ~((s.head >= n_valid) & (busy <= stop_at))
+
+        return jax.lax.while_loop(running, lambda x: self._body(x, queue, n_valid), s)
+
+    def _stage(self, i: int):
+        """Stage i's program: (input state, d0, queue, n_valid) -> state. Stage 0 starts from d0; a tail stage
+        takes the previous stage's state and keeps its busy slots (at most its size, by the previous stop)."""
+        stop_at = self.stages[i + 1] if i + 1 < len(self.stages) else -1
+        size = self.stages[i]
+
+        def program(prev, d0, queue, n_valid):
+            if i == 0:
+                s = self._start(d0, queue, n_valid)
+            else:
+                order = jnp.argsort(prev.drop < 0, stable=True)[:size]  # busy slots first
+
+                def keep(a):
+                    return a[order]
+
+                s = prev._replace(
+                    data=jax.tree_util.tree_map(keep, prev.data),
+                    drop=prev.drop[order],
+                    quiet=prev.quiet[order],
+                    prev=prev.prev[order],
+                    start=prev.start[order],
+                )
+            return self._loop(s, queue, n_valid, stop_at)
+
+        return program
 
     def _initial(self) -> mjx.Data:
         d = mujoco.MjData(self.world.model)
@@ -171,17 +227,34 @@ class SettleEngine:
         return jax.device_put(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (self.batch, *x.shape)), d0))
 
     def compile(self, n: int) -> float:
-        """Compiles the program for a queue of ``n`` drops ahead of time; returns seconds (0 if cached)."""
+        """Compiles the programs (the batch and its tail stages) for a queue of ``n`` drops ahead of time; returns
+        seconds (0 if cached)."""
         if n in self._compiled:
             return 0.0
         t = time.perf_counter()
         d0 = self._initial()
         queue = jax.ShapeDtypeStruct((n, 7), d0.qpos.dtype)
         count = jax.ShapeDtypeStruct((), jnp.int32)
-        self._compiled[n] = jax.jit(self._run).lower(d0, queue, count).compile()
+        programs: list[Any] = []
+        state: Any = None
+        for i in range(len(self.stages)):
+            lowered = jax.jit(self._stage(i)).lower(state, d0, queue, count)
+            programs.append(lowered.compile())
+            state = lowered.out_info  # the next stage's input
+        self._compiled[n] = programs
         elapsed = time.perf_counter() - t
         self.compile_seconds += elapsed
         return elapsed
+
+    def _settle_queue(self, d0: mjx.Data, queue: jax.Array, n_valid: int) -> _Slots:
+        s: Any = None
+        busy = min(self.batch, n_valid)
+        for size, program in zip(self.stages, self._compiled[queue.shape[0]], strict=True):
+            t = time.perf_counter()
+            s = jax.block_until_ready(program(s, d0, queue, jnp.int32(n_valid)))
+            self.stage_log.append(StageRun(size, busy, time.perf_counter() - t))
+            busy = int(jnp.sum(s.drop >= 0))
+        return s
 
     def settle(self, poses: np.ndarray, queue: int | None = None) -> drops.DropResult:
         """Settles drops released at poses (N, 7); returns their results in the same order.
@@ -195,6 +268,7 @@ class SettleEngine:
             raise ValueError(f"queue must be >= 1, got {queue}")
         size = queue or max(1, len(poses))
         self.compile(size)
+        self.stage_log = []
         d0 = self._initial()
         out = []
         for start in range(0, max(1, len(poses)), size):
@@ -202,7 +276,7 @@ class SettleEngine:
             k = len(chunk)
             padded = np.concatenate([chunk, np.tile(_REST_POSE, (size - k, 1))]) if k < size else chunk
             q = jax.device_put(jnp.asarray(padded, dtype=d0.qpos.dtype))
-            s = jax.block_until_ready(self._compiled[size](d0, q, jnp.int32(k)))
+            s = self._settle_queue(d0, q, k)
             out.append(
                 drops.DropResult(
                     poses=np.asarray(s.poses, dtype=float)[:k],

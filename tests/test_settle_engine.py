@@ -150,3 +150,22 @@ def test_hull_merge_refuses_pieces_with_different_contact_properties():
     pieces[3].friction = [0.3, 0.005, 0.003]
     with pytest.raises(ConfigError, match="differ in contact properties"):
         drops._merge_pieces(spec, f"obj0/{name}", objects.load(name).hull_vertices())
+
+
+def test_tail_stages_give_the_same_results_as_one_batch(engine):
+    """Busy slots moved to smaller batches once the queue is empty: every drop's result as without tail stages."""
+    from sim import settle_mjx
+
+    staged = settle_mjx.SettleEngine(CLASS, batch=8, tail_shrink=2, min_tail_batch=4)
+    assert staged.stages == [8, 4] and engine.stages == [8]
+    poses = _drop_poses(N_DROPS, seed=0)  # the queue of test_mjx_agrees_with_mujoco_c: its program is compiled
+    a, b = engine.settle(poses), staged.settle(poses)
+    np.testing.assert_allclose(b.poses, a.poses, atol=1e-5)
+    np.testing.assert_array_equal(b.settled, a.settled)
+    np.testing.assert_array_equal(b.left_table, a.left_table)
+    np.testing.assert_allclose(b.time_to_rest, a.time_to_rest, atol=1e-6)
+    # Each tail stage began with drops still busy, no more than its slots.
+    assert [r.slots for r in staged.stage_log] == [8, 4]
+    assert all(0 < r.busy_at_start <= r.slots for r in staged.stage_log[1:])
+    with pytest.raises(ValueError, match="tail_shrink"):
+        settle_mjx.SettleEngine(CLASS, batch=8, tail_shrink=0)
