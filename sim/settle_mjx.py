@@ -248,12 +248,11 @@ class SettleEngine:
 
     def _settle_queue(self, d0: mjx.Data, queue: jax.Array, n_valid: int) -> _Slots:
         s: Any = None
-        busy = min(self.batch, n_valid)
         for size, program in zip(self.stages, self._compiled[queue.shape[0]], strict=True):
+            busy = min(self.batch, n_valid) if s is None else int(jnp.sum(s.drop >= 0))
             t = time.perf_counter()
             s = jax.block_until_ready(program(s, d0, queue, jnp.int32(n_valid)))
             self.stage_log.append(StageRun(size, busy, time.perf_counter() - t))
-            busy = int(jnp.sum(s.drop >= 0))
         return s
 
     def settle(self, poses: np.ndarray, queue: int | None = None) -> drops.DropResult:
