@@ -111,11 +111,23 @@ def _pool_worker_ready(barrier) -> None:
     barrier.wait()
 
 
-def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) -> dict:
-    """Settles/s of the MJX engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool."""
+def _warm_pool(workers: int, class_name: str, pose):
+    """A spawned pool of ``workers`` MuJoCo C processes, started, imported and warmed on one drop of ``class_name``
+    each (untimed: that takes seconds, longer than the timed work of a benchmark)."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
+    from sim import drops
+
+    ctx = get_context("spawn")
+    barrier = ctx.Barrier(workers)
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_worker_ready, initargs=(barrier,))
+    list(pool.map(drops.settle_c, [class_name] * workers, [pose[None]] * workers))
+    return pool
+
+
+def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) -> dict:
+    """Settles/s of the MJX engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool."""
     import jax
     import numpy as np
 
@@ -132,13 +144,7 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
         mjx_s = time.perf_counter() - t
         n_c = min(n, 200 * workers)
         chunks = np.array_split(poses[:n_c], workers)
-        ctx = get_context("spawn")
-        with ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_pool_worker_ready, initargs=(ctx.Barrier(workers),)
-        ) as pool:
-            # Untimed: the processes' start and MuJoCo import (the initializer; seconds, longer than the timed work)
-            # and a first drop in each.
-            list(pool.map(drops.settle_c, [name] * workers, [poses[:1]] * workers))
+        with _warm_pool(workers, name, poses[0]) as pool:
             t = time.perf_counter()
             ref = list(pool.map(drops.settle_c, [name] * workers, chunks))
             c_s = time.perf_counter() - t
@@ -154,6 +160,116 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
         }
         print(name, out[name], flush=True)
     return {"device": str(jax.devices()[0]), "n": n, "batch": batch, "c_workers": workers, "per_class": out}
+
+
+def bench_candidates(
+    n_piles: int, classes: list[str], workers: int | None, check: int, mjx_batch: int, pile_dir: str | None
+) -> dict:
+    """Labelling a pile's reorientation candidates by settling: through planar groups (:mod:`sim.planar`, MuJoCo
+    C) against direct simulation of each candidate.
+
+    Per pile (seeds 0..``n_piles``-1, from ``pile_dir`` or simulated) and class: the paper's Euler candidates and
+    as many uniform SO(3) ones beside the pile (:func:`plan.candidates.reorientation_candidates`), the pile's target
+    left out of the heightmap. Planar settling is timed in one process and in a warmed pool of ``workers``; ``check``
+    random candidates per pile and mode are also simulated directly with MuJoCo C in the pool (agreement, direct
+    settles/s); with ``mjx_batch`` > 0 every Euler candidate is also settled directly by the MJX engine.
+    """
+    import jax
+    import numpy as np
+
+    from plan import candidates as cand_lib
+    from plan.collision import pile_heightmap
+    from sim import drops, planar, settle_mjx, task
+
+    workers = workers or os.cpu_count() or 1
+    rng = np.random.default_rng(0)
+    scenes = []
+    for seed in range(n_piles):
+        ts = task.build_task_scene(task.Task(seed, "front"), "i_shape", pile_dir=Path(pile_dir) if pile_dir else None)
+        scenes.append((seed, pile_heightmap(ts.world, ts.new_data(), exclude=(ts.target,))))
+    out: dict[str, dict] = {}
+    for name in classes:
+        rows: dict[str, list] = {"euler": [], "uniform": []}
+        engine = settle_mjx.SettleEngine(name, batch=mjx_batch) if mjx_batch > 0 else None
+        with _warm_pool(workers, name, drops.random_drop_poses(name, 1, rng)[0]) as pool:
+            for seed, hm in scenes:
+                for mode in rows:
+                    cands = cand_lib.reorientation_candidates(name, hm, mode=mode, rng=np.random.default_rng(seed))
+                    if len(cands) == 0:
+                        continue
+                    t = time.perf_counter()
+                    one = planar.settle_planar(name, cands.poses)
+                    one_s = time.perf_counter() - t
+                    t = time.perf_counter()
+                    pooled = planar.settle_planar(name, cands.poses, executor=pool, chunks=workers)
+                    pool_s = time.perf_counter() - t
+                    pick = rng.choice(len(cands), min(check, len(cands)), replace=False)
+                    t = time.perf_counter()
+                    ref = drops.DropResult.concatenate(
+                        list(pool.map(drops.settle_c, [name] * workers, np.array_split(cands.poses[pick], workers)))
+                    )
+                    direct_s = time.perf_counter() - t
+                    got = one.result[pick]
+                    both = got.settled & ref.settled
+                    err = np.linalg.norm(got.poses[both, :3] - ref.poses[both, :3], axis=1)
+                    row = {
+                        "pile": seed,
+                        "candidates": len(cands),
+                        "simulated": len(one.classes),
+                        "planar_s": one_s,
+                        "planar_pool_s": pool_s,
+                        "same_as_pool": bool(np.array_equal(one.result.poses, pooled.result.poses)),
+                        "checked": len(pick),
+                        "direct_c_pool_settles_per_s": len(pick) / direct_s,
+                        "face_agreement": float(
+                            np.mean(drops.resting_face(got.poses) == drops.resting_face(ref.poses))
+                        ),
+                        "flags_agreement": float(
+                            np.mean((got.settled == ref.settled) & (got.left_table == ref.left_table))
+                        ),
+                        "position_error_median_m": float(np.median(err)) if err.size else None,
+                        "settled_fraction": float(one.result.settled.mean()),
+                        "left_table_fraction": float(one.result.left_table.mean()),
+                    }
+                    if engine is not None and mode == "euler":
+                        engine.compile(40_960)
+                        t = time.perf_counter()
+                        m = engine.settle(cands.poses, queue=40_960)
+                        row["mjx_direct_s"] = time.perf_counter() - t
+                        row["mjx_face_agreement"] = float(
+                            np.mean(drops.resting_face(m.poses) == drops.resting_face(one.result.poses))
+                        )
+                    rows[mode].append(row)
+                    print(name, mode, _rounded(row), flush=True)
+        out[name] = {mode: _summarise_candidates(r) for mode, r in rows.items() if r} | {"rows": rows}
+    return {"device": str(jax.devices()[0]), "piles": n_piles, "c_workers": workers, "per_class": out}
+
+
+def _summarise_candidates(rows: list[dict]) -> dict:
+    """Means over piles of :func:`bench_candidates`' rows; candidates/s = all candidates / all seconds."""
+    import numpy as np
+
+    cands = sum(r["candidates"] for r in rows)
+    summary = {
+        "piles": len(rows),
+        "mean_candidates": cands / len(rows),
+        "mean_simulated": float(np.mean([r["simulated"] for r in rows])),
+        "planar_s_per_pile": float(np.mean([r["planar_s"] for r in rows])),
+        "planar_pool_s_per_pile": float(np.mean([r["planar_pool_s"] for r in rows])),
+        "planar_candidates_per_s": cands / sum(r["planar_s"] for r in rows),
+        "planar_pool_candidates_per_s": cands / sum(r["planar_pool_s"] for r in rows),
+        "direct_c_pool_settles_per_s": float(np.mean([r["direct_c_pool_settles_per_s"] for r in rows])),
+        "face_agreement": float(np.mean([r["face_agreement"] for r in rows])),
+        "flags_agreement": float(np.mean([r["flags_agreement"] for r in rows])),
+    }
+    if "mjx_direct_s" in rows[0]:
+        summary["mjx_direct_s_per_pile"] = float(np.mean([r["mjx_direct_s"] for r in rows]))
+        summary["mjx_face_agreement"] = float(np.mean([r["mjx_face_agreement"] for r in rows]))
+    return _rounded(summary)
+
+
+def _rounded(row: dict) -> dict:
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}
 
 
 def bench_heightmap(n: int) -> dict:
@@ -309,6 +425,11 @@ def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
         from sim import objects
 
         result = bench_settle(args.n, args.batch, args.classes or list(objects.TARGET_CLASSES), args.workers)
+    elif what == "candidates":
+        from sim import objects
+
+        classes = args.classes or list(objects.TARGET_CLASSES)
+        result = bench_candidates(args.n, classes, args.workers, args.check, args.mjx_batch, args.piles)
     elif what == "heightmap":
         result = bench_heightmap(args.n)
     elif what == "scorer":

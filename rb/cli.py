@@ -278,14 +278,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks (results go to docs/BENCHMARKS.md)")
     bench.add_argument(
-        "what", choices=["piles", "piles-mjx", "piles-mjx-steps", "settle", "heightmap", "assets", "scorer"]
+        "what",
+        choices=["piles", "piles-mjx", "piles-mjx-steps", "settle", "candidates", "heightmap", "assets", "scorer"],
     )
     bench.add_argument(
-        "--n", type=int, default=32, help="piles (piles), steps (piles-mjx-steps) or repetitions (heightmap)"
+        "--n",
+        type=int,
+        default=32,
+        help="piles (piles, candidates), steps (piles-mjx-steps), drops (settle) or repetitions (heightmap)",
     )
-    bench.add_argument("--workers", type=int, default=None, help="processes for `piles` (default: all cores)")
+    bench.add_argument(
+        "--workers", type=int, default=None, help="processes for `piles`, `settle`, `candidates` (default: all cores)"
+    )
     bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx` and `settle`")
-    bench.add_argument("--classes", nargs="+", default=None, help="object classes for `settle` (default: targets)")
+    bench.add_argument(
+        "--classes", nargs="+", default=None, help="object classes for `settle`, `candidates` (default: targets)"
+    )
+    bench.add_argument("--piles", default=None, help="`candidates`: pile folder (default: simulate each pile)")
+    bench.add_argument("--check", type=int, default=200, help="`candidates`: candidates per pile simulated directly")
+    bench.add_argument(
+        "--mjx-batch", type=int, default=0, help="`candidates`: also settle every candidate with MJX in this many slots"
+    )
     bench.add_argument(
         "--scorers", nargs="+", default=None, help="`scorer`: time these exported scorer folders instead (no training)"
     )

@@ -132,12 +132,14 @@ def _merge_pieces(spec: mujoco.MjSpec, body_name: str, vertices: np.ndarray) -> 
         setattr(geom, a, v)
 
 
-def off_table(poses: np.ndarray, config: ConfigDict) -> np.ndarray:
-    """(N,) whether poses (N, 7) are off the table top (below ``min_z`` or outside the footprint)."""
+def off_table(poses: np.ndarray, config: ConfigDict, footprint: bool = True) -> np.ndarray:
+    """(...,) whether poses (..., 7) are off the table top: below ``min_z`` or (``footprint``) off its footprint."""
+    below = poses[..., 2] < config.min_z
+    if not footprint:
+        return below
     tx, ty = config.table_center
     hx, hy, _ = config.table_half_size
-    outside = (np.abs(poses[:, 0] - tx) > hx) | (np.abs(poses[:, 1] - ty) > hy)
-    return outside | (poses[:, 2] < config.min_z)
+    return below | (np.abs(poses[..., 0] - tx) > hx) | (np.abs(poses[..., 1] - ty) > hy)
 
 
 def check_poses(poses: np.ndarray) -> np.ndarray:
@@ -155,7 +157,42 @@ def settle_c(
     class_name: str, poses: np.ndarray, params: SettleParams = SettleParams(), config: ConfigDict | None = None
 ) -> DropResult:
     """The reference engine: each drop simulated one after another with MuJoCo C (``mj_step``)."""
-    c = config or default_config()
+    return _settle_c(class_name, poses, params, config or default_config(), footprint=True, record=False)[0]
+
+
+@dataclass(frozen=True)
+class DropTrajectories:
+    """Drops simulated by MuJoCo C judging only the table's height, not its footprint, with their window poses.
+
+    What a drop does on the infinite table does not depend on where on it, or turned how far about the vertical,
+    it was released; :mod:`sim.planar` moves these trajectories to other releases and applies the footprint there.
+
+    Attributes:
+      result: The drops' results; ``left_table`` means only below ``min_z``.
+      windows: (N, K + 1, 7) the pose at release and at each window boundary (K windows fit in the horizon); a
+        drop's rows after its last window repeat its final pose.
+      n_windows: (N,) windows each drop ran.
+      window_time: Sim seconds per window.
+    """
+
+    result: DropResult
+    windows: np.ndarray
+    n_windows: np.ndarray
+    window_time: float
+
+
+def drop_trajectories_c(
+    class_name: str, poses: np.ndarray, params: SettleParams = SettleParams(), config: ConfigDict | None = None
+) -> DropTrajectories:
+    """Like :func:`settle_c`, but ignoring the table's footprint and recording the pose at every window boundary."""
+    traj = _settle_c(class_name, poses, params, config or default_config(), footprint=False, record=True)[1]
+    assert traj is not None
+    return traj
+
+
+def _settle_c(
+    class_name: str, poses: np.ndarray, params: SettleParams, c: ConfigDict, footprint: bool, record: bool
+) -> tuple[DropResult, DropTrajectories | None]:
     poses = check_poses(poses)
     world = drop_world(class_name, c)
     m = world.model
@@ -166,15 +203,23 @@ def settle_c(
     settled = np.zeros(n, bool)
     left = np.zeros(n, bool)
     t_rest = np.zeros(n)
+    n_max = int(np.ceil(params.horizon / (steps * m.opt.timestep) - 1e-6))
+    windows = np.zeros((n, n_max + 1, 7)) if record else None
+    n_windows = np.zeros(n, int)
+    trace: list[np.ndarray] = []
     for i, pose in enumerate(poses):
         mujoco.mj_resetData(m, d)
         world.set_object_poses(d, pose[None])
         tracker = WindowSettle(1, params)
         tracker.update(pose[None])
+        trace = [pose]
         while d.time < params.horizon - 1e-9:
             mujoco.mj_step(m, d, nstep=steps)
+            n_windows[i] += 1
             p = world.object_poses(d)
-            if off_table(p, c)[0]:
+            if record:
+                trace.append(p[0])
+            if off_table(p, c, footprint)[0]:
                 left[i] = True
                 break
             if tracker.update(p)[0]:
@@ -182,7 +227,13 @@ def settle_c(
                 break
         out[i] = world.object_poses(d)[0]
         t_rest[i] = d.time
-    return DropResult(out, settled, left, t_rest)
+        if windows is not None:
+            windows[i, : len(trace)] = trace
+            windows[i, len(trace) :] = trace[-1]
+    result = DropResult(out, settled, left, t_rest)
+    if windows is None:
+        return result, None
+    return result, DropTrajectories(result, windows, n_windows, steps * m.opt.timestep)
 
 
 def random_drop_poses(
