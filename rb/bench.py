@@ -227,7 +227,8 @@ def bench_candidates(
                         "flags_agreement": float(
                             np.mean((got.settled == ref.settled) & (got.left_table == ref.left_table))
                         ),
-                        "position_error_median_m": float(np.median(err)) if err.size else None,
+                        "position_error_median_um": float(1e6 * np.median(err)) if err.size else None,
+                        "position_error_max_um": float(1e6 * np.max(err)) if err.size else None,
                         "settled_fraction": float(one.result.settled.mean()),
                         "left_table_fraction": float(one.result.left_table.mean()),
                     }
@@ -261,6 +262,7 @@ def _summarise_candidates(rows: list[dict]) -> dict:
         "direct_c_pool_settles_per_s": float(np.mean([r["direct_c_pool_settles_per_s"] for r in rows])),
         "face_agreement": float(np.mean([r["face_agreement"] for r in rows])),
         "flags_agreement": float(np.mean([r["flags_agreement"] for r in rows])),
+        "position_error_max_um": max((r["position_error_max_um"] or 0.0) for r in rows),
     }
     if "mjx_direct_s" in rows[0]:
         summary["mjx_direct_s_per_pile"] = float(np.mean([r["mjx_direct_s"] for r in rows]))
