@@ -171,8 +171,9 @@ def bench_candidates(
     Per pile (seeds 0..``n_piles``-1, from ``pile_dir`` or simulated) and class: the paper's Euler candidates and
     as many uniform SO(3) ones beside the pile (:func:`plan.candidates.reorientation_candidates`), the pile's target
     left out of the heightmap. Planar settling is timed in one process and in a warmed pool of ``workers``; ``check``
-    random candidates per pile and mode are also simulated directly with MuJoCo C in the pool (agreement, direct
-    settles/s); with ``mjx_batch`` > 0 every Euler candidate is also settled directly by the MJX engine.
+    random candidates per pile and mode are also simulated directly with MuJoCo C in the pool (direct settles/s;
+    flags compared on all of them, resting faces and positions on those settled in both); with ``mjx_batch`` > 0
+    every Euler candidate is also settled directly by the MJX engine (faces compared with the planar results).
     """
     import jax
     import numpy as np
@@ -218,11 +219,15 @@ def bench_candidates(
                         "simulated": len(one.classes),
                         "planar_s": one_s,
                         "planar_pool_s": pool_s,
-                        "same_as_pool": bool(np.array_equal(one.result.poses, pooled.result.poses)),
+                        "same_as_pool": all(
+                            np.array_equal(getattr(one.result, f), getattr(pooled.result, f))
+                            for f in ("poses", "settled", "left_table", "time_to_rest")
+                        ),
                         "checked": len(pick),
-                        "direct_c_pool_settles_per_s": len(pick) / direct_s,
+                        "direct_s": direct_s,
+                        "settled_in_both": int(both.sum()),
                         "face_agreement": float(
-                            np.mean(drops.resting_face(got.poses) == drops.resting_face(ref.poses))
+                            np.mean(drops.resting_face(got.poses[both]) == drops.resting_face(ref.poses[both]))
                         ),
                         "flags_agreement": float(
                             np.mean((got.settled == ref.settled) & (got.left_table == ref.left_table))
@@ -237,8 +242,9 @@ def bench_candidates(
                         t = time.perf_counter()
                         m = engine.settle(cands.poses, queue=40_960)
                         row["mjx_direct_s"] = time.perf_counter() - t
-                        row["mjx_face_agreement"] = float(
-                            np.mean(drops.resting_face(m.poses) == drops.resting_face(one.result.poses))
+                        ok = m.settled & one.result.settled
+                        row["mjx_face_agreement_vs_planar"] = float(
+                            np.mean(drops.resting_face(m.poses[ok]) == drops.resting_face(one.result.poses[ok]))
                         )
                     rows[mode].append(row)
                     print(name, mode, _rounded(row), flush=True)
@@ -259,14 +265,14 @@ def _summarise_candidates(rows: list[dict]) -> dict:
         "planar_pool_s_per_pile": float(np.mean([r["planar_pool_s"] for r in rows])),
         "planar_candidates_per_s": cands / sum(r["planar_s"] for r in rows),
         "planar_pool_candidates_per_s": cands / sum(r["planar_pool_s"] for r in rows),
-        "direct_c_pool_settles_per_s": float(np.mean([r["direct_c_pool_settles_per_s"] for r in rows])),
+        "direct_c_pool_settles_per_s": sum(r["checked"] for r in rows) / sum(r["direct_s"] for r in rows),
         "face_agreement": float(np.mean([r["face_agreement"] for r in rows])),
         "flags_agreement": float(np.mean([r["flags_agreement"] for r in rows])),
-        "position_error_max_um": max((r["position_error_max_um"] or 0.0) for r in rows),
+        "position_error_max_um": max((r["position_error_max_um"] for r in rows if r["settled_in_both"]), default=None),
     }
     if "mjx_direct_s" in rows[0]:
         summary["mjx_direct_s_per_pile"] = float(np.mean([r["mjx_direct_s"] for r in rows]))
-        summary["mjx_face_agreement"] = float(np.mean([r["mjx_face_agreement"] for r in rows]))
+        summary["mjx_face_agreement_vs_planar"] = float(np.mean([r["mjx_face_agreement_vs_planar"] for r in rows]))
     return _rounded(summary)
 
 

@@ -180,6 +180,26 @@ class DropTrajectories:
     n_windows: np.ndarray
     window_time: float
 
+    @staticmethod
+    def concatenate(parts: "list[DropTrajectories]") -> "DropTrajectories":
+        """One set of several, in order (window arrays padded with each drop's final pose to the longest)."""
+        k = max(p.windows.shape[1] for p in parts)
+        return DropTrajectories(
+            result=DropResult.concatenate([p.result for p in parts]),
+            windows=np.concatenate([_pad_windows(list(p.windows), k) for p in parts]),
+            n_windows=np.concatenate([p.n_windows for p in parts]),
+            window_time=parts[0].window_time,
+        )
+
+
+def _pad_windows(traces: list[np.ndarray], length: int) -> np.ndarray:
+    """(N, length, 7) from traces (k_i, 7), each padded with its last pose."""
+    out = np.empty((len(traces), length, 7))
+    for i, t in enumerate(traces):
+        out[i, : len(t)] = t
+        out[i, len(t) :] = t[-1]
+    return out
+
 
 def drop_trajectories_c(
     class_name: str, poses: np.ndarray, params: SettleParams = SettleParams(), config: ConfigDict | None = None
@@ -203,10 +223,8 @@ def _settle_c(
     settled = np.zeros(n, bool)
     left = np.zeros(n, bool)
     t_rest = np.zeros(n)
-    n_max = int(np.ceil(params.horizon / (steps * m.opt.timestep) - 1e-6))
-    windows = np.zeros((n, n_max + 1, 7)) if record else None
     n_windows = np.zeros(n, int)
-    trace: list[np.ndarray] = []
+    traces: list[np.ndarray] = []
     for i, pose in enumerate(poses):
         mujoco.mj_resetData(m, d)
         world.set_object_poses(d, pose[None])
@@ -227,12 +245,12 @@ def _settle_c(
                 break
         out[i] = world.object_poses(d)[0]
         t_rest[i] = d.time
-        if windows is not None:
-            windows[i, : len(trace)] = trace
-            windows[i, len(trace) :] = trace[-1]
+        if record:
+            traces.append(np.array(trace))
     result = DropResult(out, settled, left, t_rest)
-    if windows is None:
+    if not record:
         return result, None
+    windows = _pad_windows(traces, max((len(t) for t in traces), default=1))
     return result, DropTrajectories(result, windows, n_windows, steps * m.opt.timestep)
 
 

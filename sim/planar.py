@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from ml_collections import ConfigDict
 
+from rb.errors import ConfigError
 from rb.geometry import axis_angle_to_quat, quat_mul, quat_to_mat
 from sim import drops
 from sim.settle import SettleParams
@@ -47,8 +48,9 @@ class PlanarClasses:
 
 
 def planar_classes(poses: np.ndarray, tol: float = 1e-6) -> PlanarClasses:
-    """Groups release poses (N, 7) equal up to a planar motion (up axis in the object frame and height within
-    ``tol``; rounding at a group's border can split it, which costs one more simulation, never a wrong result)."""
+    """Groups release poses (N, 7) equal up to a planar motion: up axis in the object frame and height equal
+    within ``tol`` (members of a group may thus differ by up to ~``tol`` in tilt and height; rounding at a group's
+    border can split it, which costs one more simulation)."""
     poses = drops.check_poses(poses)
     R = quat_to_mat(poses[:, 3:])
     key = np.round(np.concatenate([R[:, 2, :], poses[:, 2:3]], axis=1) / tol).astype(np.int64)
@@ -86,7 +88,11 @@ def transfer(
     rows = np.arange(len(poses))
     final_xy = np.stack([x[rows, end], y[rows, end]], axis=1)
     final = traj.windows[g, end]
-    q = quat_mul(axis_angle_to_quat(_Z, classes.yaw), final[:, 3:])
+    turn = axis_angle_to_quat(_Z, classes.yaw)
+    q = quat_mul(turn, final[:, 3:])
+    # The same rotation with the sign a simulation from this release would carry (MuJoCo keeps it continuous).
+    sign = np.sign(np.sum(quat_mul(turn, rep_poses[g, 3:]) * poses[:, 3:], axis=1))
+    q = q * np.where(sign < 0, -1.0, 1.0)[:, None]
     t = np.where(end == n_win, traj.result.time_to_rest[g], end * traj.window_time)
     return drops.DropResult(
         poses=np.concatenate([final_xy, final[:, 2:3], q], axis=1),
@@ -115,9 +121,15 @@ def settle_planar(
     """Settles drops released at ``poses`` (N, 7) by simulating one per planar group with MuJoCo C.
 
     With ``executor`` (e.g. a process pool), the groups' simulations are split into ``chunks`` calls on it.
-    The results are :func:`sim.drops.settle_c`'s, up to rounding (module docstring).
+    The results are :func:`sim.drops.settle_c`'s, up to rounding (module docstring). Raises ConfigError for a
+    drop world that planar moves change (a box table, whose edges the drops can meet, or pyramidal cones).
     """
     c = config or drops.default_config()
+    if c.table_type != "plane" or c.cone != "elliptic":
+        raise ConfigError(
+            f"planar groups need a drop world unchanged by moves along the table and turns about the vertical: "
+            f"table_type 'plane' and cone 'elliptic' (got {c.table_type!r}, {c.cone!r}); use sim.drops.settle_c"
+        )
     poses = drops.check_poses(poses)
     classes = planar_classes(poses)
     reps = poses[classes.reps]
@@ -125,11 +137,5 @@ def settle_planar(
     if executor is None or chunks <= 1 or len(reps) < 2:
         traj = run(reps)
     else:
-        parts = list(executor.map(run, np.array_split(reps, min(chunks, len(reps)))))
-        traj = drops.DropTrajectories(
-            result=drops.DropResult.concatenate([p.result for p in parts]),
-            windows=np.concatenate([p.windows for p in parts]),
-            n_windows=np.concatenate([p.n_windows for p in parts]),
-            window_time=parts[0].window_time,
-        )
+        traj = drops.DropTrajectories.concatenate(list(executor.map(run, np.array_split(reps, min(chunks, len(reps))))))
     return PlanarSettle(transfer(traj, reps, poses, classes, c), classes)

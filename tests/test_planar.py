@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from plan import candidates as cand_lib
+from rb.errors import ConfigError
 from rb.geometry import axis_angle_to_quat, quat_angle, quat_mul, random_quat
 from sim import drops, planar
 from sim.settle import SettleParams
@@ -83,6 +84,7 @@ def moved_drops():
     poses = [base]
     for yaw, dxy in ((0.7, (0.1, -0.05)), (-2.0, (-0.2, 0.1))):  # each drop turned and moved twice
         q = quat_mul(axis_angle_to_quat(Z, np.full(3, yaw)), base[:, 3:])
+        q[1] = -q[1]  # the same rotation with the other sign
         poses.append(np.concatenate([base[:, :2] + dxy, base[:, 2:3], q], axis=1))
     off = base[:1].copy()
     off[0, :2] = (2.0, 0.0)  # released beyond the table's footprint
@@ -96,9 +98,30 @@ def test_planar_settle_matches_mujoco_c(moved_drops):
     np.testing.assert_array_equal(got.result.settled, ref.settled)
     np.testing.assert_array_equal(got.result.left_table, ref.left_table)
     assert ref.settled[:9].all() and ref.left_table[9]
-    np.testing.assert_allclose(got.result.poses[:, :3], ref.poses[:, :3], atol=1e-6)
-    assert np.max(quat_angle(got.result.poses[:, 3:], ref.poses[:, 3:])) < 1e-5
+    np.testing.assert_allclose(got.result.poses, ref.poses, atol=1e-6)  # quaternion signs included
     np.testing.assert_allclose(got.result.time_to_rest, ref.time_to_rest, atol=1e-9)
+
+
+def test_planar_settle_matches_mujoco_c_leaving_the_footprint_and_timing_out():
+    c = drops.default_config()
+    c.table_center, c.table_half_size = (0.5, -0.4), (0.03, 0.03, 0.025)  # drops topple over its edges
+    poses = drops.random_drop_poses(CLASS, 12, np.random.default_rng(5), area=((0.49, 0.51), (-0.41, -0.39)))
+    for params in (SettleParams(), SettleParams(horizon=0.3)):
+        got = planar.settle_planar(CLASS, poses, params, c).result
+        ref = drops.settle_c(CLASS, poses, params, c)
+        for field in ("settled", "left_table", "timed_out"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(ref, field), err_msg=field)
+        np.testing.assert_allclose(got.poses, ref.poses, atol=1e-6)
+        np.testing.assert_allclose(got.time_to_rest, ref.time_to_rest, atol=1e-9)
+        assert ref.left_table.any() and ~ref.left_table.all(), "the case needs drops on and off the footprint"
+    assert ref.timed_out.any()
+
+
+def test_planar_settle_rejects_worlds_that_moves_change():
+    c = drops.default_config()
+    c.table_type = "box"
+    with pytest.raises(ConfigError, match="table_type 'plane'"):
+        planar.settle_planar(CLASS, drops.random_drop_poses(CLASS, 2, np.random.default_rng(0)), config=c)
 
 
 def test_planar_settle_in_a_pool_gives_the_same_results(moved_drops):
@@ -110,3 +133,19 @@ def test_planar_settle_in_a_pool_gives_the_same_results(moved_drops):
         pooled = planar.settle_planar(CLASS, moved_drops, params, executor=pool, chunks=2)
     np.testing.assert_array_equal(pooled.result.poses, alone.result.poses)
     np.testing.assert_array_equal(pooled.result.settled, alone.result.settled)
+
+
+def test_rb_bench_candidates_reports_agreement_with_direct_simulation(tmp_path):
+    import json
+
+    from rb import cli
+
+    out = tmp_path / "c.json"
+    argv = ["bench", "candidates", "--n", "1", "--classes", CLASS, "--workers", "1", "--check", "8", "--json", str(out)]
+    assert cli.main(argv) == 0
+    summary = json.loads(out.read_text())["per_class"][CLASS]
+    assert summary["euler"]["mean_simulated"] == 26 and summary["uniform"]["mean_simulated"] == 512
+    for mode in ("euler", "uniform"):
+        assert summary[mode]["flags_agreement"] == 1.0
+        assert summary[mode]["face_agreement"] >= 0.75
+        assert all(r["same_as_pool"] for r in summary["rows"][mode])
