@@ -180,8 +180,11 @@ def bench_candidates(
 
     from plan import candidates as cand_lib
     from plan.collision import pile_heightmap
+    from rb.errors import ConfigError
     from sim import drops, planar, settle_mjx, task
 
+    if n_piles < 1 or check < 1 or mjx_batch < 0:
+        raise ConfigError(f"need --n >= 1 piles, --check >= 1, --mjx-batch >= 0; got {n_piles}, {check}, {mjx_batch}")
     workers = workers or os.cpu_count() or 1
     rng = np.random.default_rng(0)
     scenes = []

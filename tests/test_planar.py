@@ -149,3 +149,10 @@ def test_rb_bench_candidates_reports_agreement_with_direct_simulation(tmp_path):
         assert summary[mode]["flags_agreement"] == 1.0
         assert summary[mode]["face_agreement"] >= 0.75
         assert all(r["same_as_pool"] for r in summary["rows"][mode])
+
+
+def test_rb_bench_candidates_rejects_bad_sizes(capsys):
+    from rb import cli
+
+    assert cli.main(["bench", "candidates", "--n", "1", "--check", "0"]) != 0
+    assert "--check >= 1" in capsys.readouterr().err
