@@ -195,6 +195,8 @@ def bench_candidates(
     for name in classes:
         rows: dict[str, list] = {"euler": [], "uniform": []}
         engine = settle_mjx.SettleEngine(name, batch=mjx_batch) if mjx_batch > 0 else None
+        if engine is not None:
+            engine.compile(40_960)  # every pile's Euler candidates go through this one program (untimed)
         with _warm_pool(workers, name, drops.random_drop_poses(name, 1, rng)[0]) as pool:
             for seed, hm in scenes:
                 for mode in rows:
@@ -241,7 +243,6 @@ def bench_candidates(
                         "left_table_fraction": float(one.result.left_table.mean()),
                     }
                     if engine is not None and mode == "euler":
-                        engine.compile(40_960)
                         t = time.perf_counter()
                         m = engine.settle(cands.poses, queue=40_960)
                         row["mjx_direct_s"] = time.perf_counter() - t

@@ -133,7 +133,8 @@ def _merge_pieces(spec: mujoco.MjSpec, body_name: str, vertices: np.ndarray) -> 
 
 
 def off_table(poses: np.ndarray, config: ConfigDict, footprint: bool = True) -> np.ndarray:
-    """(...,) whether poses (..., 7) are off the table top: below ``min_z`` or (``footprint``) off its footprint."""
+    """(...,) whether poses (..., 7) (or positions (..., 3)) are off the table top: below ``min_z`` or
+    (``footprint``) off its footprint."""
     below = poses[..., 2] < config.min_z
     if not footprint:
         return below
@@ -186,7 +187,9 @@ class DropTrajectories:
         k = max(p.windows.shape[1] for p in parts)
         return DropTrajectories(
             result=DropResult.concatenate([p.result for p in parts]),
-            windows=np.concatenate([_pad_windows(list(p.windows), k) for p in parts]),
+            windows=np.concatenate(
+                [np.pad(p.windows, ((0, 0), (0, k - p.windows.shape[1]), (0, 0)), "edge") for p in parts]
+            ),
             n_windows=np.concatenate([p.n_windows for p in parts]),
             window_time=parts[0].window_time,
         )

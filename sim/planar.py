@@ -78,11 +78,10 @@ def transfer(
     rel = traj.windows[:, :, :2][g] - rep_poses[g, None, :2]  # (N, K + 1, 2)
     x = cos * rel[..., 0] - sin * rel[..., 1] + poses[:, None, 0]
     y = sin * rel[..., 0] + cos * rel[..., 1] + poses[:, None, 1]
-    tx, ty = c.table_center
-    hx, hy, _ = c.table_half_size
     n_win = traj.n_windows[g]
     k = np.arange(x.shape[1])
-    out = ((np.abs(x - tx) > hx) | (np.abs(y - ty) > hy)) & (k >= 1) & (k <= n_win[:, None])
+    moved = np.stack([x, y, traj.windows[:, :, 2][g]], axis=-1)
+    out = drops.off_table(moved, c) & (k >= 1) & (k <= n_win[:, None])
     off = out.any(axis=1)
     end = np.where(off, out.argmax(axis=1), n_win)
     rows = np.arange(len(poses))
