@@ -59,6 +59,7 @@ HELD_PLAN_BITS = (4, 3)
 
 DEFAULT_MARGIN = 0.005
 PILE_GEOM = "pile"
+PILE_PREFIX = "pile"  # pile object i's geoms are named pile<i>/...
 TARGET_BODY = "target"
 _HELD_PREFIX = "held/"
 _EMPTY_PILE_HEIGHT = 1e-4  # a height field needs a positive elevation range
@@ -250,6 +251,9 @@ class PlanningScene:
       target_class: Class of the target object (its hulls are placed at ``T_world_target``), or None.
       T_world_target: (7,) estimated pose of the target.
       static_objects: Other known objects as (class, (7,) pose), e.g. the row on the shelf.
+      pile_objects: The pile's other objects as (class, (7,) pose), planned against with their collision hulls
+        (the pile's true geometry; with a ``heightmap`` as well, both count). They can be left out of checks
+        (:meth:`CollisionChecker.ignore_pile`).
       shelf: Whether to add the shelf; ``shelf_config`` is its config (:func:`sim.shelf.default_config`).
       boxes: Extra static boxes.
       held_classes: Classes that can be attached without a rebuild (the target class is always included).
@@ -263,6 +267,7 @@ class PlanningScene:
     target_class: str | None = None
     T_world_target: np.ndarray | None = None
     static_objects: tuple[tuple[str, np.ndarray], ...] = ()
+    pile_objects: tuple[tuple[str, np.ndarray], ...] = ()
     shelf: bool = True
     shelf_config: ConfigDict | None = None
     boxes: tuple[Box, ...] = ()
@@ -350,6 +355,8 @@ def build_planning_spec(ps: PlanningScene) -> mujoco.MjSpec:
         _add_object(body, ps.target_class, f"{TARGET_BODY}/", None)
     for i, (cls, pose) in enumerate(ps.static_objects):
         _add_object(spec.worldbody, cls, f"static{i}/", np.asarray(pose, dtype=float))
+    for i, (cls, pose) in enumerate(ps.pile_objects):
+        _add_object(spec.worldbody, cls, f"{PILE_PREFIX}{i}/", np.asarray(pose, dtype=float))
     grip = spec.body("gripper/base")
     for cls in ps.attachable():
         holder = grip.add_body(name=f"holder/{cls}")
@@ -395,7 +402,8 @@ class CollisionChecker:
 
     Args:
       planning_scene: What to collide against.
-      margin: Default clearance (m) every check demands; ``check(q, margin=0)`` tests touching only.
+      margin: Default clearance (m) every check demands; ``check(q, margin=0)`` tests touching only, and a
+        negative per-check margin tolerates penetration up to its magnitude.
     """
 
     def __init__(self, planning_scene: PlanningScene, margin: float = DEFAULT_MARGIN):
@@ -432,6 +440,15 @@ class CollisionChecker:
             tb = m.body(f"{TARGET_BODY}/{ps.target_class}").id
             self._target_geoms = np.flatnonzero((m.geom_bodyid == tb) & (self._contype != 0))
             self._target_mocap = int(m.body_mocapid[m.body(TARGET_BODY).id])
+        self._pile_geoms = np.array(
+            [
+                i
+                for i, n in enumerate(self._names)
+                if self._contype[i] and (n == PILE_GEOM or (n.startswith(PILE_PREFIX) and "/" in n))
+            ],
+            dtype=int,
+        )
+        self._pile_ignored = False
         self._hf: tuple[np.ndarray, float, float, float] | None = None
         if ps.heightmap is not None:  # the height field as built (dilated), image convention
             hc = ps.heightmap_config or raycast.heightmap_config()
@@ -460,6 +477,8 @@ class CollisionChecker:
         self.model.geom_conaffinity[geoms] = self._conaff[geoms] if on else 0
 
     def _apply_margin(self, margin: float) -> None:
+        # A negative margin tolerates that much penetration: contacts are detected at 0 and counted below it.
+        margin = max(margin, 0.0)
         if margin != self._applied_margin:
             self.model.geom_margin[:] = margin
             self.model.pair_margin[:] = margin
@@ -499,6 +518,12 @@ class CollisionChecker:
         if self._held is not None:
             self._enable(self._held_geoms[self._held[0]], False)
         self._held = None
+
+    def ignore_pile(self, ignored: bool) -> None:
+        """Leaves the pile (its objects' hulls and height field) out of the checks, or puts it back."""
+        if ignored != self._pile_ignored:
+            self._enable(self._pile_geoms, not ignored)
+            self._pile_ignored = ignored
 
     def set_target_pose(self, T_world_target: np.ndarray | None) -> None:
         """Moves the target's hulls to a new (7,) pose, or removes them from the checks (None)."""

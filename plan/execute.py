@@ -242,3 +242,52 @@ def hold(m: mujoco.MjModel, d: mujoco.MjData, q: np.ndarray, seconds: float) -> 
 def model_speed_limits(m: mujoco.MjModel, config: ConfigDict | None = None) -> np.ndarray:
     """Per-joint speed caps (7,) from a model's ``panda/max_velocity`` numeric and the config."""
     return joint_speed_limits(config, model_max_velocity(m))
+
+
+class ContactMonitor:
+    """Counts the robot's contacts during execution, other than its gripper's with the manipulated object.
+
+    Called after every step (``execute(..., on_step=monitor)``). A contact counts when its distance is negative
+    (penetration) and one side is a robot geom (``panda/`` links or ``gripper/``): arm-pile, arm-shelf and
+    arm-table contacts, and the arm's links touching the target. The suction contact (any ``gripper/`` geom
+    with the target) does not count.
+
+    Args:
+      m: The world model.
+      target_geoms: Collision geom ids of the manipulated object.
+
+    Attributes:
+      steps: Steps with at least one counted contact.
+      pairs: Counted contact geom-name pairs (sorted) -> steps they were in contact.
+    """
+
+    def __init__(self, m: mujoco.MjModel, target_geoms: np.ndarray):
+        names = [m.geom(i).name for i in range(m.ngeom)]
+        self._names = names
+        self._robot = np.array([n.startswith(("panda/", "gripper/")) for n in names])
+        self._gripper = np.array([n.startswith("gripper/") for n in names])
+        self._target = np.zeros(m.ngeom, dtype=bool)
+        self._target[np.asarray(target_geoms, dtype=int)] = True
+        self.steps = 0
+        self.pairs: dict[tuple[str, str], int] = {}
+
+    def __call__(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
+        n = d.ncon
+        if n == 0:
+            return
+        g = d.contact.geom[:n]
+        a, b = g[:, 0], g[:, 1]
+        hit = (d.contact.dist[:n] < 0) & (self._robot[a] | self._robot[b])
+        suction = (self._gripper[a] & self._target[b]) | (self._gripper[b] & self._target[a])
+        hit &= ~suction
+        if not hit.any():
+            return
+        self.steps += 1
+        for i, j in g[hit]:
+            key = tuple(sorted((self._names[i], self._names[j])))
+            self.pairs[key] = self.pairs.get(key, 0) + 1  # type: ignore[index]
+
+    def summary(self, top: int = 3) -> str:
+        """The most frequent pairs, e.g. ``panda/link7_c0-obj3/003_cracker_box/hull0 (41 steps)``."""
+        ranked = sorted(self.pairs.items(), key=lambda kv: -kv[1])[:top]
+        return ", ".join(f"{a}-{b} ({k} steps)" for (a, b), k in ranked)

@@ -20,13 +20,16 @@ many (grasp, pose) combinations of a reorientation search plan each pick and eac
 Straight-line motions are chains of full-pose IK solutions ``cartesian_step`` apart, each seeded by the
 previous one (a jump of more than ``max_joint_step`` rejects the line), checked segment by segment. Contact is
 expected at the ends of some lines, so: the last ``contact_free`` m of an approach are checked without the
-target; the first ``lift_free`` m of a lift are checked for the robot only, not the held object (the height field
-makes the columns of its neighbours solid, which the object starts beside or under); lines
-are checked with margin 0, free space (RRT) with the checker's margin.
+target; a lift is checked for the robot at margin 0 and, from ``lift_free`` m on, for the held object with
+``lift_penetration`` m of penetration tolerated (an object wedged in a pile starts in contact with its neighbours,
+and drags past them; the original tolerated 1-2 cm). On the pile's 2.5-D height field, whose columns make the space
+under and beside the object's neighbours solid, ``lift_free`` = 0.15 m skips the held object's first part of the lift.
+Other lines are checked with margin 0, free space (RRT) with the checker's margin.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -48,9 +51,15 @@ def default_config() -> ConfigDict:
     c = ConfigDict()
     c.pregrasp_distance = 0.10
     c.press = 0.002
-    c.seek = 0.012  # m, further push along the suction axis at execution when the cup has not touched yet
+    c.seek = 0.10  # m, further drive along the suction axis at execution until the cup touches (original: 8-12 cm)
     c.lift_height = 0.20
-    c.lift_free = 0.15  # the pile heightmap is 2.5-D: a wedged object's lift starts inside its neighbours' columns
+    c.lift_free = 0.0  # m of the lift not checked for the held object (0.15 on the 2.5-D height-field scene)
+    c.lift_penetration = 0.01  # m of the held object's penetration tolerated along the lift
+    # "all": a pick is checked against everything known; "static": its pre-grasp, approach and lift only against
+    # the table, shelf and row, with pick_penetration (approach) and lift_penetration tolerated: the original
+    # work's leniency, which its direct filter used (the pile's objects are pushed aside at execution).
+    c.pick_checks = "all"
+    c.pick_penetration = 0.0
     c.contact_free = 0.05  # convex hulls of concave objects stand a few cm proud of the visual surface
     c.preplace_distance = 0.30
     c.reorient_above = 0.10
@@ -63,6 +72,29 @@ def default_config() -> ConfigDict:
     c.extra_yaws = (np.pi / 2, -np.pi / 2, np.pi)
     c.rrt_time_limit = 1.0  # s per RRT-Connect query
     c.max_transport_candidates = 4  # complete (RRT-planned) attempts per transport call
+    return c
+
+
+# Where a transport can fail, in the order a grasp meets them (see :func:`diagnose_transport`).
+TRANSPORT_STAGES = ("pick_ik", "pick_approach", "pick_lift", "place_ik", "place_approach", "transport_rrt")
+
+
+PICK_CHECKS = ("all", "static")
+
+
+def heightmap_scene_config() -> ConfigDict:
+    """:func:`default_config` for planning scenes whose pile is the 2.5-D height field (see the module docstring)."""
+    c = default_config()
+    c.lift_free = 0.15
+    return c
+
+
+def lenient_pick_config() -> ConfigDict:
+    """:func:`default_config` with the original work's lenient pick checks (``pick_checks = "static"``)."""
+    c = default_config()
+    c.pick_checks = "static"
+    c.pick_penetration = 0.01
+    c.lift_penetration = 0.02
     return c
 
 
@@ -84,6 +116,7 @@ class MotionContext:
       pick_cache: Pick plans by (object pose, grasp, free yaw): a pick does not depend on where the object goes
         (valid while the planning scene is unchanged).
       axis_cache: Whether a grasp axis has a collision-free pre-grasp for some yaw, by (object pose, grasp).
+      last_failure: The stage (:data:`TRANSPORT_STAGES`) at which the last uncached pick or put plan failed.
     """
 
     checker: CollisionChecker
@@ -97,6 +130,7 @@ class MotionContext:
     put_cache: dict[bytes, PutPlan | None] = field(default_factory=dict)
     pick_cache: dict[bytes, PickPlan | None] = field(default_factory=dict)
     axis_cache: dict[bytes, bool] = field(default_factory=dict)
+    last_failure: str = ""
 
     def rrt(self, q_start: np.ndarray, q_goal: np.ndarray) -> PlanResult:
         """One seeded RRT-Connect query in the checker's current state."""
@@ -244,12 +278,15 @@ def _preput_reachable(
     return reachable_approach(T_tcp_pre, ctx.config.min_outward_approach)
 
 
-def _line_valid(ctx: MotionContext, path: np.ndarray, first: int = 0, last: int | None = None) -> bool:
-    """Segments ``first .. last-1`` of a line path valid at margin 0 in the checker's current state."""
+def _line_valid(
+    ctx: MotionContext, path: np.ndarray, first: int = 0, last: int | None = None, margin: float = 0.0
+) -> bool:
+    """Segments ``first .. last-1`` of a line path valid at ``margin`` in the checker's current state."""
     last = len(path) - 1 if last is None else last
     step = float(ctx.config.line_check_step)
     return all(
-        ctx.checker.first_invalid_on_segment(path[i], path[i + 1], step, margin=0.0) is None for i in range(first, last)
+        ctx.checker.first_invalid_on_segment(path[i], path[i + 1], step, margin=margin) is None
+        for i in range(first, last)
     )
 
 
@@ -277,6 +314,7 @@ def _pregrasp_ik(
     """
     c = ctx.config
     T_grasp = pose_mul(T_world_obj, T_obj_tcp)
+    ctx.last_failure = "pick_ik"
     if not reachable_approach(T_grasp, c.min_outward_approach):
         return None
     T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
@@ -289,10 +327,30 @@ def _pregrasp_ik(
     return (T_grasp, r) if r.converged else None
 
 
+@contextlib.contextmanager
+def _pick_checks(ctx: MotionContext):
+    """The checker's state for a pick's checks: the pile left out with ``pick_checks = "static"``."""
+    if ctx.config.pick_checks not in PICK_CHECKS:
+        raise ValueError(f"unknown pick_checks {ctx.config.pick_checks!r}; known: {', '.join(PICK_CHECKS)}")
+    ctx.checker.ignore_pile(ctx.config.pick_checks == "static")
+    try:
+        yield
+    finally:
+        ctx.checker.ignore_pile(False)
+
+
 def _plan_pick(
     ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool
 ) -> PickPlan | None:
     """Uncached :func:`plan_pick`."""
+    with _pick_checks(ctx):
+        return _plan_pick_checked(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw)
+
+
+def _plan_pick_checked(
+    ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool
+) -> PickPlan | None:
+    """:func:`_plan_pick` in the checker's current state."""
     c = ctx.config
     found = _pregrasp_ik(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw)
     if found is None:
@@ -302,17 +360,19 @@ def _plan_pick(
         T_grasp = np.concatenate([T_grasp[:3], ctx.ik.fk(r.q)[3:]])
         T_obj_tcp = pose_mul(pose_inv(T_world_obj), T_grasp)
     T_pressed = translate_local(T_grasp, np.array([0.0, 0.0, c.press]))
+    ctx.last_failure = "pick_approach"
     approach = straight_line(ctx, r.q, T_pressed)
     if approach is None:
         return None
     n_free = int(np.floor((c.pregrasp_distance - c.contact_free) / c.cartesian_step))
-    if not _line_valid(ctx, approach, 0, n_free):
+    if not _line_valid(ctx, approach, 0, n_free, margin=-float(c.pick_penetration)):
         return None
     _set_state(ctx, None, None)
-    if not _line_valid(ctx, approach, n_free):
+    if not _line_valid(ctx, approach, n_free, margin=-float(c.pick_penetration)):
         return None
     q_grasp = approach[-1]
     T_tcp_obj = pose_mul(pose_inv(ctx.ik.fk(q_grasp)), T_world_obj)
+    ctx.last_failure = "pick_lift"
     lift = straight_line(ctx, q_grasp, translate_world(ctx.ik.fk(q_grasp), np.array([0.0, 0.0, c.lift_height])))
     if lift is None:
         return None
@@ -320,7 +380,7 @@ def _plan_pick(
     ok = _line_valid(ctx, lift, 1)  # the first step leaves the contact (the cup may touch the height field)
     if ok:
         _set_state(ctx, None, T_tcp_obj)
-        ok = _line_valid(ctx, lift, int(np.ceil(c.lift_free / c.cartesian_step)))
+        ok = _line_valid(ctx, lift, int(np.ceil(c.lift_free / c.cartesian_step)), margin=-float(c.lift_penetration))
     _set_state(ctx, T_world_obj, None)
     if not ok:
         return None
@@ -363,6 +423,7 @@ def _plan_put(
 ) -> PutPlan | None:
     """Uncached :func:`plan_put`."""
     c = ctx.config
+    ctx.last_failure = "place_ik"
     if not _preput_reachable(ctx, T_world_obj_put, T_obj_tcp, offset):
         return None
     T_obj_pre = translate_world(T_world_obj_put, offset)
@@ -380,6 +441,7 @@ def _plan_put(
         return None
     T_tcp_obj = pose_mul(pose_inv(ctx.ik.fk(r.q)), T_obj_pre)
     T_tcp_put = pose_mul(T_world_obj_put, pose_inv(T_tcp_obj))
+    ctx.last_failure = "place_approach"
     insert = straight_line(ctx, r.q, T_tcp_put)
     if insert is None:
         return None
@@ -449,7 +511,8 @@ def pregrasp_axis_feasible(
     """
     key = np.concatenate([T_world_obj, T_obj_tcp]).tobytes()
     if key not in ctx.axis_cache:
-        ctx.axis_cache[key] = _pregrasp_ik(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw=True) is not None
+        with _pick_checks(ctx):
+            ctx.axis_cache[key] = _pregrasp_ik(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw=True) is not None
     return ctx.axis_cache[key]
 
 
@@ -540,3 +603,36 @@ def replan_put(
         transfer = r.path
     _set_state(ctx, None, None)
     return transfer, put
+
+
+def diagnose_transport(
+    ctx: MotionContext,
+    T_world_obj_from: np.ndarray,
+    T_world_obj_to: np.ndarray,
+    grasps: GraspSet,
+    offset: np.ndarray,
+    q_seed: np.ndarray,
+) -> tuple[str, ...]:
+    """Why each grasp's transport fails: the first stage of :data:`TRANSPORT_STAGES` it does not pass.
+
+    Each grasp's pick is planned first (free yaw), then its put with the pick's yaw (seeded at the end of the
+    lift); a grasp whose pick and put both plan gets ``transport_rrt`` (its RRT queries, or those of the grasps
+    tried before it, failed). Plans are not cached, so the diagnosis does not change what later plans find. For a
+    transport that :func:`plan_transport` could not plan, the furthest stage over the grasps
+    (:func:`furthest_stage`) says where it failed.
+    """
+    stages = []
+    for gi in range(len(grasps)):
+        pick = _plan_pick(ctx, T_world_obj_from, grasps.T_obj_tcp[gi], q_seed, free_yaw=True)
+        if pick is None:
+            stages.append(ctx.last_failure)
+            continue
+        put = _plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, pick.lift[-1], free_yaw=False)
+        stages.append(ctx.last_failure if put is None else "transport_rrt")
+    _set_state(ctx, T_world_obj_from, None)
+    return tuple(stages)
+
+
+def furthest_stage(stages: Sequence[str]) -> str:
+    """The latest of :data:`TRANSPORT_STAGES` among ``stages`` (``pick_ik`` for none)."""
+    return max(stages, key=TRANSPORT_STAGES.index, default="pick_ik")

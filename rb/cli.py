@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -75,7 +76,7 @@ def _task_scene(args: argparse.Namespace):
 def _run_pipeline(ts, args: argparse.Namespace, out: Path | None) -> int:
     from rb import pipeline
 
-    result = pipeline.run_task(ts, seed=args.seed, out=out)
+    result = pipeline.run_task(ts, method=args.method, seed=args.seed, out=out)
     print(pipeline.format_results([result]))
     for p in result.pictures:
         print(f"wrote {p}")
@@ -131,6 +132,26 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
     return 0
 
 
+def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
+    from rb import evaluation, pipeline
+
+    config = apply_overrides(pipeline.default_config(), overrides)
+    spec = evaluation.EvalSpec(
+        out=Path(args.out),
+        grippers=tuple(args.gripper),
+        methods=() if args.direct_only else tuple(m for m in args.methods.split(",") if m),
+        tasks=evaluation.parse_task_range(args.tasks),
+        seeds=tuple(range(args.seed, args.seed + args.repeats)) if args.repeats >= 1 else (),
+        pile_dir=Path(args.piles) if args.piles else None,
+        layout=args.layout,
+        config=config,
+        workers=args.workers or os.cpu_count() or 1,
+    )
+    summary = evaluation.evaluate(spec, report=not args.no_report)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
 def _dataset(args: argparse.Namespace) -> int:
     from rb import dataset
 
@@ -167,11 +188,16 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _pipeline_options(sp: argparse.ArgumentParser) -> None:
+    from rb.reorient_methods import METHODS
+
+    sp.add_argument(
+        "--method", default="heuristic", choices=list(METHODS), help="reorientation method (default heuristic)"
+    )
     sp.add_argument("--seed", type=int, default=0, help="seed of grasp sampling, IK restarts and the planner")
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
 
 
-DEMO_TASK = "1006:front"
+DEMO_TASK = "1001:right"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -253,6 +279,25 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-pictures", action="store_true", help="write no pictures")
     _pipeline_options(rp)
     rp.set_defaults(func=_run)
+
+    evp = sub.add_parser(
+        "eval",
+        help="the paper's evaluation: task set, direct filter, methods on the kept tasks, tables, plots, report",
+        description="Overrides: --config.FIELD=VALUE (rb.pipeline.default_config fields, e.g. "
+        "--config.scene=heightmap). Resumable: rerun the same command after an interruption.",
+    )
+    evp.add_argument("--gripper", nargs="+", default=[DEFAULT_GRIPPER], help="i_shape and/or l_shape")
+    evp.add_argument("--methods", default="heuristic", help="comma-separated reorientation methods")
+    evp.add_argument("--tasks", default="0:200", help="task seeds A:B (default 0:200; 3 faces each)")
+    evp.add_argument("--seed", type=int, default=0, help="first run seed (default 0)")
+    evp.add_argument("--repeats", type=int, default=1, help="run seeds per method: seed .. seed+repeats-1")
+    evp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    evp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate into OUT)")
+    evp.add_argument("--layout", default="original", help="shelf layout: original (default) or compact")
+    evp.add_argument("--out", required=True, help="output folder (new, or this run's to resume it)")
+    evp.add_argument("--direct-only", action="store_true", help="only the direct filter (no method runs)")
+    evp.add_argument("--no-report", action="store_true", help="skip the tables, plots and report at the end")
+    evp.set_defaults(func=_eval, takes_overrides=True)
 
     dp = sub.add_parser(
         "dataset", help="summarise a labelled dataset: samples and positive rates per split and class, size on disk"

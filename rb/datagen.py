@@ -64,7 +64,7 @@ def default_reorientable_config() -> ConfigDict:
     del c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue
     c.pairs_per_unit = 32
     c.preput = 0.10
-    c.primitives = primitives.default_config()
+    c.primitives = primitives.heightmap_scene_config()  # the labels plan on the pile heightmap
     c.primitives.ik_restarts = 8  # labels search harder than the online pipeline (fewer false negatives)
     return c
 

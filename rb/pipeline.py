@@ -1,25 +1,29 @@
-"""The traditional pick-(reorient-)place pipeline, end to end on one task, with the heuristic reorientation baseline.
+"""The pick-(reorient-)place pipeline, end to end on one task, with a chosen reorientation method.
 
 1. Perception stand-ins: the target's pose (ground truth, as from pose estimation), the pile heightmap without
    the target, grasps on the target's visible surface (virtual camera above the pile) and on its goal pose
-   (virtual camera out of the shelf opening).
-2. **Direct**: pick the target with a goal grasp and place it (:func:`plan.primitives.plan_transport`).
-3. Otherwise **reorient** with the heuristic baseline (:mod:`plan.reorient`): for a goal grasp, the upright
-   pose yawed so that grasp faces the robot, at a free spot of the reorientation area, accepted when the goal
-   grasp is feasible at the predicted settled pose; pick the target with one of its visible grasps (upward
-   normals first; the yaw about the suction axis chosen at the pick, since the put onto the open table is the
-   easy side), put it there, release, let it settle; then regrasp it with a goal grasp and place it.
+   (virtual camera out of the shelf opening). The planning scene holds the other pile objects' collision hulls at
+   their simulator poses (``scene = "geometry"``, as the original checked the real geometry) or the pile's 2.5-D
+   height field (``scene = "heightmap"``, the perception option).
+2. **Direct**: from the start configuration (above the pile, where the original's camera looks from), pick the
+   target with a goal grasp and place it (:func:`plan.primitives.plan_transport`). When it does not plan, the
+   stage where each goal grasp fails is diagnosed (:func:`plan.primitives.diagnose_transport`).
+3. Otherwise **reorient** with a method of :mod:`rb.reorient_methods`: pick the target in the pile, put it down
+   at the method's pose, release, let it settle; then regrasp it with a goal grasp and place it.
 4. Every motion is time-parametrised and executed on the simulated Panda (:mod:`plan.execute`) with suction
-   (:class:`sim.suction.Suction`); the placed pose is scored by ADD-S AUC (:mod:`plan.metric`).
+   (:class:`sim.suction.Suction`); the robot's contacts other than the suction cup's with the target are
+   counted at every step (:class:`plan.execute.ContactMonitor`) and fail the task; the placed pose is scored by
+   ADD-S AUC (:mod:`plan.metric`).
 
 Planning time is wall clock of all planning work (grasp sampling, IK, collision checks, RRT); execution time is
-simulated time of the arm's motions and of letting the object settle.
+simulated time of the arm's motions and of letting the object settle. The reorientation's own figures (the
+paper's columns) are kept apart: the wall time of the method's search, and the simulated time and joint-space
+length of the reorientation carry (post-grasp -> pre-place -> place: the lift, transfer and insertion).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,23 +34,32 @@ from ml_collections import ConfigDict
 
 from plan import execute as execute_lib
 from plan import grasps as grasps_lib
-from plan import metric, primitives, reorient
+from plan import metric, primitives
 from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner
-from rb.errors import RenderError
-from rb.geometry import pose_inv, pose_mul, rotate
+from rb import reorient_methods
+from rb.errors import ConfigError, RenderError, unknown
+from rb.geometry import pose_inv, pose_mul
 from sim import objects as object_registry
 from sim import render, shelf
-from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
+from sim.robot import HOME_Q, JOINT_LIMITS, actuator_ids, joint_qpos_adr
 from sim.settle import SettleParams, WindowSettle
 from sim.suction import Suction
 from sim.task import TaskScene
+
+SCENES = ("geometry", "heightmap")
+STARTS = ("camera", "home")
+# The reorientation carry (the paper's columns): post-grasp -> pre-place -> place.
+CARRY_MOTIONS = ("reorient/lift", "reorient/transfer", "reorient/insert")
 
 
 def default_config() -> ConfigDict:
     """Pipeline settings (each part's config is nested)."""
     c = ConfigDict()
+    c.scene = "geometry"  # see SCENES and the module docstring
+    c.start = "camera"  # "camera": TCP at camera_tcp pointing down (the original's start); "home": HOME_Q
+    c.camera_tcp = (0.5, 0.0, 0.6)  # m, above the pile centre
     c.grasps = grasps_lib.default_config()
     c.grasps.width = 160
     c.grasps.height = 120
@@ -54,14 +67,43 @@ def default_config() -> ConfigDict:
     c.grasps.normal_px = 1
     c.primitives = primitives.default_config()
     c.execute = execute_lib.default_config()
-    c.reorient = reorient.default_config()
-    c.reorient_goal_grasps = 6  # goal grasps tried for a heuristic reorientation pose
-    c.reorient_positions = 2  # free positions tried per goal grasp
+    c.methods = reorient_methods.default_config()
     c.regrasp_ik_restarts = 8  # IK restarts of the regrasp after a reorientation (the search before uses fewer)
-    c.pick_min_normal_z = -0.1  # pick grasps whose world normal points further down are not tried
     c.settle_max = 3.0  # s, letting the reoriented object come to rest
     c.final_hold = 0.5  # s after the final release
+    c.diagnose = True  # when direct pick-and-place does not plan, diagnose each goal grasp's failing stage
     return c
+
+
+def validate_config(c: ConfigDict) -> None:
+    """Raises ConfigError for an unknown scene or start."""
+    if c.scene not in SCENES:
+        raise ConfigError(unknown("planning scene", c.scene, SCENES))
+    if c.start not in STARTS:
+        raise ConfigError(unknown("start configuration", c.start, STARTS))
+
+
+def heightmap_config() -> ConfigDict:
+    """:func:`default_config` planning on the pile's height field (the perception option)."""
+    c = default_config()
+    c.scene = "heightmap"
+    c.primitives = primitives.heightmap_scene_config()
+    return c
+
+
+def start_configuration(gripper: str, config: ConfigDict | None = None) -> np.ndarray:
+    """The arm's start (7,): HOME_Q, or the TCP at ``camera_tcp`` with HOME_Q's orientation (deterministic IK)."""
+    c = config or default_config()
+    validate_config(c)
+    if c.start == "home":
+        return HOME_Q.copy()
+    ik = IKSolver(gripper)
+    T = ik.fk(HOME_Q)
+    T[:3] = np.asarray(c.camera_tcp, dtype=float)
+    r = ik.solve(T, q_init=HOME_Q, max_restarts=0)
+    if not r.converged:
+        raise ConfigError(f"camera_tcp {tuple(c.camera_tcp)} is out of the {gripper} arm's reach")
+    return r.q
 
 
 @dataclass(frozen=True)
@@ -69,7 +111,8 @@ class MotionRecord:
     """One executed arm motion.
 
     Attributes:
-      name: ``reach``, ``approach``, ``lift``, ``transfer``, ``insert``, ``retreat`` (with a stage prefix).
+      name: ``reach``, ``approach``, ``seek``, ``lift``, ``transfer``, ``insert``, ``retreat`` (with a stage
+        prefix).
       execution_time: Simulated seconds (trajectory and final hold).
       length: Sum |dq| (rad).
       max_tracking_error: Largest joint tracking error during the motion (rad).
@@ -88,28 +131,39 @@ class TaskResult:
     Attributes:
       task: Task string (``SEED:FACE:INDEX``).
       gripper: Gripper name.
+      method: Reorientation method (None: direct pick-and-place only).
       target_class: Class of the target object.
-      direct: Direct pick-and-place was planned (no reorientation needed).
+      direct: Direct pick-and-place was planned (no reorientation needed; False when not tried).
+      direct_stage: Where direct pick-and-place failed (:data:`plan.primitives.TRANSPORT_STAGES`, or
+        ``no_goal_grasp``); "" when it planned, was not tried or not diagnosed.
       reoriented: A reorientation was executed.
       reorient_success: After the reorientation a goal grasp could be planned (None when not reoriented).
       placed: A place motion was executed.
       adds: ADD-S (m) of the final pose against the goal (inf when nothing was placed).
       adds_auc: ADD-S AUC over 0..10 cm.
-      success: ``adds_auc > 0.9``.
-      planning_time: Wall-clock seconds of planning.
+      success: ``adds_auc > 0.9`` and no robot contact during execution.
+      planning_time: Wall-clock seconds of planning (the whole task).
       execution_time: Simulated seconds of execution (arm motions and settling).
       trajectory_length: Sum |dq| (rad) of the executed motions.
+      reorient_planning_time: Wall-clock seconds of the reorientation method's search (None when not run).
+      reorient_execution_time: Simulated seconds of the reorientation carry (None when not reoriented).
+      reorient_trajectory_length: Sum |dq| (rad) of the reorientation carry (None when not reoriented).
+      robot_contacts: Simulation steps with a robot contact other than the suction cup's with the target.
+      contact_pairs: The most frequent such contacts, as text.
       n_checks: Collision checks.
       arm_motion_times: Wall-clock seconds of each RRT-Connect query.
       motions: The executed motions.
+      failure_stage: Where the task failed ("" on success); see :data:`FAILURE_STAGES`.
       failure: Why the task failed ("" on success).
       pictures: Files written.
     """
 
     task: str
     gripper: str
+    method: str | None
     target_class: str
     direct: bool
+    direct_stage: str
     reoriented: bool
     reorient_success: bool | None
     placed: bool
@@ -119,11 +173,29 @@ class TaskResult:
     planning_time: float
     execution_time: float
     trajectory_length: float
+    reorient_planning_time: float | None
+    reorient_execution_time: float | None
+    reorient_trajectory_length: float | None
+    robot_contacts: int
+    contact_pairs: str
     n_checks: int
     arm_motion_times: tuple[float, ...]
     motions: tuple[MotionRecord, ...]
+    failure_stage: str
     failure: str
     pictures: tuple[Path, ...] = ()
+
+
+FAILURE_STAGES = (
+    "no_goal_grasp",
+    "direct",  # direct pick-and-place only, and it did not plan
+    "reorient_plan",
+    "reorient_suction",
+    "regrasp_plan",
+    "place_suction",
+    "placed_off_goal",
+    "execution_contact",
+)
 
 
 @dataclass
@@ -141,6 +213,7 @@ class _Run:
     pictures: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     extra_time: float = 0.0
+    contacts: execute_lib.ContactMonitor | None = None
 
     @property
     def m(self) -> mujoco.MjModel:
@@ -161,9 +234,20 @@ class _Run:
         """Executes a path from the arm's current configuration; returns whether ``until`` stopped it."""
         path = np.vstack([self.q()[None], np.asarray(path)[1:]])
         traj = execute_lib.time_parametrize(path, self.config.execute, execute_lib.PANDA_MAX_VELOCITY)
-        r = execute_lib.execute(self.m, self.d, traj, self.config.execute, until=until)
+        r = execute_lib.execute(self.m, self.d, traj, self.config.execute, on_step=self.contacts, until=until)
         self.motions.append(MotionRecord(name, r.duration, traj.length, r.max_tracking_error))
         return r.stopped
+
+    def hold(self, seconds: float) -> None:
+        """Holds the arm where it is, contacts counted."""
+        m, d = self.m, self.d
+        pos_ids, vel_ids = actuator_ids(m)
+        d.ctrl[pos_ids] = self.q()
+        d.ctrl[vel_ids] = 0.0
+        for _ in range(int(np.ceil(seconds / m.opt.timestep))):
+            mujoco.mj_step(m, d)
+            if self.contacts is not None:
+                self.contacts(m, d)
 
     def picture(self, name: str, views: tuple[str, ...] = ("overview",)) -> None:
         if self.out is None or self.notes:
@@ -197,24 +281,39 @@ def _context(
     T_world_target: np.ndarray,
     put_cache: dict[bytes, primitives.PutPlan | None] | None = None,
     ik_restarts: int | None = None,
-) -> primitives.MotionContext:
-    """A fresh planning scene from the current simulation state (heightmap without the target, shelf row).
+) -> tuple[primitives.MotionContext, np.ndarray]:
+    """A fresh planning scene from the current simulation state, and the pile heightmap without the target.
 
-    ``put_cache`` carries put plans over from an earlier context (the shelf does not change); ``ik_restarts``
-    overrides the primitives' IK effort.
+    The scene holds the shelf, its row and either the other pile objects' hulls at their simulator poses or the
+    pile's height field (``config.scene``). ``put_cache`` carries put plans over from an earlier context (the
+    shelf does not change); ``ik_restarts`` overrides the primitives' IK effort.
     """
     ts = run.ts
     hm = pile_heightmap(ts.world, run.d, exclude=(ts.target,))
-    ps = PlanningScene(
-        gripper=ts.gripper,
-        heightmap=hm,
-        target_class=ts.target_class,
-        T_world_target=T_world_target,
-        static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
-        shelf_config=ts.shelf_config,
-    )
+    row = tuple((ts.goal.class_name, p) for p in ts.goal.row_poses)
+    if run.config.scene == "geometry":
+        poses = ts.world.object_poses(run.d)
+        n_pile = len(ts.pile.classes)
+        pile_objects = tuple((ts.world.object_classes[i], poses[i]) for i in range(n_pile) if i != ts.target)
+        ps = PlanningScene(
+            gripper=ts.gripper,
+            target_class=ts.target_class,
+            T_world_target=T_world_target,
+            static_objects=row,
+            pile_objects=pile_objects,
+            shelf_config=ts.shelf_config,
+        )
+    else:
+        ps = PlanningScene(
+            gripper=ts.gripper,
+            heightmap=hm,
+            target_class=ts.target_class,
+            T_world_target=T_world_target,
+            static_objects=row,
+            shelf_config=ts.shelf_config,
+        )
     checker = CollisionChecker(ps)
-    return primitives.MotionContext(
+    ctx = primitives.MotionContext(
         checker=checker,
         ik=IKSolver(ts.gripper),
         planner=MotionPlanner(checker),
@@ -223,6 +322,7 @@ def _context(
         target_class=ts.target_class,
         put_cache={} if put_cache is None else put_cache,
     )
+    return ctx, hm
 
 
 def _with_restarts(primitives_config: ConfigDict, ik_restarts: int) -> ConfigDict:
@@ -245,22 +345,21 @@ def goal_grasps(ts: TaskScene, d: mujoco.MjData, rng: np.random.Generator, confi
     return g
 
 
-def pick_grasps(ts: TaskScene, d: mujoco.MjData, rng: np.random.Generator, config: ConfigDict) -> grasps_lib.GraspSet:
-    """Grasps on the visible surface of the target where it lies now."""
+def pick_grasps(
+    ts: TaskScene, d: mujoco.MjData, rng: np.random.Generator, config: ConfigDict, n: int | None = None
+) -> grasps_lib.GraspSet:
+    """Grasps on the visible surface of the target where it lies now (``n``: how many; default the config's)."""
     mujoco.mj_kinematics(ts.world.model, d)
     T = ts.world.object_poses(d)[ts.target]
+    if n is not None:
+        config = config.copy_and_resolve_references()
+        config.n_grasps = int(n)
     cam = grasps_lib.pick_camera(T, config)
     g, _ = grasps_lib.sample_grasps(ts.world.model, d, ts.world.object_bodies, ts.target, cam, rng, config)
     return g
 
 
-def pick_grasp_order(T_world_obj: np.ndarray, grasps: grasps_lib.GraspSet, min_normal_z: float) -> list[int]:
-    """Grasp indices by descending world-z of the surface normal, those below ``min_normal_z`` left out.
-
-    Approaching from above keeps the wrist out of the clutter around the object, so those grasps are tried first.
-    """
-    nz = rotate(np.broadcast_to(T_world_obj[3:], (len(grasps), 4)), grasps.normals)[:, 2]
-    return [int(i) for i in np.argsort(-nz, kind="stable") if nz[i] >= min_normal_z]
+pick_grasp_order = reorient_methods.pick_grasp_order
 
 
 def _tcp_pose(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
@@ -286,7 +385,8 @@ def _execute_transport(
         return run.suction.touching(d) == target
 
     if not run.move(f"{stage}/approach", plan.pick.approach, until=touching):
-        # The hulls the simulation collides with need not coincide with the sampled visual surface: push on.
+        # The hulls the simulation collides with need not coincide with the sampled visual surface: drive on
+        # along the suction axis until the cup touches (the original drives 8-12 cm until contact).
         with _Clock(run):
             q = run.q_plan()
             seek = primitives.straight_line(
@@ -326,94 +426,100 @@ def _settle(run: _Run) -> float:
     return float(d.time - t0)
 
 
-def _plan_reorientation(
-    ctx: primitives.MotionContext,
-    ts: TaskScene,
-    heightmap: np.ndarray,
-    T0: np.ndarray,
-    goal: grasps_lib.GraspSet,
-    picks: grasps_lib.GraspSet,
-    place_offset: np.ndarray,
-    config: ConfigDict,
-) -> tuple[primitives.TransportPlan, int, np.ndarray] | None:
-    """The heuristic reorientation: (transport to the reorientation pose, goal grasp index, that pose) or None."""
-    obj = object_registry.load(ts.target_class)
-    pts = obj.points()
-    positions = reorient.free_positions(heightmap, obj.longest_extent, config.reorient)[: config.reorient_positions]
-    above = np.array([0.0, 0.0, config.primitives.reorient_above])
-    pick_order = pick_grasp_order(T0, picks, config.pick_min_normal_z)
-    # Only goal grasps that can be placed at all are worth a reorientation (the put side is cached); lazily.
-    placeable = (
-        gi
-        for gi in range(len(goal))
-        if primitives.plan_put(ctx, ts.goal.goal_pose, goal.T_obj_tcp[gi], place_offset, HOME_Q) is not None
-    )
-    for gi in itertools.islice(placeable, config.reorient_goal_grasps):
-        quat = reorient.heuristic_orientation(obj.upright_quat, goal.normals[gi])
-        for xy in positions:
-            R = reorient.pose_on_table(quat, xy, pts, config.reorient.clearance)
-            R_rest = reorient.pose_on_table(quat, xy, pts, 0.0)
-            feasible = primitives.screen_transport(
-                ctx, R_rest, ts.goal.goal_pose, goal.T_obj_tcp[gi], place_offset, HOME_Q
-            )
-            if next(feasible, None) is None:
-                continue
-            plan = primitives.plan_transport(ctx, T0, R, picks, above, HOME_Q, order=pick_order, pick_first=True)
-            if plan is not None:
-                return plan, gi, R
-    return None
+def _start(run: _Run, q: np.ndarray) -> None:
+    """Puts the arm at q (7,) at rest, servos holding it, before anything moves."""
+    m, d = run.m, run.d
+    d.qpos[joint_qpos_adr(m)] = q
+    pos_ids, vel_ids = actuator_ids(m)
+    d.ctrl[pos_ids] = q
+    d.ctrl[vel_ids] = 0.0
+    mujoco.mj_forward(m, d)
 
 
 def run_task(
     ts: TaskScene,
+    method: str | None = "heuristic",
     seed: int = 0,
     config: ConfigDict | None = None,
     out: Path | None = None,
+    try_direct: bool = True,
 ) -> TaskResult:
     """Runs the pipeline on one task scene.
 
     Args:
       ts: The task (:func:`sim.task.build_task_scene`).
+      method: Reorientation method (:data:`rb.reorient_methods.METHODS`) used when direct pick-and-place does
+        not plan; None stops there (the evaluation's direct filter).
       seed: Seeds grasp sampling, IK restarts and the planner (``np.random.default_rng(seed)``).
       config: :func:`default_config` if None.
       out: Folder for pictures of the key states (None: no pictures).
+      try_direct: Plan direct pick-and-place first; False goes straight to the reorientation (tasks already
+        known to need one).
     """
     c = config or default_config()
+    validate_config(c)
+    plan_method = None if method is None else reorient_methods.method(method)
+    if plan_method is None and not try_direct:
+        raise ConfigError("run_task needs a method or try_direct")
     rng = np.random.default_rng(seed)
     d = ts.new_data()
     run = _Run(ts, d, Suction(ts.world), c, Path(out) if out is not None else None)
+    q_start = start_configuration(ts.gripper, c)
+    _start(run, q_start)
+    run.contacts = execute_lib.ContactMonitor(run.m, ts.world.object_geoms[ts.target])
     run.picture("initial", ("overview", "pile"))
     place_offset = shelf.OPENING_DIRECTION * c.primitives.preplace_distance
     goal_pose = ts.goal.goal_pose
-    failure = ""
-    reoriented = False
+    failure = stage = direct_stage = ""
+    reoriented = placed = False
     reorient_success: bool | None = None
-    placed = False
+    reorient_planning: float | None = None
     rrt_times: list[float] = []
+    plan = None
     with _Clock(run):
         T0 = run.target_pose()
-        ctx = _context(run, rng, T0)
+        ctx, heightmap = _context(run, rng, T0)
         goal = goal_grasps(ts, d, rng, c.grasps)
-        plan = primitives.plan_transport(ctx, T0, goal_pose, goal, place_offset, HOME_Q) if len(goal) else None
+        if try_direct and len(goal):
+            plan = primitives.plan_transport(ctx, T0, goal_pose, goal, place_offset, q_start, q_seed=HOME_Q)
     direct = plan is not None
+    if try_direct and not direct and len(goal) and c.diagnose:
+        direct_stage = primitives.furthest_stage(
+            primitives.diagnose_transport(ctx, T0, goal_pose, goal, place_offset, HOME_Q)
+        )
     if plan is not None:
         failure = _execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
         placed = not failure
+        stage = "place_suction" if failure else ""
     elif not len(goal):
-        failure = "no grasp is visible on the goal pose"
+        failure, stage = "no grasp is visible on the goal pose", "no_goal_grasp"
+        direct_stage = "no_goal_grasp" if try_direct else ""
+    elif plan_method is None:
+        failure, stage = f"direct pick-and-place did not plan (furthest stage: {direct_stage or '?'})", "direct"
     else:
+        job = reorient_methods.ReorientJob(
+            ts=ts,
+            heightmap=heightmap,
+            T_world_obj=T0,
+            goal=goal,
+            pick_grasps=lambda n: pick_grasps(ts, d, rng, c.grasps, n),
+            place_offset=place_offset,
+            q_start=q_start,
+            rng=rng,
+            config=c.methods,
+            primitives_config=c.primitives,
+        )
+        t0 = time.perf_counter()
         with _Clock(run):
-            picks = pick_grasps(ts, d, rng, c.grasps)
-            heightmap = ctx.checker.scene.heightmap  # the scene has not changed since the context was made
-            assert heightmap is not None  # _context always passes the pile heightmap
-            found = _plan_reorientation(ctx, ts, heightmap, T0, goal, picks, place_offset, c) if len(picks) else None
-        if found is None:
-            failure = "no heuristic reorientation could be planned"
+            choice = plan_method(ctx, job)
+        reorient_planning = time.perf_counter() - t0
+        if choice is None:
+            failure, stage = f"no {method} reorientation could be planned", "reorient_plan"
         else:
-            reo_plan, gi, R = found
             above = np.array([0.0, 0.0, c.primitives.reorient_above])
-            failure = _execute_transport(run, ctx, reo_plan, R, above, "reorient")
+            failure = _execute_transport(run, ctx, choice.transport, choice.pose, above, "reorient")
             reoriented = not failure
+            stage = "reorient_suction" if failure else ""
             if reoriented:
                 run.extra_time += _settle(run)
                 run.picture("reoriented")
@@ -426,42 +532,56 @@ def run_task(
                     found_puts: dict[bytes, primitives.PutPlan | None] = {
                         k: v for k, v in ctx.put_cache.items() if v is not None
                     }
-                    ctx = _context(run, rng, T1, found_puts, c.regrasp_ik_restarts)
-                    order = [gi] + [i for i in range(len(goal)) if i != gi]
-                    plan = primitives.plan_transport(ctx, T1, goal_pose, goal, place_offset, run.q_plan(), order)
+                    ctx, _ = _context(run, rng, T1, found_puts, c.regrasp_ik_restarts)
+                    plan = primitives.plan_transport(
+                        ctx, T1, goal_pose, goal, place_offset, run.q_plan(), list(choice.place_order), HOME_Q
+                    )
                 reorient_success = plan is not None
                 if plan is None:
-                    failure = "regrasp: no goal grasp could be planned on the reoriented object"
+                    failure, stage = "regrasp: no goal grasp could be planned on the reoriented object", "regrasp_plan"
                 else:
                     failure = _execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
                     placed = not failure
+                    stage = "place_suction" if failure else ""
     rrt_times += ctx.rrt_times
     run.n_checks += ctx.checker.n_checks
     if placed:
-        execute_lib.hold(run.m, run.d, run.q(), c.final_hold)
+        run.hold(c.final_hold)
         run.extra_time += c.final_hold
     pts = object_registry.load(ts.target_class).points()
     score = metric.evaluate_placement(pts, run.target_pose(), goal_pose)
     if placed and not score.success and not failure:
-        failure = f"placed off the goal (ADD-S {100 * score.adds:.1f} cm)"
+        failure, stage = f"placed off the goal (ADD-S {100 * score.adds:.1f} cm)", "placed_off_goal"
+    contacts = run.contacts
+    if contacts.steps and not failure:
+        failure, stage = f"the robot touched the scene ({contacts.summary()})", "execution_contact"
     run.picture("final", ("overview", "shelf"))
+    carry = [mo for mo in run.motions if mo.name in CARRY_MOTIONS]
     return TaskResult(
         task=str(ts.task),
         gripper=ts.gripper,
+        method=method,
         target_class=ts.target_class,
         direct=direct,
+        direct_stage=direct_stage,
         reoriented=reoriented,
         reorient_success=reorient_success,
         placed=placed,
         adds=score.adds if placed else float("inf"),
         adds_auc=score.auc if placed else 0.0,
-        success=placed and score.success,
+        success=placed and score.success and contacts.steps == 0,
         planning_time=run.planning_time,
         execution_time=sum(mo.execution_time for mo in run.motions) + run.extra_time,
         trajectory_length=sum(mo.length for mo in run.motions),
+        reorient_planning_time=reorient_planning,
+        reorient_execution_time=sum(mo.execution_time for mo in carry) if reoriented else None,
+        reorient_trajectory_length=sum(mo.length for mo in carry) if reoriented else None,
+        robot_contacts=contacts.steps,
+        contact_pairs=contacts.summary(),
         n_checks=run.n_checks,
         arm_motion_times=tuple(rrt_times),
         motions=tuple(run.motions),
+        failure_stage=stage if failure else "",
         failure=failure,
         pictures=tuple(run.pictures),
     )

@@ -113,6 +113,21 @@ def heightmap(
     return hm
 
 
+def top_down_bodies(m: mujoco.MjModel, d: mujoco.MjData, config: ConfigDict | None = None) -> np.ndarray:
+    """(size, size) int: body id of the top surface on the heightmap grid seen from straight above, -1 where none.
+
+    The orthographic rays of :func:`heightmap`; ``d`` must hold current kinematics.
+    """
+    c = config or heightmap_config()
+    xs, ys = heightmap_grid(c)
+    gx, gy = np.meshgrid(xs, ys)
+    origin = np.array([c.center[0], c.center[1], _FAR])
+    dirs = np.stack([gx.ravel() - origin[0], gy.ravel() - origin[1], np.full(gx.size, -_FAR)], axis=1)
+    _, geom, _ = cast(m, d, origin, dirs)
+    body = np.where(geom >= 0, m.geom_bodyid[np.maximum(geom, 0)], -1)
+    return body.reshape(c.size, c.size)
+
+
 @dataclass(frozen=True)
 class DepthImage:
     """What the virtual depth camera sees.

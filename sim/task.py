@@ -1,8 +1,10 @@
 """Tasks: (pile seed, target object, goal face) -> the full world with robot, pile, shelf row and goal pose.
 
 A task string is ``SEED:FACE`` or ``SEED:FACE:INDEX`` (e.g. ``1000:front``); INDEX picks the target among the
-pile's objects, and without it the target is drawn from the pile's target-class objects with the task seed.
-The pile of a seed is read from a pile folder when given, else generated on the fly (deterministic).
+pile's objects, and without it the target is drawn with the pile seed among the pile's target-class objects whose
+top-down visibility exceeds :data:`MIN_VISIBILITY` (the original protocol's 0.95), so the three goal faces of a
+seed share one target. The goal slot along the shelf row is drawn from (pile seed, target). The pile of a seed is
+read from a pile folder when given, else generated on the fly (deterministic).
 """
 
 from dataclasses import dataclass
@@ -15,7 +17,9 @@ from ml_collections import ConfigDict
 from rb.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import pile as pile_lib
-from sim import scene, shelf
+from sim import raycast, scene, shelf
+
+MIN_VISIBILITY = 0.95
 
 
 @dataclass(frozen=True)
@@ -109,18 +113,46 @@ def load_or_make_pile(seed: int, pile_dir: Path | None = None, config: ConfigDic
     return pile_lib.simulate_pile(seed, config)
 
 
-def choose_target(pile: pile_lib.Pile, task: Task) -> int:
-    """The target instance: ``task.target`` if given (validated), else drawn among target-class objects."""
+def visibility(pile: pile_lib.Pile, config: ConfigDict | None = None) -> np.ndarray:
+    """Top-down visibility (n,) of each pile object: the share of its silhouette seen from above in the pile.
+
+    Orthographic rays on the heightmap grid (``config``: :func:`sim.raycast.heightmap_config`); an object's
+    silhouette is the set of rays that hit it when it lies alone on the table.
+    """
+    c = config or raycast.heightmap_config()
+    world = pile_lib.build_pile_world(pile.classes, pile_lib.default_config(), with_bin=False)
+    m = world.model
+    d = mujoco.MjData(m)
+    world.set_object_poses(d, pile.poses)
+    mujoco.mj_kinematics(m, d)
+    seen = raycast.top_down_bodies(m, d, c)
+    out = np.zeros(world.n_objects)
+    for i, body in enumerate(world.object_bodies):
+        alone = pile_lib.parked_poses(world.n_objects)
+        alone[i] = pile.poses[i]
+        world.set_object_poses(d, alone)
+        mujoco.mj_kinematics(m, d)
+        silhouette = raycast.top_down_bodies(m, d, c) == body
+        out[i] = np.count_nonzero(silhouette & (seen == body)) / max(int(np.count_nonzero(silhouette)), 1)
+    return out
+
+
+def choose_target(pile: pile_lib.Pile, task: Task, min_visibility: float = MIN_VISIBILITY) -> int:
+    """The target instance: ``task.target`` if given (validated), else drawn among visible target-class objects."""
     if task.target is not None:
         if not 0 <= task.target < len(pile.classes):
             raise SceneError(f"target index {task.target} out of range: the pile has {len(pile.classes)} objects")
         if pile.classes[task.target] not in object_registry.TARGET_CLASSES:
             raise SceneError(f"object {task.target} ({pile.classes[task.target]}) is a distractor, not a target class")
         return task.target
-    cands = [i for i, c in enumerate(pile.classes) if c in object_registry.TARGET_CLASSES]
+    vis = visibility(pile)
+    cands = [i for i, c in enumerate(pile.classes) if c in object_registry.TARGET_CLASSES and vis[i] > min_visibility]
     if not cands:
-        raise SceneError(f"pile {pile.seed} holds no target-class object")
-    rng = np.random.default_rng([task.pile_seed, shelf.FACES.index(task.face)])
+        raise SceneError(
+            f"pile {pile.seed} holds no target-class object with top-down visibility > {min_visibility} "
+            f"(visibilities: {', '.join(f'{v:.2f}' for v in vis)}); name one with SEED:FACE:INDEX"
+        )
+    rng = np.random.default_rng(task.pile_seed)
     return int(rng.choice(cands))
 
 
@@ -134,7 +166,7 @@ def build_task_scene(
     """Builds the world of a task: robot with ``gripper``, table, pile, shelf, and the row of the target's class."""
     p = pile if pile is not None else load_or_make_pile(task.pile_seed, pile_dir)
     target = choose_target(p, task)
-    goal = shelf.shelf_goal(p.classes[target], task.face, shelf_config)
+    goal = shelf.shelf_goal(p.classes[target], task.face, shelf_config, np.random.default_rng([task.pile_seed, target]))
     spec = scene.new_world_spec(gripper=gripper)
     shelf.add_shelf(spec, shelf_config)
     slots = [scene.ObjectSlot(c, pose) for c, pose in zip(p.classes, p.poses, strict=True)]

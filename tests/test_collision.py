@@ -54,9 +54,9 @@ def test_arm_into_table(ik):
 
 def test_arm_into_shelf(ik):
     cc = CollisionChecker(PlanningScene())
-    q = _q_at(ik, (0.25, 0.5, 0.6))  # through the top level's board
+    q = _q_at(ik, (0.1, 0.62, 0.31))  # through the middle level's board
     report = cc.check(q, margin=0.0)
-    assert not report.valid and any("shelf/board2" in p for p in report.pairs)
+    assert not report.valid and ("gripper/cup", "shelf/board1") in report.pairs
 
 
 def test_folded_arm_self_collision():

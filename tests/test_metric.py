@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from plan.metric import MAX_THRESHOLD, SUCCESS_AUC, adds_auc, adds_distance, evaluate_placement
+from plan.metric import MAX_THRESHOLD, N_THRESHOLDS, SUCCESS_AUC, adds_distance, distance_auc, evaluate_placement
 from rb.geometry import axis_angle_to_quat
 from sim import objects
 
@@ -30,12 +30,28 @@ def test_offset_fails(box_points):
     assert evaluate_placement(box_points, small, GOAL).success
 
 
-def test_auc_is_linear_in_adds():
-    assert adds_auc(0.0) == 1.0
-    assert adds_auc(MAX_THRESHOLD / 4) == pytest.approx(0.75)
-    assert adds_auc(2 * MAX_THRESHOLD) == 0.0
+def test_auc_of_per_point_distances():
+    assert distance_auc(np.zeros(10)) == pytest.approx(1.0)
+    # One threshold step's worth of area lost for points just past t = 0.
+    assert distance_auc(np.full(4, 1e-6)) == pytest.approx(1.0 - 0.5 / (N_THRESHOLDS - 1))
+    assert distance_auc(np.full(10, 2 * MAX_THRESHOLD)) == 0.0
+    # Every point at d: the accuracy steps from 0 to 1 at d, so the AUC is about 1 - d / max_threshold.
+    assert distance_auc(np.full(7, MAX_THRESHOLD / 4), n_thresholds=1001) == pytest.approx(0.75, abs=2e-3)
+    # Half the points far off: the curve tops out at 0.5, whatever their mean distance is.
+    half = np.r_[np.zeros(50), np.full(50, 0.5)]
+    assert distance_auc(half) == pytest.approx(0.5)
     with pytest.raises(ValueError):
-        adds_auc(0.01, max_threshold=0.0)
+        distance_auc(np.zeros(3), max_threshold=0.0)
+    with pytest.raises(ValueError):
+        distance_auc(np.zeros(3), n_thresholds=1)
+
+
+def test_mostly_right_but_partly_off_fails(box_points):
+    """A pose flipped about one axis keeps many points near goal points but not all: per-point AUC fails it."""
+    flipped = GOAL.copy()
+    flipped[3:] = axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), 0.6)
+    r = evaluate_placement(box_points, flipped, GOAL)
+    assert not r.success and r.auc < 1.0 - r.adds / MAX_THRESHOLD + 0.05
 
 
 def test_symmetric_object_is_not_penalised():

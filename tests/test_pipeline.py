@@ -8,8 +8,9 @@ import pytest
 from plan import grasps as grasps_lib
 from plan import primitives
 from plan.metric import SUCCESS_AUC
-from rb import cli, pipeline
-from rb.geometry import axis_angle_to_quat, quat_from_two_vectors
+from rb import cli, pipeline, reorient_methods
+from rb.errors import ConfigError
+from rb.geometry import axis_angle_to_quat, quat_from_two_vectors, rotate
 from sim import pile, task
 from sim.robot import JOINT_LIMITS, joint_qpos_adr
 from sim.suction import Suction
@@ -17,14 +18,15 @@ from sim.suction import Suction
 
 @pytest.fixture(scope="module")
 def direct_task(small_pile_config):
-    # A 4-object pile whose cracker box can be placed front-out without reorientation.
-    return task.build_task_scene(task.Task(5, "front"), "i_shape", pile=pile.simulate_pile(5, small_pile_config))
+    # A 4-object pile whose power drill can be placed right face out without reorientation.
+    return task.build_task_scene(task.Task(5, "right"), "i_shape", pile=pile.simulate_pile(5, small_pile_config))
 
 
 def test_direct_pick_and_place(direct_task):
     r = pipeline.run_task(direct_task, seed=0)
-    assert r.direct and not r.reoriented and r.reorient_success is None
-    assert r.placed and r.success and r.adds_auc > SUCCESS_AUC and r.failure == ""
+    assert r.direct and not r.reoriented and r.reorient_success is None and r.direct_stage == ""
+    assert r.placed and r.success and r.adds_auc > SUCCESS_AUC and r.failure == "" and r.failure_stage == ""
+    assert r.robot_contacts == 0 and r.reorient_planning_time is None and r.reorient_trajectory_length is None
     names = [m.name for m in r.motions]
     assert names[:2] == ["place/reach", "place/approach"] and names[-2:] == ["place/insert", "place/retreat"]
     assert all(m.max_tracking_error < 0.02 for m in r.motions)
@@ -65,14 +67,45 @@ def test_unknown_gripper_is_rejected(capsys):
 
 
 def test_heuristic_reorientation_end_to_end():
-    # Seed 1006, front: the bleach bottle's goal grasps are out of reach in the pile; the heuristic reorients it.
-    ts = task.build_task_scene(task.Task(1006, "front"), "i_shape")
-    r = pipeline.run_task(ts, seed=0)
-    assert not r.direct and r.reoriented and r.reorient_success
+    # Seed 1001, right: the drill's goal grasps are out of reach in the pile; the original heuristic reorients it.
+    ts = task.build_task_scene(task.Task(1001, "right"), "i_shape")
+    r = pipeline.run_task(ts, method="heuristic", seed=0)
+    assert not r.direct and r.direct_stage in primitives.TRANSPORT_STAGES
+    assert r.reoriented and r.reorient_success and r.method == "heuristic"
     assert r.placed and r.success, r.failure
     stages = {m.name.split("/")[0] for m in r.motions}
     assert stages == {"reorient", "place"}
     assert len(r.arm_motion_times) >= 4
+    # The paper's columns: the method's search, and the carry post-grasp -> pre-place -> place only.
+    carry = [m for m in r.motions if m.name in pipeline.CARRY_MOTIONS]
+    assert len(carry) == 3 and r.reorient_trajectory_length == pytest.approx(sum(m.length for m in carry))
+    assert 0 < r.reorient_trajectory_length < r.trajectory_length
+    assert 0 < r.reorient_execution_time < r.execution_time
+    assert 0 < r.reorient_planning_time <= r.planning_time
+    # Straight to the reorientation (the evaluation's kept tasks): no direct attempt, no diagnosis.
+    again = pipeline.run_task(ts, method="heuristic", seed=0, try_direct=False)
+    assert not again.direct and again.direct_stage == "" and again.reoriented
+
+
+def test_direct_filter_diagnoses_where_it_fails():
+    ts = task.build_task_scene(task.Task(1000, "front"), "i_shape")
+    r = pipeline.run_task(ts, method=None, seed=0)
+    assert not r.direct and not r.reoriented and not r.placed and not r.success
+    assert r.failure_stage == "direct" and r.direct_stage in primitives.TRANSPORT_STAGES
+    assert r.direct_stage in r.failure
+    with pytest.raises(ConfigError, match="unknown reorientation method 'magic'"):
+        pipeline.run_task(ts, method="magic")
+    with pytest.raises(ConfigError, match="needs a method or try_direct"):
+        pipeline.run_task(ts, method=None, try_direct=False)
+
+
+def test_execution_contact_fails_the_task(small_pile_config):
+    # Pile seed 9 (4 objects), right face: the direct plan is found, but at execution link 7 grazes the shelf's
+    # top board (the plan keeps 5 mm in free space; the executed arm tracks it within a few mm).
+    ts = task.build_task_scene(task.Task(9, "right"), "i_shape", pile=pile.simulate_pile(9, small_pile_config))
+    r = pipeline.run_task(ts, method=None, seed=0)
+    assert r.direct and r.placed and r.robot_contacts > 0 and not r.success
+    assert r.failure_stage == "execution_contact" and "shelf/board" in r.contact_pairs
 
 
 def test_pick_grasp_order_tries_upward_normals_first_and_drops_downward_ones():
@@ -130,7 +163,7 @@ def test_free_yaw_pick_keeps_the_grasp_point_and_axis_and_fixes_the_put(direct_t
     R[:2] = (0.45, -0.40)
     R[2] += 0.05
     n_planned = 0
-    for gi in pipeline.pick_grasp_order(T0, picks, c.pick_min_normal_z)[:6]:
+    for gi in pipeline.pick_grasp_order(T0, picks, c.methods.heuristic_screen.pick_min_normal_z)[:6]:
         pick = primitives.plan_pick(ctx, T0, picks.T_obj_tcp[gi], HOME_Q, free_yaw=True)
         assert primitives.plan_pick(ctx, T0, picks.T_obj_tcp[gi], HOME_Q, free_yaw=True) is pick  # cached
         if pick is None:
@@ -157,3 +190,23 @@ def test_planning_start_is_clipped_into_the_joint_limits():
     assert run.q()[6] > JOINT_LIMITS[6, 1]
     assert run.q_plan()[6] == JOINT_LIMITS[6, 1]
     np.testing.assert_array_equal(run.q_plan()[:6], run.q()[:6])
+
+
+def test_heuristic_yaws_keep_those_facing_the_robot_nearest_first():
+    upright = np.array([1.0, 0.0, 0.0, 0.0])
+    quats = reorient_methods.heuristic_yaws(upright, np.array([1.0, 0.0, 0.0]), 16, 45.0)
+    normals = np.array([rotate(q, np.array([1.0, 0.0, 0.0])) for q in quats])
+    # 16 yaws 22.5 deg apart: -x itself and two on each side within 45 deg.
+    assert len(quats) == 5 and np.allclose(normals[0], [-1.0, 0.0, 0.0], atol=1e-9)
+    angles = np.degrees(np.arccos(np.clip(-normals[:, 0] / np.linalg.norm(normals[:, :2], axis=1), -1, 1)))
+    assert np.all(np.diff(angles) >= -1e-9) and angles.max() <= 45.0 + 1e-9
+    assert len(reorient_methods.heuristic_yaws(upright, np.array([0.0, 0.0, 1.0]), 16, 45.0)) == 16  # a top face
+
+
+def test_centroid_grasp_is_the_goal_grasp_nearest_the_centroid():
+    pts = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])  # centroid (0.1, 0, 0)
+    points = np.array([[0.0, 0.05, 0.0], [0.11, 0.02, 0.0], [0.3, 0.0, 0.0]])
+    g = grasps_lib.GraspSet(points, np.zeros((3, 3)), np.zeros((3, 7)), np.zeros((3, 2), dtype=int))
+    assert reorient_methods.centroid_grasp(g, pts) == 1
+    with pytest.raises(ConfigError):
+        reorient_methods.centroid_grasp(grasps_lib.GraspSet(*(a[:0] for a in g)), pts)

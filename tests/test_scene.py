@@ -57,42 +57,81 @@ def test_bad_pile_config_and_file(tmp_path):
         pile.Pile.load(tmp_path / "missing.json")
 
 
+def _slots(g):
+    return np.vstack([g.goal_pose[None], g.row_poses])
+
+
+@pytest.mark.parametrize("layout", sorted(shelf.LAYOUTS))
 @pytest.mark.parametrize("face", shelf.FACES)
-def test_shelf_goal_fits_and_faces_the_opening(face):
+def test_shelf_goal_fits_the_level_and_faces_the_opening(face, layout):
+    from rb.geometry import rotate
+
+    c = shelf.layout_config(layout)
+    x0, x1, y0, y1 = shelf._inner(c)
+    floor = c.goal_level * c.level_height + c.board / 2
     for name in objects.TARGET_CLASSES:
         try:
-            g = shelf.shelf_goal(name, face)
+            g = shelf.shelf_goal(name, face, c, np.random.default_rng(3))
         except SceneError as e:  # too tall for a level with that face: must say so
             assert "does not fit" in str(e)
             continue
-        c = shelf.default_config()
-        x0 = c.center[0] - c.width / 2
-        x1 = c.center[0] + c.width / 2
-        xs = np.r_[g.goal_pose[0], g.row_poses[:, 0]]
-        assert np.all((xs > x0) & (xs < x1))
-        assert np.all(np.diff(xs) > 0), "the goal slot is the low-x end of the row"
+        pts = rotate(g.goal_pose[3:], shelf._extent_points(name))
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        slots = _slots(g)
+        assert np.all(slots[:, 0] + lo[0] >= x0) and np.all(slots[:, 0] + hi[0] <= x1), f"{name} {face}: off the width"
+        assert np.all(slots[:, 1] + lo[1] >= y0 - 1e-9), f"{name} {face}: out of the opening"
+        assert np.all(slots[:, 1] + hi[1] <= y1), f"{name} {face}: through the back"
+        assert np.all(slots[:, 2] + lo[2] > floor) and np.all(slots[:, 2] + lo[2] < floor + 0.005)
+        for i in range(len(slots)):  # no two slots overlap
+            for j in range(i + 1, len(slots)):
+                d = np.abs(slots[i, :2] - slots[j, :2])
+                assert d[0] >= hi[0] - lo[0] - 1e-9 or d[1] >= hi[1] - lo[1] - 1e-9, f"{name} {face}: overlap"
         axis = {"front": [1, 0, 0], "left": [0, 1, 0], "right": [0, -1, 0]}[face]
-        from rb.geometry import rotate
-
         out = rotate(g.goal_pose[3:], np.array(axis, float))
         assert out[1] < -0.9, f"{name} {face}: face direction {out} does not look out of the opening (-y)"
 
 
 @pytest.mark.parametrize("face", shelf.FACES)
-def test_shelf_row_fills_from_the_plus_x_wall_and_leaves_the_goal_slot_open(face):
+def test_original_row_stands_at_the_back_with_a_random_goal_slot_in_front(face):
     from rb.geometry import rotate
 
     c = shelf.default_config()
+    assert c.layout == "original" and c.center == (0.0, 0.7)
+    x0, x1, y0, y1 = shelf._inner(c)
+    for name in objects.TARGET_CLASSES:
+        goals = [shelf.shelf_goal(name, face, c, np.random.default_rng(k)) for k in range(12)]
+        pts = rotate(goals[0].goal_pose[3:], shelf._extent_points(name))
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        assert len({round(g.goal_pose[0], 6) for g in goals}) > 1 or x1 - x0 < 2 * (hi[0] - lo[0]) + 3 * c.gap
+        for g in goals:
+            slots = _slots(g)
+            back = slots[:, 1].max()
+            assert back + hi[1] == pytest.approx(y1 - c.back_gap), f"{name} {face}: the row is not at the back"
+            assert g.goal_pose[1] == pytest.approx(slots[:, 1].min()), "the goal is in the front rank"
+            assert g.goal_pose[1] + lo[1] - y0 < hi[1] - lo[1] + c.gap, "another rank would fit in front"
+            # Row objects stand on the goal's -x side, or behind it in its column; none on its +x side.
+            assert np.all(g.row_poses[:, 0] <= g.goal_pose[0] + 1e-9)
+            same = np.isclose(g.row_poses[:, 0], g.goal_pose[0])
+            assert np.all(g.row_poses[same, 1] > g.goal_pose[1])
+            assert slots[:, 0].min() + lo[0] == pytest.approx(x0 + c.gap) or len(g.row_poses) == 0
+
+
+@pytest.mark.parametrize("face", shelf.FACES)
+def test_compact_row_fills_from_the_plus_x_wall_and_leaves_the_goal_slot_open(face):
+    from rb.geometry import rotate
+
+    c = shelf.layout_config("compact")
     x_lo, x_hi = c.center[0] - c.width / 2 + c.board, c.center[0] + c.width / 2 - c.board
     y_open = c.center[1] - c.depth / 2
     for name in objects.TARGET_CLASSES:
         try:
-            g = shelf.shelf_goal(name, face)
+            g = shelf.shelf_goal(name, face, c)
         except SceneError:
             continue
         pts = rotate(g.goal_pose[3:], shelf._extent_points(name))
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         xs = np.r_[g.goal_pose[0], g.row_poses[:, 0]]
+        assert np.all(np.diff(xs) > 0), "the goal slot is the low-x end of the row"
         assert xs[-1] + hi[0] == pytest.approx(x_hi - c.gap), f"{name} {face}: the row does not start at the +x wall"
         assert np.all(np.diff(xs) >= hi[0] - lo[0]), f"{name} {face}: row objects overlap"
         assert len(g.row_poses) <= c.neighbours
@@ -102,6 +141,15 @@ def test_shelf_row_fills_from_the_plus_x_wall_and_leaves_the_goal_slot_open(face
         assert free_beyond >= c.gap - 1e-9
         front = g.goal_pose[1] + lo[1]
         assert front == pytest.approx(y_open + c.front_gap), f"{name} {face}: the row is not at the opening"
+
+
+def test_unknown_layout_and_row_mode_are_rejected():
+    with pytest.raises(SceneError, match="unknown shelf layout 'tall'; known: original, compact"):
+        shelf.layout_config("tall")
+    c = shelf.default_config()
+    c.row = "scattered"
+    with pytest.raises(SceneError, match="unknown shelf row mode"):
+        shelf.shelf_goal("003_cracker_box", "front", c)
 
 
 def test_task_parse_accepts_and_rejects():

@@ -1,0 +1,408 @@
+"""``rb eval``: the paper's evaluation protocol, as one resumable command.
+
+* **Task set**: task seeds 0-199 x goal faces (front, right, left) = 600 tasks. Task seed ``s`` uses evaluation
+  pile ``1000 + s`` and a target drawn from the seed among its target-class objects whose top-down visibility
+  exceeds 0.95 (:func:`sim.task.choose_target`, the same target for the three faces); the goal slot along the
+  shelf row is drawn from the pile seed and the target. The set is built once and cached in the output folder
+  (``tasks.json``, with the piles under ``piles/`` unless a pile folder is given).
+* **Direct filter**: direct pick-and-place is planned (and, where it plans, executed) on every task; the tasks where
+  it does not plan are *kept*: they need a reorientation.
+* **Methods** (:data:`rb.reorient_methods.METHODS`) run on the kept tasks, once per run seed, straight to the
+  reorientation.
+
+Every (task, gripper, method, run seed) is one unit of work, run in a process pool; each finished unit is appended
+to ``results.jsonl`` as one JSON line, so a killed run (even ``kill -9``) resumes where it stopped: a rerun of the
+same command skips the units already there (a line cut off by the kill is dropped first). At the end the tables in
+the paper's format, plots and a Markdown report are written (:mod:`rb.eval_report`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from ml_collections import ConfigDict
+from tqdm import tqdm
+
+from rb.errors import ConfigError, RbError, SceneError, unknown
+
+N_TASK_SEEDS = 200
+FIRST_EVAL_PILE = 1000
+DIRECT = "direct"
+TASKS_FILE = "tasks.json"
+RESULTS_FILE = "results.jsonl"
+
+
+@dataclass(frozen=True)
+class EvalTask:
+    """One task of the evaluation set.
+
+    Attributes:
+      task_seed: 0-199.
+      face: Goal face.
+      pile_seed: The evaluation pile (``1000 + task_seed``).
+      target: Index of the target among the pile's objects.
+      target_class: Its class.
+    """
+
+    task_seed: int
+    face: str
+    pile_seed: int
+    target: int
+    target_class: str
+
+    @property
+    def name(self) -> str:
+        """``SEED:FACE`` with the task seed (not the pile seed)."""
+        return f"{self.task_seed}:{self.face}"
+
+    @property
+    def task_string(self) -> str:
+        """The task as ``rb run --task`` takes it (pile seed, face, target)."""
+        return f"{self.pile_seed}:{self.face}:{self.target}"
+
+
+def parse_task_range(text: str) -> range:
+    """``A:B`` (task seeds A .. B-1) or ``A`` (one seed), within 0-199; raises ConfigError otherwise."""
+    parts = text.split(":")
+    try:
+        if len(parts) == 1:
+            lo, hi = int(parts[0]), int(parts[0]) + 1
+        elif len(parts) == 2:
+            lo, hi = int(parts[0]), int(parts[1])
+        else:
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"bad task range {text!r}: expected A:B with task seeds A..B-1, e.g. 0:200") from None
+    if not 0 <= lo < hi <= N_TASK_SEEDS:
+        raise ConfigError(f"task range {text!r} is outside 0:{N_TASK_SEEDS} (task seeds 0-{N_TASK_SEEDS - 1})")
+    return range(lo, hi)
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What one ``rb eval`` run evaluates (validated by :func:`validate`).
+
+    Attributes:
+      out: Output folder.
+      grippers: Gripper names.
+      methods: Reorientation method names (none: the direct filter alone).
+      tasks: Task seeds.
+      seeds: Run seeds of the methods (the direct filter uses the first).
+      pile_dir: A pile folder (``rb generate piles``), or None to simulate the evaluation piles into ``out/piles``.
+      layout: Shelf layout (:data:`sim.shelf.LAYOUTS`).
+      config: The pipeline config (:func:`rb.pipeline.default_config` with overrides).
+      workers: Processes.
+    """
+
+    out: Path
+    grippers: tuple[str, ...]
+    methods: tuple[str, ...]
+    tasks: range
+    seeds: tuple[int, ...]
+    pile_dir: Path | None
+    layout: str
+    config: ConfigDict
+    workers: int
+
+
+def validate(spec: EvalSpec) -> None:
+    """One-line errors for bad input, before any work is done."""
+    from rb import pipeline, reorient_methods
+    from sim import shelf
+    from sim.robot import GRIPPERS
+
+    for g in spec.grippers:
+        if g not in GRIPPERS:
+            raise ConfigError(unknown("gripper", g, sorted(GRIPPERS)))
+    for m in spec.methods:
+        if m not in reorient_methods.METHODS:
+            raise ConfigError(unknown("method", m, reorient_methods.METHODS))
+    if spec.tasks.start < 0 or spec.tasks.stop > N_TASK_SEEDS or len(spec.tasks) == 0:
+        raise ConfigError(f"task seeds must lie in 0-{N_TASK_SEEDS - 1}, got {spec.tasks.start}:{spec.tasks.stop}")
+    if spec.pile_dir is not None and not spec.pile_dir.is_dir():
+        raise SceneError(f"pile folder {spec.pile_dir} does not exist; make it with `rb generate piles --out DIR`")
+    if spec.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {spec.workers}")
+    if not spec.seeds:
+        raise ConfigError("at least one run seed is needed")
+    shelf.layout_config(spec.layout)
+    pipeline.validate_config(spec.config)
+
+
+def _pile_path(folder: Path, seed: int) -> Path:
+    return folder / "eval" / f"pile_{seed:06d}.json"
+
+
+def _task_worker(args: tuple[int, str | None, str]) -> dict[str, Any]:
+    """Pile (simulated and saved, or loaded) and target of one task seed."""
+    seed, pile_dir, own_dir = args
+    from sim import pile as pile_lib
+    from sim import shelf, task
+
+    pile_seed = FIRST_EVAL_PILE + seed
+    if pile_dir is not None:
+        p = task.load_or_make_pile(pile_seed, Path(pile_dir))
+    else:
+        path = _pile_path(Path(own_dir), pile_seed)
+        if path.is_file():
+            p = pile_lib.Pile.load(path)
+        else:
+            p = pile_lib.simulate_pile(pile_seed)
+            p.save(path)
+    try:
+        target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
+    except SceneError as e:
+        return {"task_seed": seed, "pile_seed": pile_seed, "error": str(e)}
+    return {"task_seed": seed, "pile_seed": pile_seed, "target": target, "target_class": p.classes[target]}
+
+
+def build_task_set(spec: EvalSpec, progress: bool = True) -> list[EvalTask]:
+    """The evaluation tasks of ``spec.tasks`` (cached in ``out/tasks.json``; piles simulated once)."""
+    from sim import shelf
+
+    cache = spec.out / TASKS_FILE
+    known: dict[int, dict[str, Any]] = {}
+    if cache.is_file():
+        raw = json.loads(cache.read_text())
+        if raw.get("pile_dir") != (str(spec.pile_dir) if spec.pile_dir else None):
+            raise ConfigError(f"{cache} was built from other piles ({raw.get('pile_dir')}); use another --out")
+        known = {int(t["task_seed"]): t for t in raw["tasks"]}
+    todo = [s for s in spec.tasks if s not in known]
+    if todo:
+        args = [(s, str(spec.pile_dir) if spec.pile_dir else None, str(spec.out / "piles")) for s in todo]
+        bar = tqdm(total=len(todo), desc="task set", disable=not progress, unit="pile")
+        for row in _pool_map(_task_worker, args, spec.workers):
+            known[int(row["task_seed"])] = row
+            bar.update()
+        bar.close()
+        spec.out.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_suffix(".tmp")
+        tmp.write_text(
+            json.dumps(
+                {
+                    "pile_dir": str(spec.pile_dir) if spec.pile_dir else None,
+                    "tasks": [known[s] for s in sorted(known)],
+                },
+                indent=1,
+            )
+        )
+        os.replace(tmp, cache)
+    tasks = []
+    for s in spec.tasks:
+        row = known[s]
+        if "error" in row:
+            continue  # a pile without a visible target-class object gives no task (reported in the summary)
+        for face in shelf.FACES:
+            tasks.append(EvalTask(s, face, int(row["pile_seed"]), int(row["target"]), str(row["target_class"])))
+    return tasks
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of work: a task with a gripper, a method (``direct``: the filter) and a run seed."""
+
+    task: EvalTask
+    gripper: str
+    method: str
+    run_seed: int
+
+    @property
+    def key(self) -> tuple[str, str, str, int]:
+        return (self.task.name, self.gripper, self.method, self.run_seed)
+
+
+def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
+    """The JSON line of a finished unit (fields of :mod:`rb.eval_report`)."""
+    t = unit.task
+    direct = unit.method == DIRECT
+    return {
+        "task": t.name,
+        "task_seed": t.task_seed,
+        "face": t.face,
+        "pile_seed": t.pile_seed,
+        "target": t.target,
+        "target_class": t.target_class,
+        "gripper": unit.gripper,
+        "method": unit.method,
+        "run_seed": unit.run_seed,
+        "direct_planned": bool(r.direct),
+        "direct_stage": r.direct_stage,
+        "reoriented": bool(r.reoriented),
+        "placed": bool(r.placed),
+        "success": bool(r.success),
+        "adds_auc": round(float(r.adds_auc), 4),
+        "planning_s": None if r.reorient_planning_time is None else round(r.reorient_planning_time, 4),
+        "execution_s": None if r.reorient_execution_time is None else round(r.reorient_execution_time, 3),
+        "trajectory_rad": None if r.reorient_trajectory_length is None else round(r.reorient_trajectory_length, 3),
+        "task_planning_s": round(r.planning_time, 4),
+        "task_execution_s": round(r.execution_time, 3),
+        "task_trajectory_rad": round(r.trajectory_length, 3),
+        "robot_contacts": int(r.robot_contacts),
+        "contact_pairs": r.contact_pairs,
+        "failure_stage": (r.direct_stage or r.failure_stage) if direct and not r.direct else r.failure_stage,
+        "failure": r.failure,
+        "wall_s": round(wall, 2),
+    }
+
+
+_WORKER_STATE: dict[str, Any] = {}
+
+
+def _init_worker(config_json: str, layout: str, pile_dir: str) -> None:
+    """Pool initializer: the config and layout, once per process; planning on one thread."""
+    from sim import shelf
+
+    _WORKER_STATE["config"] = ConfigDict(json.loads(config_json))
+    _WORKER_STATE["shelf"] = shelf.layout_config(layout)
+    _WORKER_STATE["pile_dir"] = pile_dir
+
+
+def _unit_worker(unit: Unit) -> dict[str, Any]:
+    from rb import pipeline
+    from sim import pile as pile_lib
+    from sim import task
+
+    t0 = time.perf_counter()
+    t = unit.task
+    pile_dir = Path(_WORKER_STATE["pile_dir"])
+    own = _pile_path(pile_dir, t.pile_seed)
+    p = pile_lib.Pile.load(own) if own.is_file() else task.load_or_make_pile(t.pile_seed, pile_dir)
+    ts = task.build_task_scene(
+        task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=p, shelf_config=_WORKER_STATE["shelf"]
+    )
+    direct = unit.method == DIRECT
+    r = pipeline.run_task(
+        ts,
+        method=None if direct else unit.method,
+        seed=unit.run_seed,
+        config=_WORKER_STATE["config"],
+        try_direct=direct,
+    )
+    return _record(unit, r, time.perf_counter() - t0)
+
+
+def _pool_map(fn, items: Sequence, workers: int, initializer=None, initargs=()) -> Iterable:
+    """Results of fn over items as they finish (in this process for one worker)."""
+    if workers <= 1 or len(items) <= 1:
+        if initializer is not None:
+            initializer(*initargs)
+        for it in items:
+            yield fn(it)
+        return
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=get_context("spawn"), initializer=initializer, initargs=initargs
+    ) as pool:
+        futures = [pool.submit(fn, it) for it in items]
+        for f in as_completed(futures):
+            yield f.result()
+
+
+def read_results(path: Path) -> list[dict[str, Any]]:
+    """The records of a results file; a line cut off by a killed run is removed from the file first."""
+    if not path.is_file():
+        return []
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        data = data[: data.rfind(b"\n") + 1]
+        with open(path, "r+b") as f:
+            f.truncate(len(data))
+    records = []
+    for i, line in enumerate(data.decode().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            raise RbError(f"{path}:{i}: corrupt record ({e}); remove the line to resume") from None
+    return records
+
+
+def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progress: bool) -> None:
+    """Runs the units not yet in ``done``, appending each record to the results file as it finishes."""
+    todo = [u for u in units if u.key not in done]
+    if not todo:
+        return
+    path = spec.out / RESULTS_FILE
+    pile_dir = str(spec.pile_dir) if spec.pile_dir is not None else str(spec.out / "piles")
+    initargs = (spec.config.to_json(), spec.layout, pile_dir)
+    ok = n = 0
+    for u in units:
+        rec = done.get(u.key)
+        if rec is not None:
+            n += 1
+            ok += rec["direct_planned"] if u.method == DIRECT else rec["success"]
+    bar = tqdm(total=len(units), initial=len(units) - len(todo), desc=desc, disable=not progress, unit="task")
+    label = "planned" if units[0].method == DIRECT else "success"
+    with open(path, "a") as f:
+        for rec in _pool_map(_unit_worker, todo, spec.workers, _init_worker, initargs):
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            key = (rec["task"], rec["gripper"], rec["method"], rec["run_seed"])
+            done[key] = rec
+            n += 1
+            ok += rec["direct_planned"] if rec["method"] == DIRECT else rec["success"]
+            bar.update()
+            bar.set_postfix_str(f"{label} {ok}/{n} ({100 * ok / n:.1f} %)")
+    bar.close()
+
+
+def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict[str, Any]:
+    """Runs the evaluation (resuming what ``spec.out`` already holds); returns the run's summary.
+
+    Returns:
+      ``{"tasks": n, "kept": {gripper: n}, "wall_s": s, "report": path or None}``.
+    """
+    validate(spec)
+    t0 = time.perf_counter()
+    spec.out.mkdir(parents=True, exist_ok=True)
+    tasks = build_task_set(spec, progress)
+    path = spec.out / RESULTS_FILE
+    done = {(r["task"], r["gripper"], r["method"], r["run_seed"]): r for r in read_results(path)}
+    first = spec.seeds[0]
+    kept: dict[str, int] = {}
+    for g in spec.grippers:
+        direct = [Unit(t, g, DIRECT, first) for t in tasks]
+        _run_units(spec, direct, done, f"{g} direct", progress)
+        keep = [u.task for u in direct if not done[u.key]["direct_planned"]]
+        kept[g] = len(keep)
+        for m in spec.methods:
+            units = [Unit(t, g, m, s) for s in spec.seeds for t in keep]
+            if units:
+                _run_units(spec, units, done, f"{g} {m}", progress)
+    wall = time.perf_counter() - t0
+    meta = {
+        "command": " ".join(["rb", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("rb") else "rb eval",
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {spec.workers} workers",
+        "wall_s (this invocation)": round(wall, 1),
+        "tasks": f"task seeds {spec.tasks.start}-{spec.tasks.stop - 1} x 3 faces = {len(tasks)} tasks",
+        "layout": spec.layout,
+        "scene": spec.config.scene,
+        "run seeds": ", ".join(str(s) for s in spec.seeds),
+    }
+    report_path = None
+    if report:
+        from rb import eval_report
+
+        records = [r for r in done.values() if r["gripper"] in spec.grippers]
+        report_path = eval_report.write_report(records, spec.out, meta)
+    return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
+
+
+def spec_dict(spec: EvalSpec) -> dict[str, Any]:
+    """A JSON-friendly view of a spec (for logs)."""
+    raw = asdict(spec)
+    raw["out"], raw["tasks"] = str(spec.out), f"{spec.tasks.start}:{spec.tasks.stop}"
+    raw["pile_dir"] = str(spec.pile_dir) if spec.pile_dir else None
+    raw["config"] = json.loads(spec.config.to_json())
+    return raw

@@ -1,0 +1,216 @@
+"""Reorientation methods: how the pipeline chooses and plans the pose an object is put down in before a regrasp.
+
+A method is chosen once, by name (:data:`METHODS`, :func:`method`), and handed to :func:`rb.pipeline.run_task`
+as a typed value. Each one gets a :class:`ReorientJob` (what the robot knows when direct pick-and-place failed)
+and returns a :class:`ReorientChoice` (the planned transport to the reorientation pose and the goal grasps to
+regrasp with, in order) or None.
+
+* ``heuristic``: the original work's baseline. One goal grasp, the visible point nearest the object's centroid;
+  the class's canonical upright orientation at one fixed spot, turned to ``n_yaws`` yaws, keeping those whose
+  goal-grasp normal is within ``max_angle_deg`` of -x (towards the robot base), nearest first; ``pick_grasps``
+  grasps drawn at random from ``pick_pool`` visible ones per pose; no test that the regrasp will be possible;
+  after the object settles, the place is planned with ``place_grasps`` random goal grasps.
+* ``heuristic_screen``: this project's stronger variant: up to ``reorient_goal_grasps`` goal grasps that can be
+  placed at all; free spots of the reorientation area nearest a preferred one; a pose is accepted only when the
+  regrasp with that goal grasp passes its screen (IK and straight lines, no RRT) at the predicted settled pose;
+  pick grasps with upward normals first; the regrasp tries the chosen goal grasp first.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from ml_collections import ConfigDict
+
+from plan import grasps as grasps_lib
+from plan import primitives, reorient
+from rb.errors import ConfigError, unknown
+from rb.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
+from sim import objects as object_registry
+from sim.robot import HOME_Q
+from sim.task import TaskScene
+
+Z_AXIS = np.array([0.0, 0.0, 1.0])
+
+
+def default_config() -> ConfigDict:
+    """Settings of every method (each method reads its own block)."""
+    c = ConfigDict()
+    h = ConfigDict()
+    h.xy = (0.5, -0.5)  # m, where the original puts the object down
+    h.n_yaws = 16
+    h.max_angle_deg = 45.0  # goal-grasp normal within this of -x
+    h.pick_pool = 100  # visible pick grasps sampled
+    h.pick_grasps = 3  # drawn from the pool per pose
+    h.place_grasps = 20  # random goal grasps for the place after the reorientation
+    c.heuristic = h
+    s = ConfigDict()
+    s.goal_grasps = 6  # goal grasps tried for a pose
+    s.positions = 2  # free positions tried per goal grasp
+    s.pick_min_normal_z = -0.1  # pick grasps whose world normal points further down are not tried
+    s.area = reorient.default_config()
+    c.heuristic_screen = s
+    return c
+
+
+@dataclass(frozen=True)
+class ReorientJob:
+    """What a method plans with.
+
+    Attributes:
+      ts: The task.
+      heightmap: (128, 128) pile heightmap without the target (the reorientation area's free space).
+      T_world_obj: (7,) the target's pose in the pile.
+      goal: Goal grasps (object frame) visible on the goal pose.
+      pick_grasps: Samples ``n`` grasps (object frame; None: the pipeline's default count) on the target's visible
+        surface in the pile.
+      place_offset: (3,) world offset of the pre-place from the goal pose.
+      q_start: (7,) the arm's configuration.
+      rng: The task's generator.
+      config: :func:`default_config`.
+      primitives_config: The primitives' config (``reorient_clearance``, ``reorient_above``).
+    """
+
+    ts: TaskScene
+    heightmap: np.ndarray
+    T_world_obj: np.ndarray
+    goal: grasps_lib.GraspSet
+    pick_grasps: Callable[[int | None], grasps_lib.GraspSet]
+    place_offset: np.ndarray
+    q_start: np.ndarray
+    rng: np.random.Generator
+    config: ConfigDict
+    primitives_config: ConfigDict
+
+
+@dataclass(frozen=True)
+class ReorientChoice:
+    """A planned reorientation.
+
+    Attributes:
+      transport: Pick in the pile -> put at ``pose``.
+      pose: (7,) the put pose (``reorient_clearance`` above the table).
+      place_order: Goal-grasp indices (into ``job.goal``) to try for the regrasp, in order.
+      poses_tried: Candidate poses whose transport was planned.
+    """
+
+    transport: primitives.TransportPlan
+    pose: np.ndarray
+    place_order: tuple[int, ...]
+    poses_tried: int
+
+
+Method = Callable[[primitives.MotionContext, ReorientJob], "ReorientChoice | None"]
+
+
+def _above(job: ReorientJob) -> np.ndarray:
+    return np.array([0.0, 0.0, float(job.primitives_config.reorient_above)])
+
+
+def centroid_grasp(goal: grasps_lib.GraspSet, points_obj: np.ndarray) -> int:
+    """Index of the goal grasp nearest the object's centroid (the mean of its surface points (n, 3))."""
+    if not len(goal):
+        raise ConfigError("no goal grasp to choose from")
+    return int(np.argmin(np.linalg.norm(goal.points - points_obj.mean(axis=0), axis=1)))
+
+
+def heuristic_yaws(upright_quat: np.ndarray, normal_obj: np.ndarray, n_yaws: int, max_angle_deg: float) -> np.ndarray:
+    """Orientations (k, 4): upright turned to ``n_yaws`` yaws, keeping those whose normal faces within the angle of -x.
+
+    The angle is that of the normal's horizontal part (3, object frame normal); nearest to -x first. A normal that
+    is vertical when upright faces every way alike: every yaw is kept, in order.
+    """
+    yaws = np.linspace(-np.pi, np.pi, int(n_yaws), endpoint=False)
+    quats = np.array([quat_normalize(quat_mul(axis_angle_to_quat(Z_AXIS, y), upright_quat)) for y in yaws])
+    n = rotate(quats, np.broadcast_to(np.asarray(normal_obj, dtype=float), (len(quats), 3)))[:, :2]
+    norm = np.linalg.norm(n, axis=1)
+    if np.all(norm < 1e-6):
+        return quats
+    angle = np.arccos(np.clip(-n[:, 0] / np.maximum(norm, 1e-12), -1.0, 1.0))
+    keep = angle <= np.deg2rad(max_angle_deg) + 1e-9
+    order = np.argsort(angle[keep], kind="stable")
+    return quats[keep][order]
+
+
+def plan_heuristic(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
+    """The original work's heuristic (see the module docstring)."""
+    h = job.config.heuristic
+    obj = object_registry.load(job.ts.target_class)
+    pts = obj.points()
+    gi = centroid_grasp(job.goal, pts)
+    pool = job.pick_grasps(int(h.pick_pool))
+    if not len(pool):
+        return None
+    above = _above(job)
+    yaws = heuristic_yaws(np.asarray(obj.upright_quat), job.goal.normals[gi], h.n_yaws, h.max_angle_deg)
+    for tried, quat in enumerate(yaws, start=1):
+        R = reorient.pose_on_table(quat, np.asarray(h.xy), pts, job.primitives_config.reorient_clearance)
+        order = [int(i) for i in job.rng.choice(len(pool), size=min(int(h.pick_grasps), len(pool)), replace=False)]
+        plan = primitives.plan_transport(
+            ctx, job.T_world_obj, R, pool, above, job.q_start, order=order, q_seed=HOME_Q, pick_first=True
+        )
+        if plan is not None:
+            place = job.rng.permutation(len(job.goal))[: int(h.place_grasps)]
+            return ReorientChoice(plan, R, tuple(int(i) for i in place), tried)
+    return None
+
+
+def pick_grasp_order(T_world_obj: np.ndarray, grasps: grasps_lib.GraspSet, min_normal_z: float) -> list[int]:
+    """Grasp indices by descending world-z of the surface normal, those below ``min_normal_z`` left out.
+
+    Approaching from above keeps the wrist out of the clutter around the object, so those grasps are tried first.
+    """
+    nz = rotate(np.broadcast_to(T_world_obj[3:], (len(grasps), 4)), grasps.normals)[:, 2]
+    return [int(i) for i in np.argsort(-nz, kind="stable") if nz[i] >= min_normal_z]
+
+
+def plan_heuristic_screen(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
+    """This project's screened heuristic (see the module docstring)."""
+    s = job.config.heuristic_screen
+    ts, goal = job.ts, job.goal
+    obj = object_registry.load(ts.target_class)
+    pts = obj.points()
+    picks = job.pick_grasps(None)
+    if not len(picks):
+        return None
+    positions = reorient.free_positions(job.heightmap, obj.longest_extent, s.area)[: int(s.positions)]
+    above = _above(job)
+    pick_order = pick_grasp_order(job.T_world_obj, picks, s.pick_min_normal_z)
+    # Only goal grasps that can be placed at all are worth a reorientation (the put side is cached); lazily.
+    placeable = (
+        gi
+        for gi in range(len(goal))
+        if primitives.plan_put(ctx, ts.goal.goal_pose, goal.T_obj_tcp[gi], job.place_offset, HOME_Q) is not None
+    )
+    tried = 0
+    for gi in itertools.islice(placeable, int(s.goal_grasps)):
+        quat = reorient.heuristic_orientation(obj.upright_quat, goal.normals[gi])
+        for xy in positions:
+            R = reorient.pose_on_table(quat, xy, pts, job.primitives_config.reorient_clearance)
+            R_rest = reorient.pose_on_table(quat, xy, pts, 0.0)
+            feasible = primitives.screen_transport(
+                ctx, R_rest, ts.goal.goal_pose, goal.T_obj_tcp[gi], job.place_offset, HOME_Q
+            )
+            if next(feasible, None) is None:
+                continue
+            tried += 1
+            plan = primitives.plan_transport(
+                ctx, job.T_world_obj, R, picks, above, job.q_start, order=pick_order, q_seed=HOME_Q, pick_first=True
+            )
+            if plan is not None:
+                order = (gi, *(i for i in range(len(goal)) if i != gi))
+                return ReorientChoice(plan, R, order, tried)
+    return None
+
+
+METHODS: dict[str, Method] = {"heuristic": plan_heuristic, "heuristic_screen": plan_heuristic_screen}
+
+
+def method(name: str) -> Method:
+    """The method of a name; raises ConfigError listing :data:`METHODS` for an unknown one."""
+    if name not in METHODS:
+        raise ConfigError(unknown("reorientation method", name, METHODS))
+    return METHODS[name]

@@ -1,0 +1,86 @@
+"""Tests of rb.evaluation and `rb eval`: task ranges, bad input before any work, resuming after a kill, the report."""
+
+import json
+
+import pytest
+
+from rb import cli, evaluation
+from rb.errors import ConfigError, RbError
+
+
+def test_task_ranges():
+    assert evaluation.parse_task_range("0:200") == range(0, 200)
+    assert evaluation.parse_task_range("17") == range(17, 18)
+    for bad in ("0:201", "5:5", "-1:3", "a:b", "1:2:3", "200"):
+        with pytest.raises(ConfigError):
+            evaluation.parse_task_range(bad)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--methods", "magic"], "unknown method 'magic'; known: heuristic, heuristic_screen"),
+        (["--gripper", "v_shape"], "unknown gripper 'v_shape'"),
+        (["--tasks", "150:250"], "outside 0:200"),
+        (["--piles", "/no/such/piles"], "pile folder /no/such/piles does not exist"),
+        (["--layout", "tall"], "unknown shelf layout 'tall'"),
+        (["--config.scene=voxels"], "unknown planning scene 'voxels'"),
+        (["--repeats", "0"], "at least one run seed"),
+    ],
+)
+def test_bad_input_fails_in_one_line_before_any_work(tmp_path, capsys, args, message):
+    out = tmp_path / "ev"
+    assert cli.main(["eval", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_read_results_drops_a_cut_off_line_and_rejects_a_corrupt_one(tmp_path):
+    path = tmp_path / "results.jsonl"
+    path.write_text('{"a": 1}\n{"a": 2}\n{"a": 3, "b"')
+    assert evaluation.read_results(path) == [{"a": 1}, {"a": 2}]
+    assert path.read_text() == '{"a": 1}\n{"a": 2}\n'  # cut back, ready to append
+    path.write_text('{"a": 1}\nnot json\n{"a": 3}\n')
+    with pytest.raises(RbError, match=r"results\.jsonl:2: corrupt record"):
+        evaluation.read_results(path)
+
+
+def test_eval_end_to_end_resumes_and_reports(tmp_path, capsys):
+    out = tmp_path / "ev"
+    # Task seed 1 (pile 1001, the power drill): direct pick-and-place does not plan for any face; the heuristic
+    # reorients it.
+    args = ["eval", "--tasks", "1:2", "--workers", "1", "--methods", "heuristic", "--out", str(out)]
+    assert cli.main([*args, "--no-report"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["tasks"] == 3 and summary["kept"] == {"i_shape": 3}
+    lines = (out / "results.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    assert sorted(r["method"] for r in records) == ["direct"] * 3 + ["heuristic"] * 3
+    assert {r["task"] for r in records} == {"1:front", "1:right", "1:left"}
+    assert len({r["target_class"] for r in records}) == 1  # one target for the three faces
+    for r in records:
+        if r["method"] == "direct":
+            assert not r["direct_planned"] and r["failure_stage"] == r["direct_stage"] != ""
+        else:
+            assert r["success"] or r["failure_stage"], r
+            assert r["planning_s"] > 0  # the method ran on every kept task
+            assert (r["trajectory_rad"] is None) == (not r["reoriented"])
+    tasks = json.loads((out / "tasks.json").read_text())["tasks"]
+    assert tasks[0]["task_seed"] == 1 and tasks[0]["pile_seed"] == 1001
+    assert (out / "piles" / "eval" / "pile_001001.json").is_file()
+    # A kill mid-write leaves a cut-off last line: the rerun drops it and redoes only that unit.
+    text = "\n".join(lines) + "\n"
+    (out / "results.jsonl").write_text(text[: len(text) - len(lines[-1]) // 2 - 1])
+    assert cli.main(args) == 0
+    again = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(again) == 6 and again[:5] == records[:5]
+    assert (again[5]["task"], again[5]["method"]) == (records[5]["task"], records[5]["method"])
+    # A finished run does no work again, and writes the report.
+    assert cli.main(args) == 0
+    assert len((out / "results.jsonl").read_text().splitlines()) == 6
+    report = (out / "report.md").read_text()
+    assert "heuristic (paper)" in report and "58.2" in report
+    summary_json = json.loads((out / "i_shape.json").read_text())
+    assert summary_json["direct"]["n_tasks"] == 3 and summary_json["methods"]["heuristic"]["n_tasks"] == 3
+    assert all((out / name).stat().st_size > 0 for name in ("success.png", "failure_stages.png"))
