@@ -25,7 +25,7 @@ import sys
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ FIRST_EVAL_PILE = 1000
 DIRECT = "direct"
 TASKS_FILE = "tasks.json"
 RESULTS_FILE = "results.jsonl"
+RUNS_FILE = "runs.jsonl"  # one line per invocation: command, date, machine, wall time, units run
 
 
 @dataclass(frozen=True)
@@ -143,22 +144,28 @@ def _pile_path(folder: Path, seed: int) -> Path:
     return folder / "eval" / f"pile_{seed:06d}.json"
 
 
+def _load_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
+    """A pile from the given pile folder, or from ``own_dir`` (simulated and saved there the first time)."""
+    from sim import pile as pile_lib
+    from sim import task
+
+    if pile_dir is not None:
+        return task.load_or_make_pile(pile_seed, Path(pile_dir))
+    path = _pile_path(Path(own_dir), pile_seed)
+    if path.is_file():
+        return pile_lib.Pile.load(path)
+    p = pile_lib.simulate_pile(pile_seed)
+    p.save(path)
+    return p
+
+
 def _task_worker(args: tuple[int, str | None, str]) -> dict[str, Any]:
     """Pile (simulated and saved, or loaded) and target of one task seed."""
     seed, pile_dir, own_dir = args
-    from sim import pile as pile_lib
     from sim import shelf, task
 
     pile_seed = FIRST_EVAL_PILE + seed
-    if pile_dir is not None:
-        p = task.load_or_make_pile(pile_seed, Path(pile_dir))
-    else:
-        path = _pile_path(Path(own_dir), pile_seed)
-        if path.is_file():
-            p = pile_lib.Pile.load(path)
-        else:
-            p = pile_lib.simulate_pile(pile_seed)
-            p.save(path)
+    p = _load_pile(pile_seed, pile_dir, own_dir)
     try:
         target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
     except SceneError as e:
@@ -258,25 +265,22 @@ def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
 _WORKER_STATE: dict[str, Any] = {}
 
 
-def _init_worker(config_json: str, layout: str, pile_dir: str) -> None:
-    """Pool initializer: the config and layout, once per process; planning on one thread."""
+def _init_worker(config_json: str, layout: str, pile_dir: str | None, own_dir: str) -> None:
+    """Pool initializer: the config, layout and where the piles are, once per process."""
     from sim import shelf
 
     _WORKER_STATE["config"] = ConfigDict(json.loads(config_json))
     _WORKER_STATE["shelf"] = shelf.layout_config(layout)
-    _WORKER_STATE["pile_dir"] = pile_dir
+    _WORKER_STATE["piles"] = (pile_dir, own_dir)
 
 
 def _unit_worker(unit: Unit) -> dict[str, Any]:
     from rb import pipeline
-    from sim import pile as pile_lib
     from sim import task
 
     t0 = time.perf_counter()
     t = unit.task
-    pile_dir = Path(_WORKER_STATE["pile_dir"])
-    own = _pile_path(pile_dir, t.pile_seed)
-    p = pile_lib.Pile.load(own) if own.is_file() else task.load_or_make_pile(t.pile_seed, pile_dir)
+    p = _load_pile(t.pile_seed, *_WORKER_STATE["piles"])
     ts = task.build_task_scene(
         task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=p, shelf_config=_WORKER_STATE["shelf"]
     )
@@ -327,14 +331,18 @@ def read_results(path: Path) -> list[dict[str, Any]]:
     return records
 
 
-def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progress: bool) -> None:
-    """Runs the units not yet in ``done``, appending each record to the results file as it finishes."""
+def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progress: bool) -> int:
+    """Runs the units not yet in ``done``, appending each record to the results file as it finishes.
+
+    Returns:
+      The number of units run.
+    """
     todo = [u for u in units if u.key not in done]
     if not todo:
-        return
+        return 0
     path = spec.out / RESULTS_FILE
-    pile_dir = str(spec.pile_dir) if spec.pile_dir is not None else str(spec.out / "piles")
-    initargs = (spec.config.to_json(), spec.layout, pile_dir)
+    pile_dir = str(spec.pile_dir) if spec.pile_dir is not None else None
+    initargs = (spec.config.to_json(), spec.layout, pile_dir, str(spec.out / "piles"))
     ok = n = 0
     for u in units:
         rec = done.get(u.key)
@@ -354,6 +362,7 @@ def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progres
             bar.update()
             bar.set_postfix_str(f"{label} {ok}/{n} ({100 * ok / n:.1f} %)")
     bar.close()
+    return len(todo)
 
 
 def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict[str, Any]:
@@ -370,39 +379,54 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
     done = {(r["task"], r["gripper"], r["method"], r["run_seed"]): r for r in read_results(path)}
     first = spec.seeds[0]
     kept: dict[str, int] = {}
+    n_run = 0
     for g in spec.grippers:
         direct = [Unit(t, g, DIRECT, first) for t in tasks]
-        _run_units(spec, direct, done, f"{g} direct", progress)
+        n_run += _run_units(spec, direct, done, f"{g} direct", progress)
         keep = [u.task for u in direct if not done[u.key]["direct_planned"]]
         kept[g] = len(keep)
         for m in spec.methods:
             units = [Unit(t, g, m, s) for s in spec.seeds for t in keep]
             if units:
-                _run_units(spec, units, done, f"{g} {m}", progress)
+                n_run += _run_units(spec, units, done, f"{g} {m}", progress)
     wall = time.perf_counter() - t0
-    meta = {
+    run = {
         "command": " ".join(["rb", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("rb") else "rb eval",
-        "date": time.strftime("%Y-%m-%d"),
+        "date": time.strftime("%Y-%m-%d %H:%M"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {spec.workers} workers",
-        "wall_s (this invocation)": round(wall, 1),
-        "tasks": f"task seeds {spec.tasks.start}-{spec.tasks.stop - 1} x 3 faces = {len(tasks)} tasks",
+        "wall_s": round(wall, 1),
+        "units_run": n_run,
         "layout": spec.layout,
         "scene": spec.config.scene,
-        "run seeds": ", ".join(str(s) for s in spec.seeds),
     }
+    with open(spec.out / RUNS_FILE, "a") as f:
+        f.write(json.dumps(run) + "\n")
     report_path = None
     if report:
         from rb import eval_report
 
         records = [r for r in done.values() if r["gripper"] in spec.grippers]
+        meta: dict[str, Any] = {
+            "tasks": f"task seeds {spec.tasks.start}-{spec.tasks.stop - 1} x 3 faces = {len(tasks)} tasks",
+            "run seeds": ", ".join(str(s) for s in spec.seeds),
+        }
+        for i, r in enumerate(read_runs(spec.out), start=1):
+            meta[f"run {i}"] = (
+                f"`{r['command']}` ({r['date']}; {r['machine']}; {r['wall_s']} s; {r['units_run']} units; "
+                f"layout {r['layout']}, scene {r['scene']})"
+            )
         report_path = eval_report.write_report(records, spec.out, meta)
     return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
 
 
-def spec_dict(spec: EvalSpec) -> dict[str, Any]:
-    """A JSON-friendly view of a spec (for logs)."""
-    raw = asdict(spec)
-    raw["out"], raw["tasks"] = str(spec.out), f"{spec.tasks.start}:{spec.tasks.stop}"
-    raw["pile_dir"] = str(spec.pile_dir) if spec.pile_dir else None
-    raw["config"] = json.loads(spec.config.to_json())
-    return raw
+def read_runs(out: Path) -> list[dict[str, Any]]:
+    """The invocations recorded in ``out/runs.jsonl`` (a line cut off by a kill is skipped)."""
+    path = out / RUNS_FILE
+    runs = []
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                runs.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return runs
