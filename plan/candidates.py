@@ -52,6 +52,17 @@ def euler_orientations(n_per_axis: int = 8) -> np.ndarray:
     return euler_xyz_to_quat(grid)
 
 
+def distinct_rotations(quats: np.ndarray, decimals: int = 6) -> np.ndarray:
+    """Indices (k,) of the first of each group of quaternions (M, 4) that encode the same rotation, ascending.
+
+    The paper's 512 Euler triples hold only 208 distinct rotations (e.g. (pi, 0, pi) and (0, pi, 0) coincide); q and
+    -q are one rotation. Rotations are compared by their matrices rounded to ``decimals``.
+    """
+    mats = np.round(quat_to_mat(np.asarray(quats, dtype=float)).reshape(len(quats), 9), decimals) + 0.0
+    _, first = np.unique(mats, axis=0, return_index=True)
+    return np.sort(first)
+
+
 def hull_vertices(class_name: str) -> np.ndarray:
     """All collision-hull vertices (v, 3) of a class, object frame."""
     return objects.load(class_name).hull_vertices()
@@ -71,6 +82,7 @@ def reorientation_candidates(
     rng: np.random.Generator | None = None,
     config: ConfigDict | None = None,
     heightmap_config: ConfigDict | None = None,
+    distinct: bool = False,
 ) -> Candidates:
     """All candidates of a class beside the pile seen in ``heightmap`` (see the module docstring).
 
@@ -82,6 +94,7 @@ def reorientation_candidates(
       rng: Generator for uniform mode.
       config: Area, grid and clearance (:func:`plan.reorient.default_config`).
       heightmap_config: Geometry of the heightmap (:func:`sim.raycast.heightmap_config`).
+      distinct: Keep one orientation per distinct rotation (:func:`distinct_rotations`).
     """
     c = config or reorient.default_config()
     if mode == "euler":
@@ -94,6 +107,8 @@ def reorientation_candidates(
         quats = random_quat(rng, n_uniform)
     else:
         raise ConfigError(unknown("candidate mode", mode, MODES))
+    if distinct:
+        quats = quats[distinct_rotations(quats)]
     obj = objects.load(class_name)
     xy = reorient.free_positions(heightmap, obj.longest_extent, c, heightmap_config)
     z = resting_heights(class_name, quats, c.clearance)

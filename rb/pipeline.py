@@ -42,7 +42,7 @@ from rb import reorient_methods
 from rb.errors import ConfigError, RenderError, unknown
 from rb.geometry import pose_inv, pose_mul
 from sim import objects as object_registry
-from sim import render, shelf
+from sim import raycast, render, shelf
 from sim.robot import HOME_Q, JOINT_LIMITS, actuator_ids, joint_qpos_adr
 from sim.settle import SettleParams, WindowSettle
 from sim.suction import Suction
@@ -500,6 +500,7 @@ def run_task(
         job = reorient_methods.ReorientJob(
             ts=ts,
             heightmap=heightmap,
+            scene_heightmap=raycast.heightmap(run.m, d),
             T_world_obj=T0,
             goal=goal,
             pick_grasps=lambda n: pick_grasps(ts, d, rng, c.grasps, n),

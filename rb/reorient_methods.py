@@ -14,6 +14,9 @@ regrasp with, in order) or None.
   placed at all; free spots of the reorientation area nearest a preferred one; a pose is accepted only when the
   regrasp with that goal grasp passes its screen (IK and straight lines, no RRT) at the predicted settled pose;
   pick grasps with upward normals first; the regrasp tries the chosen goal grasp first.
+* ``reorientbot``: the learned selection (:mod:`rb.selection`): the scorers rank the candidates; the top ones are
+  planned in order, each with the pile grasps in the order of their predicted validity, until one plans; the
+  regrasp tries the goal grasps in the order of their predicted pickability at that pose.
 """
 
 from __future__ import annotations
@@ -53,6 +56,9 @@ def default_config() -> ConfigDict:
     s.pick_min_normal_z = -0.1  # pick grasps whose world normal points further down are not tried
     s.area = reorient.default_config()
     c.heuristic_screen = s
+    from rb import selection
+
+    c.reorientbot = selection.default_config()
     return c
 
 
@@ -63,6 +69,7 @@ class ReorientJob:
     Attributes:
       ts: The task.
       heightmap: (128, 128) pile heightmap without the target (the reorientation area's free space).
+      scene_heightmap: (128, 128) heightmap with the target (the learned scorers' input).
       T_world_obj: (7,) the target's pose in the pile.
       goal: Goal grasps (object frame) visible on the goal pose.
       pick_grasps: Samples ``n`` grasps (object frame; None: the pipeline's default count) on the target's visible
@@ -76,6 +83,7 @@ class ReorientJob:
 
     ts: TaskScene
     heightmap: np.ndarray
+    scene_heightmap: np.ndarray
     T_world_obj: np.ndarray
     goal: grasps_lib.GraspSet
     pick_grasps: Callable[[int | None], grasps_lib.GraspSet]
@@ -206,7 +214,48 @@ def plan_heuristic_screen(ctx: primitives.MotionContext, job: ReorientJob) -> Re
     return None
 
 
-METHODS: dict[str, Method] = {"heuristic": plan_heuristic, "heuristic_screen": plan_heuristic_screen}
+def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
+    """The learned selection (see the module docstring and :mod:`rb.selection`)."""
+    from rb import selection
+
+    picks = job.pick_grasps(None)
+    sel = selection.select(
+        job.ts.gripper,
+        job.ts.target_class,
+        job.scene_heightmap,
+        job.heightmap,
+        job.T_world_obj,
+        job.goal,
+        picks,
+        job.rng,
+        job.config.reorientbot,
+    )
+    if sel is None:
+        return None
+    above = _above(job)
+    for k, R in enumerate(sel.poses):
+        plan = primitives.plan_transport(
+            ctx,
+            job.T_world_obj,
+            R,
+            picks,
+            above,
+            job.q_start,
+            order=[int(i) for i in sel.pick_order[k]],
+            q_seed=HOME_Q,
+            pick_first=True,
+        )
+        if plan is not None:
+            rest = [i for i in range(len(job.goal)) if i not in set(sel.goal_order[k].tolist())]
+            return ReorientChoice(plan, R, (*(int(i) for i in sel.goal_order[k]), *rest), k + 1)
+    return None
+
+
+METHODS: dict[str, Method] = {
+    "heuristic": plan_heuristic,
+    "heuristic_screen": plan_heuristic_screen,
+    "reorientbot": plan_reorientbot,
+}
 
 
 def method(name: str) -> Method:

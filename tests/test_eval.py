@@ -19,7 +19,7 @@ def test_task_ranges():
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--methods", "magic"], "unknown method 'magic'; known: heuristic, heuristic_screen"),
+        (["--methods", "magic"], "unknown method 'magic'; known: heuristic, heuristic_screen, reorientbot"),
         (["--gripper", "v_shape"], "unknown gripper 'v_shape'"),
         (["--tasks", "150:250"], "outside 0:200"),
         (["--piles", "/no/such/piles"], "pile folder /no/such/piles does not exist"),

@@ -1,0 +1,166 @@
+"""Learned selection of reorientation poses (the paper's Sec. IV-C): the scorers rank the candidates.
+
+1. **Candidates**: the 10 x 8 grid x the 512 Euler orientations over the free reorientation area
+   (:mod:`plan.candidates`), one orientation per distinct rotation (208 of the 512).
+2. **Pickable**: up to ``n_goal_grasps`` goal grasps; a candidate's score is the mean pickable probability over
+   them; the ``top_pickable`` best are kept.
+3. **Reorientable**: up to ``n_pick_grasps`` grasps on the target in the pile x the kept candidates; a pair's
+   validity is graspable x placable x reorientable; a candidate's validity is that of its best grasp. The ``top_k``
+   best candidates are kept and, with ``use_length``, tried in the order of their predicted trajectory length (the
+   paper's rule; the released code left the length head unused and tried them by validity).
+
+The model inputs are those of data generation (:mod:`rb.datagen`): the scene heightmap *with* the target, the
+target's class and initial pose, the candidate pose, and a grasp as its point and suction axis (the negated surface
+normal) in the object frame.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from ml_collections import ConfigDict
+
+from plan import candidates as cand_lib
+from plan.grasps import GraspSet
+
+
+def default_config() -> ConfigDict:
+    """Sizes of the selection (the paper's)."""
+    c = ConfigDict()
+    c.n_goal_grasps = 32
+    c.top_pickable = 1000
+    c.n_pick_grasps = 32
+    c.top_k = 10
+    c.use_length = True
+    c.scorers = ""  # folder holding pickable_<gripper>/ and reorientable_<gripper>/; empty: assets/scorers
+    return c
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The chosen candidates, in the order they are tried.
+
+    Attributes:
+      poses: (K, 7) candidate poses.
+      pick_order: (K, G) pile-grasp indices per candidate, best validity first.
+      goal_order: (K, H) goal-grasp indices per candidate, best pickable probability first.
+      pickable: (K,) mean pickable probability.
+      validity: (K,) best graspable x placable x reorientable probability.
+      length: (K,) predicted trajectory length (rad) of the best grasp.
+      all_poses: (N, 7) every candidate scored.
+      all_pickable: (N,) their mean pickable probability (for pictures of the selection).
+      scoring_time: Wall-clock seconds of the two scorers.
+    """
+
+    poses: np.ndarray
+    pick_order: np.ndarray
+    goal_order: np.ndarray
+    pickable: np.ndarray
+    validity: np.ndarray
+    length: np.ndarray
+    all_poses: np.ndarray
+    all_pickable: np.ndarray
+    scoring_time: float
+
+
+@functools.lru_cache(maxsize=8)
+def load_scorers(gripper: str, folder: str = ""):
+    """(pickable, reorientable) :class:`learn.scorer.Scorer` of a gripper, from ``folder`` or the shipped defaults.
+
+    Raises ModelError naming the kind and gripper of a folder that holds another (see ``Scorer.load``).
+    """
+    from learn.scorer import Scorer
+
+    if folder:
+        root = Path(folder)
+        return (
+            Scorer.load(root / f"pickable_{gripper}", kind="pickable", gripper=gripper),
+            Scorer.load(root / f"reorientable_{gripper}", kind="reorientable", gripper=gripper),
+        )
+    return Scorer.load(kind="pickable", gripper=gripper), Scorer.load(kind="reorientable", gripper=gripper)
+
+
+def select(
+    gripper: str,
+    class_name: str,
+    scene_heightmap: np.ndarray,
+    pile_heightmap: np.ndarray,
+    T_world_obj: np.ndarray,
+    goal: GraspSet,
+    picks: GraspSet,
+    rng: np.random.Generator,
+    config: ConfigDict | None = None,
+) -> Selection | None:
+    """Scores the reorientation candidates of a task and returns the ``top_k`` (None without candidates or grasps).
+
+    Args:
+      gripper: Gripper (picks the scorers).
+      class_name: Target class.
+      scene_heightmap: (128, 128) heightmap of the pile with the target (the models' input).
+      pile_heightmap: (128, 128) heightmap without the target (the free reorientation area).
+      T_world_obj: (7,) the target's pose in the pile.
+      goal: Goal grasps (object frame).
+      picks: Grasps on the target in the pile (object frame).
+      rng: Draws the grasp subsets when there are more than the config's counts.
+      config: :func:`default_config`.
+    """
+    c = config or default_config()
+    cands = cand_lib.reorientation_candidates(class_name, pile_heightmap, distinct=True)
+    if not len(cands) or not len(goal) or not len(picks):
+        return None
+    pickable, reorientable = load_scorers(gripper, str(c.scorers))
+    t0 = time.perf_counter()
+    gsel = _subset(len(goal), int(c.n_goal_grasps), rng)
+    emb_p = pickable.encode_scene(scene_heightmap)
+    P = np.stack(
+        [
+            pickable.score(emb_p, class_name, T_world_obj, cands.poses, goal.points[g], -goal.normals[g]).validity
+            for g in gsel
+        ],
+        axis=1,
+    )  # (N, goal grasps)
+    mean_p = P.mean(axis=1)
+    keep = np.argsort(-mean_p, kind="stable")[: int(c.top_pickable)]
+    psel = _subset(len(picks), int(c.n_pick_grasps), rng)
+    emb_r = reorientable.encode_scene(scene_heightmap)
+    n, m = len(keep), len(psel)
+    poses = np.repeat(cands.poses[keep], m, axis=0)
+    s = reorientable.score(
+        emb_r,
+        class_name,
+        T_world_obj,
+        poses,
+        np.tile(picks.points[psel], (n, 1)),
+        np.tile(-picks.normals[psel], (n, 1)),
+    )
+    V = s.validity.reshape(n, m)
+    L = np.asarray(s.length).reshape(n, m)
+    best = V.argmax(axis=1)
+    v_best = V[np.arange(n), best]
+    top = np.argsort(-v_best, kind="stable")[: int(c.top_k)]
+    if c.use_length:
+        top = top[np.argsort(L[top, best[top]], kind="stable")]
+    scoring = time.perf_counter() - t0
+    rows = keep[top]
+    return Selection(
+        poses=cands.poses[rows],
+        pick_order=psel[np.argsort(-V[top], axis=1, kind="stable")],
+        goal_order=gsel[np.argsort(-P[rows], axis=1, kind="stable")],
+        pickable=mean_p[rows],
+        validity=v_best[top],
+        length=L[top, best[top]],
+        all_poses=cands.poses,
+        all_pickable=mean_p,
+        scoring_time=scoring,
+    )
+
+
+def _subset(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    """All of range(n) if n <= k, else k of them drawn without replacement (sorted)."""
+    if n <= k:
+        return np.arange(n)
+    return np.sort(rng.choice(n, size=k, replace=False))
