@@ -230,13 +230,21 @@ def execute(
     )
 
 
-def hold(m: mujoco.MjModel, d: mujoco.MjData, q: np.ndarray, seconds: float) -> None:
-    """Holds the arm at q (7,) for ``seconds`` of simulated time."""
+def hold(
+    m: mujoco.MjModel,
+    d: mujoco.MjData,
+    q: np.ndarray,
+    seconds: float,
+    on_step: Callable[[mujoco.MjModel, mujoco.MjData], None] | None = None,
+) -> None:
+    """Holds the arm at q (7,) for ``seconds`` of simulated time (``on_step`` called after every step)."""
     pos_ids, vel_ids = actuator_ids(m)
     d.ctrl[pos_ids] = q
     d.ctrl[vel_ids] = 0.0
     for _ in range(int(np.ceil(seconds / m.opt.timestep))):
         mujoco.mj_step(m, d)
+        if on_step is not None:
+            on_step(m, d)
 
 
 def model_speed_limits(m: mujoco.MjModel, config: ConfigDict | None = None) -> np.ndarray:
@@ -283,8 +291,7 @@ class ContactMonitor:
         if not hit.any():
             return
         self.steps += 1
-        for i, j in g[hit]:
-            key = tuple(sorted((self._names[i], self._names[j])))
+        for key in {tuple(sorted((self._names[i], self._names[j]))) for i, j in g[hit]}:
             self.pairs[key] = self.pairs.get(key, 0) + 1  # type: ignore[index]
 
     def summary(self, top: int = 3) -> str:

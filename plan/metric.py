@@ -5,8 +5,9 @@ the placed pose is matched to its nearest point at the goal pose, so symmetric o
 equivalent pose. The accuracy at a threshold ``t`` is the share of points whose nearest-neighbour distance is at most
 ``t``; the AUC is the area under that curve over ``N_THRESHOLDS`` thresholds evenly spaced in
 ``[0, MAX_THRESHOLD]``, divided by ``MAX_THRESHOLD`` (trapezoidal rule), so it lies in [0, 1]. A placement
-succeeds when the AUC exceeds 0.9 (the original work's criterion). Unlike an AUC of the mean distance alone,
-the per-point curve penalises a pose whose points are mostly right but partly far off.
+succeeds when the AUC exceeds 0.9 (the original work's criterion). The area equals (up to the threshold grid)
+``1 - mean(min(d, MAX_THRESHOLD)) / MAX_THRESHOLD``: each point's error counts up to 10 cm, so a pose with a few
+points far off scores higher than the AUC of its mean distance would.
 """
 
 from __future__ import annotations

@@ -76,7 +76,7 @@ def default_config() -> ConfigDict:
 
 
 # Where a transport can fail, in the order a grasp meets them (see :func:`diagnose_transport`).
-TRANSPORT_STAGES = ("pick_ik", "pick_approach", "pick_lift", "place_ik", "place_approach", "transport_rrt")
+TRANSPORT_STAGES = ("pick_ik", "pick_approach", "pick_lift", "place_ik", "place_approach", "transport")
 
 
 PICK_CHECKS = ("all", "static")
@@ -86,15 +86,6 @@ def heightmap_scene_config() -> ConfigDict:
     """:func:`default_config` for planning scenes whose pile is the 2.5-D height field (see the module docstring)."""
     c = default_config()
     c.lift_free = 0.15
-    return c
-
-
-def lenient_pick_config() -> ConfigDict:
-    """:func:`default_config` with the original work's lenient pick checks (``pick_checks = "static"``)."""
-    c = default_config()
-    c.pick_checks = "static"
-    c.pick_penetration = 0.01
-    c.lift_penetration = 0.02
     return c
 
 
@@ -116,7 +107,8 @@ class MotionContext:
       pick_cache: Pick plans by (object pose, grasp, free yaw): a pick does not depend on where the object goes
         (valid while the planning scene is unchanged).
       axis_cache: Whether a grasp axis has a collision-free pre-grasp for some yaw, by (object pose, grasp).
-      last_failure: The stage (:data:`TRANSPORT_STAGES`) at which the last uncached pick or put plan failed.
+      last_failure: The last stage (:data:`TRANSPORT_STAGES`) an uncached pick or put plan entered: where it failed,
+        when it failed.
     """
 
     checker: CollisionChecker
@@ -612,24 +604,33 @@ def diagnose_transport(
     grasps: GraspSet,
     offset: np.ndarray,
     q_seed: np.ndarray,
+    rng: np.random.Generator,
 ) -> tuple[str, ...]:
     """Why each grasp's transport fails: the first stage of :data:`TRANSPORT_STAGES` it does not pass.
 
-    Each grasp's pick is planned first (free yaw), then its put with the pick's yaw (seeded at the end of the
-    lift); a grasp whose pick and put both plan gets ``transport_rrt`` (its RRT queries, or those of the grasps
-    tried before it, failed). Plans are not cached, so the diagnosis does not change what later plans find. For a
-    transport that :func:`plan_transport` could not plan, the furthest stage over the grasps
-    (:func:`furthest_stage`) says where it failed.
+    Each grasp's pick and put are planned on their own, each with a free yaw about the suction axis (relaxations of
+    the coupled plan); the stage is the first failing one in the order a grasp meets them, pick before put. A grasp
+    whose pick and put both plan gets ``transport``: the coupled plan (one yaw for both), its RRT queries or the
+    attempt limit of :func:`plan_transport` failed it. Plans are not cached and IK restarts draw from ``rng``, not
+    the context's generator, so the diagnosis does not change what later plans find. For a transport that
+    :func:`plan_transport` could not plan, the furthest stage over the grasps (:func:`furthest_stage`) says where it
+    failed.
     """
     stages = []
-    for gi in range(len(grasps)):
-        pick = _plan_pick(ctx, T_world_obj_from, grasps.T_obj_tcp[gi], q_seed, free_yaw=True)
-        if pick is None:
-            stages.append(ctx.last_failure)
-            continue
-        put = _plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, pick.lift[-1], free_yaw=False)
-        stages.append(ctx.last_failure if put is None else "transport_rrt")
-    _set_state(ctx, T_world_obj_from, None)
+    saved, ctx.rng = ctx.rng, rng
+    try:
+        for gi in range(len(grasps)):
+            T_obj_tcp = grasps.T_obj_tcp[gi]
+            if (
+                _plan_pick(ctx, T_world_obj_from, T_obj_tcp, q_seed, free_yaw=True) is None
+                or _plan_put(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed, free_yaw=True) is None
+            ):
+                stages.append(ctx.last_failure)
+            else:
+                stages.append("transport")
+    finally:
+        ctx.rng = saved
+        _set_state(ctx, T_world_obj_from, None)
     return tuple(stages)
 
 

@@ -197,7 +197,7 @@ def _pipeline_options(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
 
 
-DEMO_TASK = "1001:right"
+DEMO_TASK = "1003:right"
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -252,9 +252,8 @@ def method_table(
     Args:
       records: Records of any grippers and methods (direct records are ignored here).
       gripper: The gripper to tabulate.
-      methods: The methods compared, in row order. The timing medians cover the (task, seed) pairs that every
-        method of the paper's comparison present (heuristic, reorientbot; all methods when none is) solved, and
-        the row's own method too. Default: every method with records, sorted by name.
+      methods: The methods compared, in row order; they define the common (task, seed) pairs of the timing
+        medians (those every one of them solved). Default: every method with records, sorted by name.
 
     Returns:
       One :class:`MethodRow` per method (empty if the gripper has only direct records).
@@ -270,13 +269,9 @@ def method_table(
         if m not in by_method:
             raise ConfigError(unknown(f"method for gripper {gripper!r}", m, by_method))
     compared = [by_method[m] for m in methods]
-    solved = {m: {k for k, r in runs.items() if r["success"]} for m, runs in zip(methods, compared, strict=True)}
-    # The paper's timing columns cover the tasks both of its methods solved: the common set is taken over the
-    # paper's methods present (all methods when none is); a variant beside them is timed on the pairs it solved
-    # too.
-    anchors = [m for m in methods if m in PAPER_NAMES] or list(methods)
-    base = set.intersection(*(solved[m] for m in anchors)) if anchors else set()
-    return [_row(m, gripper, runs, base & solved[m]) for m, runs in zip(methods, compared, strict=True)]
+    solved = [{k for k, r in runs.items() if r["success"]} for runs in compared]
+    common = set.intersection(*solved) if solved else set()
+    return [_row(m, gripper, runs, common) for m, runs in zip(methods, compared, strict=True)]
 
 
 def _row(
@@ -511,7 +506,10 @@ def write_plots(records: Sequence[dict[str, Any]], out_dir: str | Path) -> list[
             data = [
                 [r[key] for r in runs.values() if r["reoriented"] and r[key] is not None] for runs in by_method.values()
             ]
-            ax.boxplot(data, tick_labels=list(by_method))
+            if not data:  # only the direct filter ran
+                ax.text(0.5, 0.5, "no method records", ha="center", va="center", transform=ax.transAxes)
+            else:
+                ax.boxplot(data, tick_labels=list(by_method))
             ax.tick_params(axis="x", labelrotation=20)
             ax.set(title=g, xlabel="method", ylabel=label)
         save(fig)

@@ -5,15 +5,18 @@
   exceeds 0.95 (:func:`sim.task.choose_target`, the same target for the three faces); the goal slot along the
   shelf row is drawn from the pile seed and the target. The set is built once and cached in the output folder
   (``tasks.json``, with the piles under ``piles/`` unless a pile folder is given).
-* **Direct filter**: direct pick-and-place is planned (and, where it plans, executed) on every task; the tasks where
-  it does not plan are *kept*: they need a reorientation.
+* **Direct filter**: direct pick-and-place is planned (and, where it plans, executed) on every task, with run seed
+  :data:`DIRECT_SEED`; the tasks where it does not plan are *kept*: they need a reorientation.
 * **Methods** (:data:`rb.reorient_methods.METHODS`) run on the kept tasks, once per run seed, straight to the
   reorientation.
 
 Every (task, gripper, method, run seed) is one unit of work, run in a process pool; each finished unit is appended
 to ``results.jsonl`` as one JSON line, so a killed run (even ``kill -9``) resumes where it stopped: a rerun of the
-same command skips the units already there (a line cut off by the kill is dropped first). At the end the tables in
-the paper's format, plots and a Markdown report are written (:mod:`rb.eval_report`).
+same command skips the units already there (a line cut off by the kill is dropped first). The settings the results
+depend on (layout, pipeline config, pile source) are kept in ``settings.json``; resuming with other settings is an
+error. A unit that raises is recorded with ``failure_stage = "error"`` and its message instead of stopping the run.
+At the end the tables in the paper's format, plots and a Markdown report are written (:mod:`rb.eval_report`), over
+the units of this invocation.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ DIRECT = "direct"
 TASKS_FILE = "tasks.json"
 RESULTS_FILE = "results.jsonl"
 RUNS_FILE = "runs.jsonl"  # one line per invocation: command, date, machine, wall time, units run
+SETTINGS_FILE = "settings.json"  # what the results depend on besides the units: a resume must match it
+DIRECT_SEED = 0  # the direct filter's run seed, whatever --seed is, so that every run keeps the same tasks
 
 
 @dataclass(frozen=True)
@@ -65,11 +70,6 @@ class EvalTask:
     def name(self) -> str:
         """``SEED:FACE`` with the task seed (not the pile seed)."""
         return f"{self.task_seed}:{self.face}"
-
-    @property
-    def task_string(self) -> str:
-        """The task as ``rb run --task`` takes it (pile seed, face, target)."""
-        return f"{self.pile_seed}:{self.face}:{self.target}"
 
 
 def parse_task_range(text: str) -> range:
@@ -98,7 +98,7 @@ class EvalSpec:
       grippers: Gripper names.
       methods: Reorientation method names (none: the direct filter alone).
       tasks: Task seeds.
-      seeds: Run seeds of the methods (the direct filter uses the first).
+      seeds: Run seeds of the methods.
       pile_dir: A pile folder (``rb generate piles``), or None to simulate the evaluation piles into ``out/piles``.
       layout: Shelf layout (:data:`sim.shelf.LAYOUTS`).
       config: The pipeline config (:func:`rb.pipeline.default_config` with overrides).
@@ -280,19 +280,58 @@ def _unit_worker(unit: Unit) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     t = unit.task
-    p = _load_pile(t.pile_seed, *_WORKER_STATE["piles"])
-    ts = task.build_task_scene(
-        task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=p, shelf_config=_WORKER_STATE["shelf"]
-    )
+    try:
+        p = _load_pile(t.pile_seed, *_WORKER_STATE["piles"])
+        ts = task.build_task_scene(
+            task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=p, shelf_config=_WORKER_STATE["shelf"]
+        )
+    except Exception as e:
+        return _error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
     direct = unit.method == DIRECT
-    r = pipeline.run_task(
-        ts,
-        method=None if direct else unit.method,
-        seed=unit.run_seed,
-        config=_WORKER_STATE["config"],
-        try_direct=direct,
-    )
+    try:
+        r = pipeline.run_task(
+            ts,
+            method=None if direct else unit.method,
+            seed=unit.run_seed,
+            config=_WORKER_STATE["config"],
+            try_direct=direct,
+        )
+    except Exception as e:  # recorded, so that one bad unit neither stops nor blocks the run
+        return _error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
     return _record(unit, r, time.perf_counter() - t0)
+
+
+def _error_record(unit: Unit, message: str, wall: float) -> dict[str, Any]:
+    """The JSON line of a unit that raised: failed, ``failure_stage = "error"``."""
+    t = unit.task
+    return {
+        "task": t.name,
+        "task_seed": t.task_seed,
+        "face": t.face,
+        "pile_seed": t.pile_seed,
+        "target": t.target,
+        "target_class": t.target_class,
+        "gripper": unit.gripper,
+        "method": unit.method,
+        "run_seed": unit.run_seed,
+        "direct_planned": False,
+        "direct_stage": "",
+        "reoriented": False,
+        "placed": False,
+        "success": False,
+        "adds_auc": 0.0,
+        "planning_s": None,
+        "execution_s": None,
+        "trajectory_rad": None,
+        "task_planning_s": 0.0,
+        "task_execution_s": 0.0,
+        "task_trajectory_rad": 0.0,
+        "robot_contacts": 0,
+        "contact_pairs": "",
+        "failure_stage": "error",
+        "failure": message,
+        "wall_s": round(wall, 2),
+    }
 
 
 def _pool_map(fn, items: Sequence, workers: int, initializer=None, initargs=()) -> Iterable:
@@ -374,21 +413,24 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
     validate(spec)
     t0 = time.perf_counter()
     spec.out.mkdir(parents=True, exist_ok=True)
+    _check_settings(spec)
     tasks = build_task_set(spec, progress)
     path = spec.out / RESULTS_FILE
     done = {(r["task"], r["gripper"], r["method"], r["run_seed"]): r for r in read_results(path)}
-    first = spec.seeds[0]
     kept: dict[str, int] = {}
     n_run = 0
+    mine: list[Unit] = []
     for g in spec.grippers:
-        direct = [Unit(t, g, DIRECT, first) for t in tasks]
+        direct = [Unit(t, g, DIRECT, DIRECT_SEED) for t in tasks]
         n_run += _run_units(spec, direct, done, f"{g} direct", progress)
         keep = [u.task for u in direct if not done[u.key]["direct_planned"]]
         kept[g] = len(keep)
+        mine += direct
         for m in spec.methods:
             units = [Unit(t, g, m, s) for s in spec.seeds for t in keep]
             if units:
                 n_run += _run_units(spec, units, done, f"{g} {m}", progress)
+                mine += units
     wall = time.perf_counter() - t0
     run = {
         "command": " ".join(["rb", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("rb") else "rb eval",
@@ -405,7 +447,7 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
     if report:
         from rb import eval_report
 
-        records = [r for r in done.values() if r["gripper"] in spec.grippers]
+        records = [done[u.key] for u in mine]
         meta: dict[str, Any] = {
             "tasks": f"task seeds {spec.tasks.start}-{spec.tasks.stop - 1} x 3 faces = {len(tasks)} tasks",
             "run seeds": ", ".join(str(s) for s in spec.seeds),
@@ -417,6 +459,32 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
             )
         report_path = eval_report.write_report(records, spec.out, meta)
     return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
+
+
+def _settings(spec: EvalSpec) -> dict[str, Any]:
+    return {
+        "layout": spec.layout,
+        "pile_dir": str(spec.pile_dir) if spec.pile_dir else None,
+        "config": json.loads(spec.config.to_json()),
+    }
+
+
+def _check_settings(spec: EvalSpec) -> None:
+    """Writes ``settings.json`` on a first run; raises ConfigError if a resume's settings differ."""
+    path = spec.out / SETTINGS_FILE
+    now = json.loads(json.dumps(_settings(spec)))
+    if not path.is_file():
+        if (spec.out / RESULTS_FILE).is_file():
+            raise ConfigError(f"{spec.out} holds results but no {SETTINGS_FILE}; use another --out")
+        path.write_text(json.dumps(now, indent=1) + "\n")
+        return
+    before = json.loads(path.read_text())
+    if before != now:
+        keys = sorted(k for k in now if before.get(k) != now[k])
+        raise ConfigError(
+            f"{spec.out} was evaluated with other settings ({', '.join(keys)} differ; see {path}); "
+            "resume with the same ones or use another --out"
+        )
 
 
 def read_runs(out: Path) -> list[dict[str, Any]]:

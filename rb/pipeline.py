@@ -50,8 +50,10 @@ from sim.task import TaskScene
 
 SCENES = ("geometry", "heightmap")
 STARTS = ("camera", "home")
-# The reorientation carry (the paper's columns): post-grasp -> pre-place -> place.
+# The reorientation carry (the paper's columns): execution time from the grasp through the lift to the post-grasp,
+# then post-grasp -> pre-place -> place; the trajectory length from the post-grasp on (as the original sums it).
 CARRY_MOTIONS = ("reorient/lift", "reorient/transfer", "reorient/insert")
+CARRY_LENGTH_MOTIONS = ("reorient/transfer", "reorient/insert")
 
 
 def default_config() -> ConfigDict:
@@ -70,25 +72,29 @@ def default_config() -> ConfigDict:
     c.methods = reorient_methods.default_config()
     c.regrasp_ik_restarts = 8  # IK restarts of the regrasp after a reorientation (the search before uses fewer)
     c.settle_max = 3.0  # s, letting the reoriented object come to rest
-    c.final_hold = 0.5  # s after the final release
+    c.final_hold = 2.0  # s after the final release before scoring (the original: 480 steps at 1/240 s)
     c.diagnose = True  # when direct pick-and-place does not plan, diagnose each goal grasp's failing stage
+    c.heightmap_lift_free = 0.15  # m, primitives.lift_free on the height-field scene (0 on the true geometry)
     return c
 
 
 def validate_config(c: ConfigDict) -> None:
-    """Raises ConfigError for an unknown scene or start."""
+    """Raises ConfigError for an unknown scene, start or pick-check mode."""
     if c.scene not in SCENES:
         raise ConfigError(unknown("planning scene", c.scene, SCENES))
     if c.start not in STARTS:
         raise ConfigError(unknown("start configuration", c.start, STARTS))
+    if c.primitives.pick_checks not in primitives.PICK_CHECKS:
+        raise ConfigError(unknown("pick check mode", c.primitives.pick_checks, primitives.PICK_CHECKS))
 
 
-def heightmap_config() -> ConfigDict:
-    """:func:`default_config` planning on the pile's height field (the perception option)."""
-    c = default_config()
-    c.scene = "heightmap"
-    c.primitives = primitives.heightmap_scene_config()
-    return c
+def _scene_primitives(c: ConfigDict) -> ConfigDict:
+    """The primitives' config for the planning scene: the height field skips the held object's first lift."""
+    if c.scene != "heightmap":
+        return c.primitives
+    p = c.primitives.copy_and_resolve_references()
+    p.lift_free = float(c.heightmap_lift_free)
+    return p
 
 
 def start_configuration(gripper: str, config: ConfigDict | None = None) -> np.ndarray:
@@ -142,12 +148,14 @@ class TaskResult:
       adds: ADD-S (m) of the final pose against the goal (inf when nothing was placed).
       adds_auc: ADD-S AUC over 0..10 cm.
       success: ``adds_auc > 0.9`` and no robot contact during execution.
+      adds_success: ``adds_auc > 0.9`` alone (the paper's criterion, contacts not counted).
       planning_time: Wall-clock seconds of planning (the whole task).
       execution_time: Simulated seconds of execution (arm motions and settling).
       trajectory_length: Sum |dq| (rad) of the executed motions.
       reorient_planning_time: Wall-clock seconds of the reorientation method's search (None when not run).
       reorient_execution_time: Simulated seconds of the reorientation carry (None when not reoriented).
-      reorient_trajectory_length: Sum |dq| (rad) of the reorientation carry (None when not reoriented).
+      reorient_trajectory_length: Sum |dq| (rad) of the reorientation carry from the post-grasp on (None when not
+        reoriented).
       robot_contacts: Simulation steps with a robot contact other than the suction cup's with the target.
       contact_pairs: The most frequent such contacts, as text.
       n_checks: Collision checks.
@@ -170,6 +178,7 @@ class TaskResult:
     adds: float
     adds_auc: float
     success: bool
+    adds_success: bool
     planning_time: float
     execution_time: float
     trajectory_length: float
@@ -240,14 +249,7 @@ class _Run:
 
     def hold(self, seconds: float) -> None:
         """Holds the arm where it is, contacts counted."""
-        m, d = self.m, self.d
-        pos_ids, vel_ids = actuator_ids(m)
-        d.ctrl[pos_ids] = self.q()
-        d.ctrl[vel_ids] = 0.0
-        for _ in range(int(np.ceil(seconds / m.opt.timestep))):
-            mujoco.mj_step(m, d)
-            if self.contacts is not None:
-                self.contacts(m, d)
+        execute_lib.hold(self.m, self.d, self.q(), seconds, on_step=self.contacts)
 
     def picture(self, name: str, views: tuple[str, ...] = ("overview",)) -> None:
         if self.out is None or self.notes:
@@ -313,12 +315,13 @@ def _context(
             shelf_config=ts.shelf_config,
         )
     checker = CollisionChecker(ps)
+    prim = _scene_primitives(run.config)
     ctx = primitives.MotionContext(
         checker=checker,
         ik=IKSolver(ts.gripper),
         planner=MotionPlanner(checker),
         rng=rng,
-        config=run.config.primitives if ik_restarts is None else _with_restarts(run.config.primitives, ik_restarts),
+        config=prim if ik_restarts is None else _with_restarts(prim, ik_restarts),
         target_class=ts.target_class,
         put_cache={} if put_cache is None else put_cache,
     )
@@ -357,9 +360,6 @@ def pick_grasps(
     cam = grasps_lib.pick_camera(T, config)
     g, _ = grasps_lib.sample_grasps(ts.world.model, d, ts.world.object_bodies, ts.target, cam, rng, config)
     return g
-
-
-pick_grasp_order = reorient_methods.pick_grasp_order
 
 
 def _tcp_pose(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
@@ -420,7 +420,7 @@ def _settle(run: _Run) -> float:
     t0 = d.time
     steps = max(1, round(params.window / m.opt.timestep))
     while d.time - t0 < params.horizon:
-        execute_lib.hold(m, d, q, steps * m.opt.timestep)
+        execute_lib.hold(m, d, q, steps * m.opt.timestep, on_step=run.contacts)
         if tracker.update(run.target_pose()[None])[0]:
             break
     return float(d.time - t0)
@@ -484,8 +484,11 @@ def run_task(
             plan = primitives.plan_transport(ctx, T0, goal_pose, goal, place_offset, q_start, q_seed=HOME_Q)
     direct = plan is not None
     if try_direct and not direct and len(goal) and c.diagnose:
+        # Its own generator: the diagnosis must not change what the reorientation then finds.
         direct_stage = primitives.furthest_stage(
-            primitives.diagnose_transport(ctx, T0, goal_pose, goal, place_offset, HOME_Q)
+            primitives.diagnose_transport(
+                ctx, T0, goal_pose, goal, place_offset, HOME_Q, np.random.default_rng([seed, 1])
+            )
         )
     if plan is not None:
         failure = _execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
@@ -571,12 +574,15 @@ def run_task(
         adds=score.adds if placed else float("inf"),
         adds_auc=score.auc if placed else 0.0,
         success=placed and score.success and contacts.steps == 0,
+        adds_success=placed and score.success,
         planning_time=run.planning_time,
         execution_time=sum(mo.execution_time for mo in run.motions) + run.extra_time,
         trajectory_length=sum(mo.length for mo in run.motions),
         reorient_planning_time=reorient_planning,
         reorient_execution_time=sum(mo.execution_time for mo in carry) if reoriented else None,
-        reorient_trajectory_length=sum(mo.length for mo in carry) if reoriented else None,
+        reorient_trajectory_length=sum(mo.length for mo in carry if mo.name in CARRY_LENGTH_MOTIONS)
+        if reoriented
+        else None,
         robot_contacts=contacts.steps,
         contact_pairs=contacts.summary(),
         n_checks=run.n_checks,

@@ -5,9 +5,9 @@ as a typed value. Each one gets a :class:`ReorientJob` (what the robot knows whe
 and returns a :class:`ReorientChoice` (the planned transport to the reorientation pose and the goal grasps to
 regrasp with, in order) or None.
 
-* ``heuristic``: the original work's baseline. One goal grasp, the visible point nearest the object's centroid;
+* ``heuristic``: the original work's baseline. One goal grasp, the visible point nearest the visible points' centroid;
   the class's canonical upright orientation at one fixed spot, turned to ``n_yaws`` yaws, keeping those whose
-  goal-grasp normal is within ``max_angle_deg`` of -x (towards the robot base), nearest first; ``pick_grasps``
+  goal-grasp normal is within ``max_angle_deg`` of -x (towards the robot base), in increasing yaw; ``pick_grasps``
   grasps drawn at random from ``pick_pool`` visible ones per pose; no test that the regrasp will be possible;
   after the object settles, the place is planned with ``place_grasps`` random goal grasps.
 * ``heuristic_screen``: this project's stronger variant: up to ``reorient_goal_grasps`` goal grasps that can be
@@ -118,18 +118,18 @@ def _above(job: ReorientJob) -> np.ndarray:
     return np.array([0.0, 0.0, float(job.primitives_config.reorient_above)])
 
 
-def centroid_grasp(goal: grasps_lib.GraspSet, points_obj: np.ndarray) -> int:
-    """Index of the goal grasp nearest the object's centroid (the mean of its surface points (n, 3))."""
+def centroid_grasp(goal: grasps_lib.GraspSet) -> int:
+    """Index of the goal grasp nearest the centroid of the goal grasps' points (the visible surface, sampled)."""
     if not len(goal):
         raise ConfigError("no goal grasp to choose from")
-    return int(np.argmin(np.linalg.norm(goal.points - points_obj.mean(axis=0), axis=1)))
+    return int(np.argmin(np.linalg.norm(goal.points - goal.points.mean(axis=0), axis=1)))
 
 
 def heuristic_yaws(upright_quat: np.ndarray, normal_obj: np.ndarray, n_yaws: int, max_angle_deg: float) -> np.ndarray:
     """Orientations (k, 4): upright turned to ``n_yaws`` yaws, keeping those whose normal faces within the angle of -x.
 
-    The angle is that of the normal's horizontal part (3, object frame normal); nearest to -x first. A normal that
-    is vertical when upright faces every way alike: every yaw is kept, in order.
+    The angle is that of the normal's horizontal part (3, object frame normal); yaws in increasing order from -pi,
+    as the original tries them. A normal that is vertical when upright faces every way alike: every yaw is kept.
     """
     yaws = np.linspace(-np.pi, np.pi, int(n_yaws), endpoint=False)
     quats = np.array([quat_normalize(quat_mul(axis_angle_to_quat(Z_AXIS, y), upright_quat)) for y in yaws])
@@ -138,9 +138,7 @@ def heuristic_yaws(upright_quat: np.ndarray, normal_obj: np.ndarray, n_yaws: int
     if np.all(norm < 1e-6):
         return quats
     angle = np.arccos(np.clip(-n[:, 0] / np.maximum(norm, 1e-12), -1.0, 1.0))
-    keep = angle <= np.deg2rad(max_angle_deg) + 1e-9
-    order = np.argsort(angle[keep], kind="stable")
-    return quats[keep][order]
+    return quats[angle <= np.deg2rad(max_angle_deg) + 1e-9]
 
 
 def plan_heuristic(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
@@ -148,7 +146,7 @@ def plan_heuristic(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientC
     h = job.config.heuristic
     obj = object_registry.load(job.ts.target_class)
     pts = obj.points()
-    gi = centroid_grasp(job.goal, pts)
+    gi = centroid_grasp(job.goal)
     pool = job.pick_grasps(int(h.pick_pool))
     if not len(pool):
         return None

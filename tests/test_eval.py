@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from rb import cli, evaluation
+from rb import cli, evaluation, pipeline
 from rb.errors import ConfigError, RbError
 
 
@@ -58,12 +58,13 @@ def test_eval_end_to_end_resumes_and_reports(tmp_path, capsys):
     records = [json.loads(line) for line in lines]
     assert sorted(r["method"] for r in records) == ["direct"] * 3 + ["heuristic"] * 3
     assert {r["task"] for r in records} == {"1:front", "1:right", "1:left"}
-    assert len({r["target_class"] for r in records}) == 1  # one target for the three faces
+    assert len({(r["target"], r["target_class"]) for r in records}) == 1  # one target for the three faces
     for r in records:
         if r["method"] == "direct":
             assert not r["direct_planned"] and r["failure_stage"] == r["direct_stage"] != ""
         else:
-            assert r["success"] or r["failure_stage"], r
+            assert r["failure_stage"] == ("" if r["success"] else r["failure_stage"]) and r["run_seed"] == 0
+            assert r["success"] or r["failure_stage"] in pipeline.FAILURE_STAGES, r
             assert r["planning_s"] > 0  # the method ran on every kept task
             assert (r["trajectory_rad"] is None) == (not r["reoriented"])
     tasks = json.loads((out / "tasks.json").read_text())["tasks"]
@@ -84,3 +85,19 @@ def test_eval_end_to_end_resumes_and_reports(tmp_path, capsys):
     summary_json = json.loads((out / "i_shape.json").read_text())
     assert summary_json["direct"]["n_tasks"] == 3 and summary_json["methods"]["heuristic"]["n_tasks"] == 3
     assert all((out / name).stat().st_size > 0 for name in ("success.png", "failure_stages.png"))
+
+    # Other settings into the same folder are refused before any work.
+    assert cli.main([*args, "--config.final_hold=1.0"]) == 2
+    assert "evaluated with other settings (config differ" in capsys.readouterr().err
+
+
+def test_a_unit_that_raises_is_recorded_and_the_run_goes_on(tmp_path, capsys, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("planner exploded")
+
+    monkeypatch.setattr(pipeline, "run_task", broken)
+    out = tmp_path / "ev"
+    assert cli.main(["eval", "--tasks", "1:2", "--workers", "1", "--out", str(out), "--no-report"]) == 0
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(records) == 3 + 3  # the direct filter "failed" every task, so the heuristic ran on all three
+    assert all(r["failure_stage"] == "error" and "planner exploded" in r["failure"] for r in records)

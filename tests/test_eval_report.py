@@ -66,7 +66,7 @@ def records():
             if (method, seed, task) == ("reorientbot", 0, 1):
                 extra = {"robot_contacts": 2, "failure_stage": "execution_contact"}
             rs.append(record(method, task, seed, reo[task] == "T", suc[task] == "T", **extra))
-    stages = ["place_ik", "place_ik", "place_ik", "transport_rrt", "transport_rrt", "pick_ik"]
+    stages = ["place_ik", "place_ik", "place_ik", "transport", "transport", "pick_ik"]
     rs += [direct(task, False, stage) for task, stage in enumerate(stages)]
     rs += [direct(6, True), direct(7, True)]
     # The L-shape gripper: one seed, 3 tasks; the heuristic solves task 0 only, ReorientBot all.
@@ -145,7 +145,7 @@ def test_direct_summary(records):
     d = er.direct_summary(records, "i_shape")
     assert (d.n_tasks, d.planned, d.kept) == (8, 2, 6)
     assert d.rate == pytest.approx(25.0)
-    assert d.stages == (("place_ik", 3), ("transport_rrt", 2), ("pick_ik", 1))
+    assert d.stages == (("place_ik", 3), ("transport", 2), ("pick_ik", 1))
     repeated = [*records, direct(6, True)]
     assert er.direct_summary(repeated, "i_shape").n_tasks == 8
     unlabelled = er.direct_summary([*records, direct(8, False)], "i_shape")
@@ -209,7 +209,7 @@ def test_summary_json(records):
         "planned": 2,
         "rate": 25.0,
         "kept": 6,
-        "stages": {"place_ik": 3, "transport_rrt": 2, "pick_ik": 1},
+        "stages": {"place_ik": 3, "transport": 2, "pick_ik": 1},
     }
     h = s["methods"]["heuristic"]
     assert (h["reorient"], h["place"], h["overall"], h["overall_std"]) == (58.33, 75.0, 41.67, 11.79)

@@ -46,12 +46,17 @@ def test_auc_of_per_point_distances():
         distance_auc(np.zeros(3), n_thresholds=1)
 
 
-def test_mostly_right_but_partly_off_fails(box_points):
-    """A pose flipped about one axis keeps many points near goal points but not all: per-point AUC fails it."""
+def test_auc_caps_each_point_error_at_the_largest_threshold(box_points):
+    """The area equals 1 - mean(min(d, t_max)) / t_max up to the threshold grid, on a real pose error."""
+    from plan.metric import point_distances
+
     flipped = GOAL.copy()
     flipped[3:] = axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), 0.6)
+    d = point_distances(box_points, flipped, GOAL)
+    expected = 1.0 - np.mean(np.minimum(d, MAX_THRESHOLD)) / MAX_THRESHOLD
+    assert distance_auc(d, n_thresholds=2001) == pytest.approx(expected, abs=1e-3)
     r = evaluate_placement(box_points, flipped, GOAL)
-    assert not r.success and r.auc < 1.0 - r.adds / MAX_THRESHOLD + 0.05
+    assert r.auc == pytest.approx(expected, abs=0.02) and r.success == (r.auc > SUCCESS_AUC)
 
 
 def test_symmetric_object_is_not_penalised():

@@ -67,8 +67,9 @@ def test_unknown_gripper_is_rejected(capsys):
 
 
 def test_heuristic_reorientation_end_to_end():
-    # Seed 1001, right: the drill's goal grasps are out of reach in the pile; the original heuristic reorients it.
-    ts = task.build_task_scene(task.Task(1001, "right"), "i_shape")
+    # Seed 1003, right (the demo's task): the sugar box's goal grasps are out of reach in the pile; the original
+    # heuristic reorients it.
+    ts = task.build_task_scene(task.Task(1003, "right"), "i_shape")
     r = pipeline.run_task(ts, method="heuristic", seed=0)
     assert not r.direct and r.direct_stage in primitives.TRANSPORT_STAGES
     assert r.reoriented and r.reorient_success and r.method == "heuristic"
@@ -78,7 +79,9 @@ def test_heuristic_reorientation_end_to_end():
     assert len(r.arm_motion_times) >= 4
     # The paper's columns: the method's search, and the carry post-grasp -> pre-place -> place only.
     carry = [m for m in r.motions if m.name in pipeline.CARRY_MOTIONS]
-    assert len(carry) == 3 and r.reorient_trajectory_length == pytest.approx(sum(m.length for m in carry))
+    assert len(carry) == 3 and r.reorient_execution_time == pytest.approx(sum(m.execution_time for m in carry))
+    length = sum(m.length for m in carry if m.name in pipeline.CARRY_LENGTH_MOTIONS)  # from the post-grasp on
+    assert r.reorient_trajectory_length == pytest.approx(length)
     assert 0 < r.reorient_trajectory_length < r.trajectory_length
     assert 0 < r.reorient_execution_time < r.execution_time
     assert 0 < r.reorient_planning_time <= r.planning_time
@@ -112,10 +115,10 @@ def test_pick_grasp_order_tries_upward_normals_first_and_drops_downward_ones():
     normals = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, 0, -1.0], [0, 0.6, 0.8]])
     g = grasps_lib.GraspSet(np.zeros((4, 3)), normals, np.zeros((4, 7)), np.zeros((4, 2), dtype=int))
     upright = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-    assert pipeline.pick_grasp_order(upright, g, -0.1) == [1, 3, 0]
+    assert reorient_methods.pick_grasp_order(upright, g, -0.1) == [1, 3, 0]
     # The object turned upside down (about x): world normals flip in z.
     flipped = np.array([0.0, 0.0, 0.0, *axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), np.pi)])
-    assert pipeline.pick_grasp_order(flipped, g, -0.1) == [2, 0]
+    assert reorient_methods.pick_grasp_order(flipped, g, -0.1) == [2, 0]
 
 
 @pytest.mark.parametrize(
@@ -163,7 +166,7 @@ def test_free_yaw_pick_keeps_the_grasp_point_and_axis_and_fixes_the_put(direct_t
     R[:2] = (0.45, -0.40)
     R[2] += 0.05
     n_planned = 0
-    for gi in pipeline.pick_grasp_order(T0, picks, c.methods.heuristic_screen.pick_min_normal_z)[:6]:
+    for gi in reorient_methods.pick_grasp_order(T0, picks, c.methods.heuristic_screen.pick_min_normal_z)[:6]:
         pick = primitives.plan_pick(ctx, T0, picks.T_obj_tcp[gi], HOME_Q, free_yaw=True)
         assert primitives.plan_pick(ctx, T0, picks.T_obj_tcp[gi], HOME_Q, free_yaw=True) is pick  # cached
         if pick is None:
@@ -192,21 +195,22 @@ def test_planning_start_is_clipped_into_the_joint_limits():
     np.testing.assert_array_equal(run.q_plan()[:6], run.q()[:6])
 
 
-def test_heuristic_yaws_keep_those_facing_the_robot_nearest_first():
+def test_heuristic_yaws_keep_those_facing_the_robot_in_yaw_order():
     upright = np.array([1.0, 0.0, 0.0, 0.0])
     quats = reorient_methods.heuristic_yaws(upright, np.array([1.0, 0.0, 0.0]), 16, 45.0)
     normals = np.array([rotate(q, np.array([1.0, 0.0, 0.0])) for q in quats])
     # 16 yaws 22.5 deg apart: -x itself and two on each side within 45 deg.
-    assert len(quats) == 5 and np.allclose(normals[0], [-1.0, 0.0, 0.0], atol=1e-9)
+    assert len(quats) == 5 and any(np.allclose(n, [-1.0, 0.0, 0.0], atol=1e-9) for n in normals)
     angles = np.degrees(np.arccos(np.clip(-normals[:, 0] / np.linalg.norm(normals[:, :2], axis=1), -1, 1)))
-    assert np.all(np.diff(angles) >= -1e-9) and angles.max() <= 45.0 + 1e-9
+    assert angles.max() <= 45.0 + 1e-9
+    turns = [np.angle(complex(q[0], q[3]) ** 2) for q in quats]  # the yaw turning the upright pose (about z)
+    assert np.all(np.diff(turns) > 0)  # increasing from -pi, as the original tries them
     assert len(reorient_methods.heuristic_yaws(upright, np.array([0.0, 0.0, 1.0]), 16, 45.0)) == 16  # a top face
 
 
 def test_centroid_grasp_is_the_goal_grasp_nearest_the_centroid():
-    pts = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])  # centroid (0.1, 0, 0)
     points = np.array([[0.0, 0.05, 0.0], [0.11, 0.02, 0.0], [0.3, 0.0, 0.0]])
     g = grasps_lib.GraspSet(points, np.zeros((3, 3)), np.zeros((3, 7)), np.zeros((3, 2), dtype=int))
-    assert reorient_methods.centroid_grasp(g, pts) == 1
+    assert reorient_methods.centroid_grasp(g) == 1  # centroid of the points: (0.137, 0.023, 0)
     with pytest.raises(ConfigError):
-        reorient_methods.centroid_grasp(grasps_lib.GraspSet(*(a[:0] for a in g)), pts)
+        reorient_methods.centroid_grasp(grasps_lib.GraspSet(*(a[:0] for a in g)))

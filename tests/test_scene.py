@@ -203,3 +203,18 @@ def test_task_scene_carries_a_custom_shelf(small_pile):
     back = ts.world.model.geom("shelf/back").pos
     assert back[0] == pytest.approx(0.3) and back[1] == pytest.approx(0.6 + c.depth / 2 - c.board / 2)
     assert abs(ts.goal.goal_pose[1] - 0.6) < c.depth / 2
+
+
+def test_targets_are_drawn_among_visible_target_class_objects():
+    from sim import pile as pile_lib
+
+    for seed in (1003, 1007):
+        p = pile_lib.simulate_pile(seed)
+        vis = task.visibility(p)
+        assert vis.shape == (len(p.classes),) and np.all((vis >= 0) & (vis <= 1))
+        assert np.any(vis < 0.95)  # these piles bury some objects
+        t = task.choose_target(p, task.Task(seed, "front"))
+        assert vis[t] > task.MIN_VISIBILITY and p.classes[t] in objects.TARGET_CLASSES
+        assert task.choose_target(p, task.Task(seed, "left")) == t  # the faces of a seed share the target
+    with pytest.raises(SceneError, match="no target-class object with top-down visibility"):
+        task.choose_target(p, task.Task(1007, "front"), min_visibility=1.01)
