@@ -37,10 +37,11 @@ from ml_collections import ConfigDict
 from tqdm import tqdm
 
 from rb.errors import ConfigError, RbError, SceneError, unknown
+from rb.eval_report import DIRECT
+from sim.pile_dataset import EVAL_SEED_START
 
 N_TASK_SEEDS = 200
-FIRST_EVAL_PILE = 1000
-DIRECT = "direct"
+FIRST_EVAL_PILE = EVAL_SEED_START  # task seed s uses evaluation pile FIRST_EVAL_PILE + s
 TASKS_FILE = "tasks.json"
 RESULTS_FILE = "results.jsonl"
 RUNS_FILE = "runs.jsonl"  # one line per invocation: command, date, machine, wall time, units run
