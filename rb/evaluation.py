@@ -229,10 +229,9 @@ class Unit:
         return (self.task.name, self.gripper, self.method, self.run_seed)
 
 
-def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
-    """The JSON line of a finished unit (fields of :mod:`rb.eval_report`)."""
+def _unit_fields(unit: Unit) -> dict[str, Any]:
+    """The fields naming a unit in its JSON line."""
     t = unit.task
-    direct = unit.method == DIRECT
     return {
         "task": t.name,
         "task_seed": t.task_seed,
@@ -243,6 +242,14 @@ def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
         "gripper": unit.gripper,
         "method": unit.method,
         "run_seed": unit.run_seed,
+    }
+
+
+def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
+    """The JSON line of a finished unit (fields of :mod:`rb.eval_report`)."""
+    direct = unit.method == DIRECT
+    return {
+        **_unit_fields(unit),
         "direct_planned": bool(r.direct),
         "direct_stage": r.direct_stage,
         "reoriented": bool(r.reoriented),
@@ -305,17 +312,8 @@ def _unit_worker(unit: Unit) -> dict[str, Any]:
 
 def _error_record(unit: Unit, message: str, wall: float) -> dict[str, Any]:
     """The JSON line of a unit that raised: failed, ``failure_stage = "error"``."""
-    t = unit.task
     return {
-        "task": t.name,
-        "task_seed": t.task_seed,
-        "face": t.face,
-        "pile_seed": t.pile_seed,
-        "target": t.target,
-        "target_class": t.target_class,
-        "gripper": unit.gripper,
-        "method": unit.method,
-        "run_seed": unit.run_seed,
+        **_unit_fields(unit),
         "direct_planned": False,
         "direct_stage": "",
         "reoriented": False,
