@@ -205,3 +205,24 @@ def test_coarse_edge_check_implies_dense_free():
         n_near += not cc.is_valid(q0, margin=0.05)
         assert cc.first_invalid_on_segment(q0, q1, max_step=0.001, margin=0.0) is None
     assert n_near > 30  # the sample does come close to obstacles
+
+
+def test_negative_margin_tolerates_that_much_penetration(ik):
+    cc = CollisionChecker(PlanningScene())
+    q = _q_at(ik, (0.5, 0.0, -0.003))  # the cup 3 mm into the table
+    assert not cc.check(q, margin=0.0).valid
+    assert cc.check(q, margin=-0.01).valid and cc.is_valid(q, margin=-0.01)
+    deep = _q_at(ik, (0.5, 0.0, -0.02))
+    assert not cc.is_valid(deep, margin=-0.01)
+
+
+def test_pile_objects_collide_and_can_be_left_out(ik):
+    box = np.array([0.5, 0.0, 0.036, 1.0, 0.0, 0.0, 0.0])
+    cc = CollisionChecker(PlanningScene(pile_objects=(("003_cracker_box", box),)))
+    q = _q_at(ik, (0.5, 0.0, 0.05))  # the cup inside the box
+    report = cc.check(q, margin=0.0)
+    assert not report.valid and any(a.startswith("pile0/") or b.startswith("pile0/") for a, b in report.pairs)
+    cc.ignore_pile(True)
+    assert cc.is_valid(q, margin=0.0)
+    cc.ignore_pile(False)
+    assert not cc.is_valid(q, margin=0.0)

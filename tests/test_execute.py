@@ -82,3 +82,43 @@ def test_until_stops_early(robot_world):
     traj = time_parametrize(np.array([HOME_Q, HOME_Q + 0.8]))
     r = execute(m, d, traj, until=lambda m_, d_: d_.time > 0.3)
     assert r.stopped and r.duration < traj.duration
+
+
+def test_contact_monitor_counts_robot_contacts_but_not_the_suction_cups(task_scene):
+    import mujoco
+
+    from plan.execute import ContactMonitor
+    from plan.ik import IKSolver
+    from sim.robot import HOME_Q, joint_qpos_adr
+
+    ts = task_scene
+    m, d = ts.world.model, ts.new_data()
+    T = IKSolver(ts.gripper).fk(HOME_Q)
+    monitor = ContactMonitor(m, ts.world.object_geoms[ts.target])
+    others = [i for i in range(ts.world.n_objects) if i != ts.target]
+
+    from sim import objects
+
+    def put(instance: int) -> None:
+        """The instance's centroid 1 cm under the cup tip, every other object far away."""
+        poses = ts.world.object_poses(d)
+        for i in range(ts.world.n_objects):
+            poses[i, :3] = (5.0 + i, 5.0, 0.5)
+        centroid = objects.load(ts.world.object_classes[instance]).points().mean(axis=0)
+        poses[instance, 3:] = (1.0, 0.0, 0.0, 0.0)
+        poses[instance, :3] = T[:3] - centroid + np.array([0.0, 0.0, -0.01])
+        ts.world.set_object_poses(d, poses)
+        d.qpos[joint_qpos_adr(m)] = HOME_Q
+        mujoco.mj_forward(m, d)
+        geoms = set(ts.world.object_geoms[instance].tolist())
+        touching = [tuple(g) for g in d.contact.geom[: d.ncon] if geoms & set(g.tolist())]
+        assert touching, "the object must touch the gripper for this test to mean anything"
+
+    put(ts.target)
+    monitor(m, d)
+    assert monitor.steps == 0 and monitor.pairs == {}  # the gripper touching the target is the suction contact
+    put(others[0])
+    monitor(m, d)
+    assert monitor.steps == 1 and monitor.pairs
+    assert all(a.startswith(("panda/", "gripper/")) or b.startswith(("panda/", "gripper/")) for a, b in monitor.pairs)
+    assert "steps" in monitor.summary()
