@@ -85,6 +85,14 @@ def heightmap_grid(config: ConfigDict) -> tuple[np.ndarray, np.ndarray]:
     return config.center[0] + offs, config.center[1] - offs
 
 
+def _top_down_rays(c: ConfigDict) -> tuple[np.ndarray, np.ndarray]:
+    """One far origin (3,) and the directions (size^2, 3) of the heightmap's near-orthographic rays."""
+    xs, ys = heightmap_grid(c)
+    gx, gy = np.meshgrid(xs, ys)
+    origin = np.array([c.center[0], c.center[1], _FAR])
+    return origin, np.stack([gx.ravel() - origin[0], gy.ravel() - origin[1], np.full(gx.size, -_FAR)], axis=1)
+
+
 def heightmap(
     m: mujoco.MjModel,
     d: mujoco.MjData,
@@ -98,11 +106,7 @@ def heightmap(
     c = config or heightmap_config()
     if c.size < 1 or c.resolution <= 0:
         raise ConfigError(f"heightmap size and resolution must be positive, got {c.size} and {c.resolution}")
-    xs, ys = heightmap_grid(c)
-    gx, gy = np.meshgrid(xs, ys)
-    origin = np.array([c.center[0], c.center[1], _FAR])
-    dirs = np.stack([gx.ravel() - origin[0], gy.ravel() - origin[1], np.full(gx.size, -_FAR)], axis=1)
-    dist, _, _ = cast(m, d, origin, dirs)
+    dist, _, _ = cast(m, d, *_top_down_rays(c))
     # dist is in units of |dir|; the hit height follows from the vertical component alone.
     z = np.where(dist >= 0, _FAR - dist * _FAR, 0.0)
     hm = np.maximum(z, 0.0).reshape(c.size, c.size).astype(np.float32)
@@ -119,11 +123,7 @@ def top_down_bodies(m: mujoco.MjModel, d: mujoco.MjData, config: ConfigDict | No
     The orthographic rays of :func:`heightmap`; ``d`` must hold current kinematics.
     """
     c = config or heightmap_config()
-    xs, ys = heightmap_grid(c)
-    gx, gy = np.meshgrid(xs, ys)
-    origin = np.array([c.center[0], c.center[1], _FAR])
-    dirs = np.stack([gx.ravel() - origin[0], gy.ravel() - origin[1], np.full(gx.size, -_FAR)], axis=1)
-    _, geom, _ = cast(m, d, origin, dirs)
+    _, geom, _ = cast(m, d, *_top_down_rays(c))
     body = np.where(geom >= 0, m.geom_bodyid[np.maximum(geom, 0)], -1)
     return body.reshape(c.size, c.size)
 
