@@ -517,6 +517,12 @@ def run_task(
         with _Clock(run):
             choice = plan_method(ctx, job)
         reorient_planning = time.perf_counter() - t0
+        if choice is not None and choice.selection is not None and run.out is not None:
+            from rb import selection
+
+            run.pictures.append(
+                selection.write_picture(choice.selection, heightmap, run.out / "selection.png", choice.poses_tried)
+            )
         if choice is None:
             failure, stage = f"no {method} reorientation could be planned", "reorient_plan"
         else:

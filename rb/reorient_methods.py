@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from ml_collections import ConfigDict
@@ -103,12 +104,14 @@ class ReorientChoice:
       pose: (7,) the put pose (``reorient_clearance`` above the table).
       place_order: Goal-grasp indices (into ``job.goal``) to try for the regrasp, in order.
       poses_tried: Candidate poses whose transport was planned.
+      selection: The learned selection the pose came from (``reorientbot`` only), for pictures.
     """
 
     transport: primitives.TransportPlan
     pose: np.ndarray
     place_order: tuple[int, ...]
     poses_tried: int
+    selection: Any = None
 
 
 Method = Callable[[primitives.MotionContext, ReorientJob], "ReorientChoice | None"]
@@ -245,7 +248,7 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
         )
         if plan is not None:
             rest = [i for i in range(len(job.goal)) if i not in set(sel.goal_order[k].tolist())]
-            return ReorientChoice(plan, R, (*(int(i) for i in sel.goal_order[k]), *rest), k + 1)
+            return ReorientChoice(plan, R, (*(int(i) for i in sel.goal_order[k]), *rest), k + 1, sel)
     return None
 
 

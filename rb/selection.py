@@ -164,3 +164,52 @@ def _subset(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     if n <= k:
         return np.arange(n)
     return np.sort(rng.choice(n, size=k, replace=False))
+
+
+def write_picture(sel: Selection, heightmap: np.ndarray, path: Path, tried: int | None = None) -> Path:
+    """A picture of a selection: the pile heightmap, every candidate position coloured by its best mean pickable
+    probability, and the chosen poses numbered in the order they are tried (the first ``tried`` were planned; the
+    last of them, circled, is the one that planned).
+
+    Args:
+      sel: The selection.
+      heightmap: (128, 128) pile heightmap without the target (image convention of :mod:`sim.raycast`).
+      path: PNG file to write.
+      tried: How many chosen poses were planned (None: not run).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim import raycast
+
+    hc = raycast.heightmap_config()
+    xs, ys = raycast.heightmap_grid(hc)
+    half = hc.resolution / 2
+    xy = np.round(sel.all_poses[:, :2], 6)
+    cells, inverse = np.unique(xy, axis=0, return_inverse=True)
+    best = np.full(len(cells), -np.inf)
+    np.maximum.at(best, inverse.ravel(), sel.all_pickable)
+    fig, ax = plt.subplots(figsize=(7, 6))
+    x0, x1 = min(xs[0], cells[:, 0].min()) - 0.05, max(xs[-1], cells[:, 0].max()) + 0.05
+    y0, y1 = min(ys[-1], cells[:, 1].min()) - 0.05, max(ys[0], cells[:, 1].max()) + 0.05
+    ax.imshow(heightmap, cmap="Greys", extent=(xs[0] - half, xs[-1] + half, ys[-1] - half, ys[0] + half))
+    pts = ax.scatter(cells[:, 0], cells[:, 1], c=best, cmap="viridis", vmin=0.0, vmax=1.0, s=60, marker="s")
+    fig.colorbar(pts, ax=ax, label="best mean pickable probability at the position")
+    for k, p in enumerate(sel.poses):
+        ax.annotate(str(k + 1), p[:2], color="red", fontsize=9, ha="center", va="center", weight="bold")
+    if tried:
+        chosen = sel.poses[tried - 1]
+        ax.scatter([chosen[0]], [chosen[1]], s=400, facecolors="none", edgecolors="red", linewidths=2)
+    ax.set(xlim=(x0, x1), ylim=(y0, y1), xlabel="x (m)", ylabel="y (m)", aspect="equal")
+    ax.set_title(
+        f"learned selection: top {len(sel.poses)} poses in trying order"
+        + (f"; #{tried} planned" if tried else "")
+        + f" (scoring {sel.scoring_time:.2f} s)"
+    )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path

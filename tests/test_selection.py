@@ -62,11 +62,13 @@ def test_select_keeps_the_top_candidates_in_order(scene, use_length):
     assert again is not None and np.array_equal(again.poses, s.poses)  # seeded, deterministic
 
 
-def test_reorientbot_reorients_and_places():
+def test_reorientbot_reorients_and_places(tmp_path):
     # Pile 1006, right face: direct pick-and-place fails; the learned selection's pose plans, settles and is placed.
     ts = task.build_task_scene(task.Task(1006, "right"), "i_shape")
-    r = pipeline.run_task(ts, method="reorientbot", seed=0, try_direct=False)
+    r = pipeline.run_task(ts, method="reorientbot", seed=0, try_direct=False, out=tmp_path)
     assert r.method == "reorientbot" and r.reoriented and r.success, r.failure
+    picture = tmp_path / "selection.png"
+    assert picture in r.pictures and picture.stat().st_size > 10_000  # the picture of the selection
     assert r.reorient_planning_time is not None and r.reorient_planning_time > 0
 
 
