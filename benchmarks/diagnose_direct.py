@@ -45,8 +45,7 @@ def _funnel(args: tuple[int, str, str, str | None]) -> list[tuple[str, str, str]
         ts = task.build_task_scene(task.Task(pile_seed, face, target), gripper, pile=p)
         c = pipeline.default_config()
         rng = np.random.default_rng(0)
-        run = pipeline._Run(ts, ts.new_data(), None, c, None)  # type: ignore[arg-type]
-        pipeline._start(run, pipeline.start_configuration(gripper, c))
+        run = pipeline._Run(ts, ts.new_data(pipeline.start_configuration(gripper, c)), None, c, None)  # type: ignore[arg-type]
         T0 = run.target_pose()
         ctx, _ = pipeline._context(run, rng, T0)
         goal = pipeline.goal_grasps(ts, run.d, rng, c.grasps)

@@ -43,7 +43,7 @@ from rb.errors import ConfigError, RenderError, unknown
 from rb.geometry import pose_inv, pose_mul
 from sim import objects as object_registry
 from sim import raycast, render, shelf
-from sim.robot import HOME_Q, JOINT_LIMITS, actuator_ids, joint_qpos_adr
+from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
 from sim.settle import SettleParams, WindowSettle
 from sim.suction import Suction
 from sim.task import TaskScene
@@ -292,28 +292,18 @@ def _context(
     """
     ts = run.ts
     hm = pile_heightmap(ts.world, run.d, exclude=(ts.target,))
-    row = tuple((ts.goal.class_name, p) for p in ts.goal.row_poses)
-    if run.config.scene == "geometry":
-        poses = ts.world.object_poses(run.d)
-        n_pile = len(ts.pile.classes)
-        pile_objects = tuple((ts.world.object_classes[i], poses[i]) for i in range(n_pile) if i != ts.target)
-        ps = PlanningScene(
-            gripper=ts.gripper,
-            target_class=ts.target_class,
-            T_world_target=T_world_target,
-            static_objects=row,
-            pile_objects=pile_objects,
-            shelf_config=ts.shelf_config,
-        )
-    else:
-        ps = PlanningScene(
-            gripper=ts.gripper,
-            heightmap=hm,
-            target_class=ts.target_class,
-            T_world_target=T_world_target,
-            static_objects=row,
-            shelf_config=ts.shelf_config,
-        )
+    geometry = run.config.scene == "geometry"
+    poses = ts.world.object_poses(run.d)
+    others = [i for i in range(len(ts.pile.classes)) if i != ts.target]
+    ps = PlanningScene(
+        gripper=ts.gripper,
+        heightmap=None if geometry else hm,
+        target_class=ts.target_class,
+        T_world_target=T_world_target,
+        static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
+        pile_objects=tuple((ts.world.object_classes[i], poses[i]) for i in others) if geometry else (),
+        shelf_config=ts.shelf_config,
+    )
     checker = CollisionChecker(ps)
     prim = _scene_primitives(run.config)
     ctx = primitives.MotionContext(
@@ -426,16 +416,6 @@ def _settle(run: _Run) -> float:
     return float(d.time - t0)
 
 
-def _start(run: _Run, q: np.ndarray) -> None:
-    """Puts the arm at q (7,) at rest, servos holding it, before anything moves."""
-    m, d = run.m, run.d
-    d.qpos[joint_qpos_adr(m)] = q
-    pos_ids, vel_ids = actuator_ids(m)
-    d.ctrl[pos_ids] = q
-    d.ctrl[vel_ids] = 0.0
-    mujoco.mj_forward(m, d)
-
-
 def run_task(
     ts: TaskScene,
     method: str | None = "heuristic",
@@ -462,10 +442,9 @@ def run_task(
     if plan_method is None and not try_direct:
         raise ConfigError("run_task needs a method or try_direct")
     rng = np.random.default_rng(seed)
-    d = ts.new_data()
-    run = _Run(ts, d, Suction(ts.world), c, Path(out) if out is not None else None)
     q_start = start_configuration(ts.gripper, c)
-    _start(run, q_start)
+    d = ts.new_data(q_start)
+    run = _Run(ts, d, Suction(ts.world), c, Path(out) if out is not None else None)
     run.contacts = execute_lib.ContactMonitor(run.m, ts.world.object_geoms[ts.target])
     run.picture("initial", ("overview", "pile"))
     place_offset = shelf.OPENING_DIRECTION * c.primitives.preplace_distance

@@ -90,15 +90,17 @@ class TaskScene:
         """Class of the target object."""
         return self.world.object_classes[self.target]
 
-    def new_data(self) -> mujoco.MjData:
-        """Fresh MjData with objects at their initial poses and the arm at home, kinematics computed."""
+    def new_data(self, q: np.ndarray | None = None) -> mujoco.MjData:
+        """Fresh MjData with objects at their initial poses and the arm at rest at q (7,) (default: home), the
+        servos holding it, kinematics computed."""
         from sim import robot
 
         m = self.world.model
         d = mujoco.MjData(m)
-        d.qpos[robot.joint_qpos_adr(m)] = robot.HOME_Q
+        q = robot.HOME_Q if q is None else np.asarray(q, dtype=float)
+        d.qpos[robot.joint_qpos_adr(m)] = q
         pos_ids, _ = robot.actuator_ids(m)
-        d.ctrl[pos_ids] = robot.HOME_Q
+        d.ctrl[pos_ids] = q
         mujoco.mj_forward(m, d)
         return d
 
