@@ -7,6 +7,7 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -423,6 +424,80 @@ def bench_scorer(config, batch: int, repeats: int = 5) -> dict:
     return out
 
 
+def bench_selection(n: int, gripper: str, cores: int | None, repeats: int = 3) -> dict:
+    """The learned selection's scoring time on real evaluation tasks, as the pipeline calls it.
+
+    Tasks are those of ``rb eval`` (task seeds 0..n-1, faces in turn, evaluation piles simulated); each task's
+    selection runs ``repeats`` times after a first (compiling) call and its median scoring time is kept.
+
+    Args:
+      n: Tasks.
+      gripper: Gripper (its scorers).
+      cores: Pin the process to this many CPU cores before JAX starts (None: leave it). JAX then sizes its thread
+        pool to them, so ``cores=1`` times one core.
+      repeats: Timed calls per task.
+    """
+    from rb.errors import ConfigError
+
+    if cores is not None:
+        if "jax" in sys.modules:
+            raise ConfigError("--cores must be set before JAX starts; run the selection benchmark on its own")
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: int(cores)])
+    import numpy as np
+    from tqdm import tqdm
+
+    from plan.collision import pile_heightmap
+    from rb import pipeline, selection
+    from rb.evaluation import FIRST_EVAL_PILE
+    from sim import pile as pile_lib
+    from sim import raycast, shelf, task
+
+    c = pipeline.default_config()
+    sc = c.methods.reorientbot
+    rows: list[dict[str, object]] = []
+    scoring: list[float] = []
+    for k in tqdm(range(n), desc="selection", unit="task"):
+        pile_seed = FIRST_EVAL_PILE + k
+        p = pile_lib.simulate_pile(pile_seed)
+        target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
+        t = task.Task(pile_seed, shelf.FACES[k % len(shelf.FACES)], target)
+        ts = task.build_task_scene(t, gripper, pile=p)
+        d = ts.new_data(pipeline.start_configuration(gripper, c))
+        rng = np.random.default_rng(k)
+        goal = pipeline.goal_grasps(ts, d, rng, c.grasps)
+        picks = pipeline.pick_grasps(ts, d, rng, c.grasps)
+        args = (
+            gripper,
+            ts.target_class,
+            raycast.heightmap(ts.world.model, d),
+            pile_heightmap(ts.world, d, exclude=(ts.target,)),
+            ts.world.object_poses(d)[ts.target],
+            goal,
+            picks,
+        )
+        first = selection.select(*args, np.random.default_rng(0), sc)
+        if first is None:
+            continue
+        times = []
+        for _ in range(repeats):
+            again = selection.select(*args, np.random.default_rng(0), sc)
+            assert again is not None  # seeded: as the first call
+            times.append(again.scoring_time)
+        scoring.append(float(np.median(times)))
+        rows.append({"task": f"{k}:{t.face}", "candidates": len(first.all_poses), "scoring_s": float(np.median(times))})
+    return {
+        "gripper": gripper,
+        "cores": len(os.sched_getaffinity(0)),
+        "n_goal_grasps": int(sc.n_goal_grasps),
+        "top_pickable": int(sc.top_pickable),
+        "n_pick_grasps": int(sc.n_pick_grasps),
+        "tasks": len(rows),
+        "scoring_s_median": round(float(np.median(scoring)), 4) if scoring else None,
+        "scoring_s_max": round(float(np.max(scoring)), 4) if scoring else None,
+        "per_task": rows,
+    }
+
+
 def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
     """Runs one benchmark by name."""
     default = "configs/pickable.py" if what == "scorer" else "configs/piles.py"
@@ -446,6 +521,8 @@ def run(what: str, args: argparse.Namespace, overrides: list[str]) -> dict:
         result = bench_heightmap(args.n)
     elif what == "scorer":
         result = bench_scorer_dirs(args.scorers) if args.scorers else bench_scorer(config, args.batch)
+    elif what == "selection":
+        result = bench_selection(args.n, args.gripper, args.cores)
     else:
         result = bench_assets()
     return {"benchmark": what, "date": time.strftime("%Y-%m-%d"), "machine": _machine(), **result}

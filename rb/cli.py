@@ -324,7 +324,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks (results go to docs/BENCHMARKS.md)")
     bench.add_argument(
         "what",
-        choices=["piles", "piles-mjx", "piles-mjx-steps", "settle", "candidates", "heightmap", "assets", "scorer"],
+        choices=[
+            "piles",
+            "piles-mjx",
+            "piles-mjx-steps",
+            "settle",
+            "candidates",
+            "heightmap",
+            "assets",
+            "scorer",
+            "selection",
+        ],
     )
     bench.add_argument(
         "--n",
@@ -349,6 +359,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--config", default=None, help="config file (default: configs/piles.py; configs/pickable.py for `scorer`)"
+    )
+    bench.add_argument("--gripper", default="i_shape", help="`selection`: gripper whose scorers are timed")
+    bench.add_argument(
+        "--cores", type=int, default=None, help="`selection`: pin to this many CPU cores before JAX starts (e.g. 1)"
     )
     bench.add_argument("--json", default=None, help="also write the result to this file")
     bench.set_defaults(func=_bench, takes_overrides=True)

@@ -375,7 +375,7 @@ def summary_json(records: Sequence[dict[str, Any]], gripper: str) -> dict[str, A
     d = direct_summary(records, gripper)
     rows = method_table(records, gripper)
     classes = class_success(records, gripper)
-    methods = {}
+    methods: dict[str, dict[str, Any]] = {}
     for row in rows:
         methods[row.method] = {
             "n_tasks": row.n_tasks,
@@ -389,6 +389,14 @@ def summary_json(records: Sequence[dict[str, Any]], gripper: str) -> dict[str, A
             "failure_stages": dict(row.failure_stages),
             "classes": {c.target_class: {"success": c.successes, "n": c.n} for c in classes if c.method == row.method},
         }
+    for rest in rest_summary(records, gripper):
+        if rest.method in methods:
+            methods[rest.method]["rest"] = {
+                "n": rest.n,
+                "same_face": _round(rest.same_face, 2),
+                "median_position_error_m": _round(rest.median_position_error_m, 4),
+                "median_tilt_deg": _round(rest.median_tilt_deg, 2),
+            }
     paper = {m: asdict(p) for (g, m), p in PAPER.items() if g == gripper}
     return {
         "gripper": gripper,
@@ -543,6 +551,57 @@ def write_plots(records: Sequence[dict[str, Any]], out_dir: str | Path) -> list[
     return paths
 
 
+@dataclass(frozen=True)
+class RestSummary:
+    """Labels against execution for one method: executed reorientations whose rest pose was compared with the drop
+    that labels their release (records without the comparison, from older runs, are left out).
+
+    Attributes:
+      method: Method name.
+      n: Compared reorientations.
+      same_face: % resting on the predicted face.
+      median_position_error_m: Median horizontal distance between predicted and actual rest (m).
+      median_tilt_deg: Median angle between the predicted and actual up direction (deg).
+    """
+
+    method: str
+    n: int
+    same_face: float
+    median_position_error_m: float
+    median_tilt_deg: float
+
+
+def rest_summary(records: Sequence[dict[str, Any]], gripper: str) -> list[RestSummary]:
+    """:class:`RestSummary` per method of a gripper (methods without any compared reorientation are left out)."""
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in _of_gripper(records, gripper):
+        if r["method"] != DIRECT and r.get("rest_same_face") is not None:
+            by.setdefault(r["method"], []).append(r)
+    return [
+        RestSummary(
+            method=m,
+            n=len(rs),
+            same_face=100.0 * sum(bool(r["rest_same_face"]) for r in rs) / len(rs),
+            median_position_error_m=float(np.median([r["rest_position_error_m"] for r in rs])),
+            median_tilt_deg=float(np.median([r["rest_tilt_deg"] for r in rs])),
+        )
+        for m, rs in sorted(by.items())
+    ]
+
+
+def _rest_table(rows: Sequence[RestSummary]) -> str:
+    """Labels vs execution, one row per method."""
+    lines = [
+        "| method | reorientations compared | same face % | median position error (cm) | median tilt (deg) |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r.method} | {r.n} | {r.same_face:.1f} | {100 * r.median_position_error_m:.1f} | {r.median_tilt_deg:.1f} |"
+        for r in rows
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def _failure_table(d: DirectSummary, rows: Sequence[MethodRow]) -> str:
     """Failure-stage counts: one row per stage, one column for the direct filter and one per method."""
     columns = {f"{DIRECT} (unplanned)": dict(d.stages)} | {r.method: dict(r.failure_stages) for r in rows}
@@ -598,6 +657,14 @@ def write_report(records: Sequence[dict[str, Any]], out_dir: str | Path, meta: d
             "### Success per target class\n",
             _class_table(class_success(records, g)),
         ]
+        rest = rest_summary(records, g)
+        if rest:
+            parts += [
+                "### Labels vs execution\n",
+                "Where each executed reorientation came to rest, against the drop simulation that labels its "
+                "release (`sim.drops.rest_agreement`; goal: >= 95 % on the same face, median position error < 1 cm).\n",
+                _rest_table(rest),
+            ]
     parts += ["## Plots\n", "\n\n".join(f"![{p.stem}]({p.name})" for p in plots) + "\n"]
     path = out_dir / "report.md"
     path.write_text("\n".join(parts))

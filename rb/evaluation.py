@@ -13,8 +13,10 @@
 Every (task, gripper, method, run seed) is one unit of work, run in a process pool; each finished unit is appended
 to ``results.jsonl`` as one JSON line, so a killed run (even ``kill -9``) resumes where it stopped: a rerun of the
 same command skips the units already there (a line cut off by the kill is dropped first). The settings the results
-depend on (layout, pipeline config, pile source) are kept in ``settings.json``; resuming with other settings is an
-error. A unit that raises is recorded with ``failure_stage = "error"`` and its message instead of stopping the run.
+depend on (layout, pipeline config, pile source, and each method's own config block) are kept in
+``settings.json``; resuming with other settings is an error, while a method new to the folder adds its block, so
+methods can be evaluated one after another on the same kept tasks. A unit that raises is recorded with
+``failure_stage = "error"`` and its message instead of stopping the run.
 At the end the tables in the paper's format, plots and a Markdown report are written (:mod:`rb.eval_report`), over
 the units of this invocation.
 """
@@ -22,6 +24,7 @@ the units of this invocation.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import sys
@@ -263,6 +266,9 @@ def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
         "task_planning_s": round(r.planning_time, 4),
         "task_execution_s": round(r.execution_time, 3),
         "task_trajectory_rad": round(r.trajectory_length, 3),
+        "rest_same_face": None if r.rest is None else r.rest.same_face,
+        "rest_position_error_m": None if r.rest is None else round(r.rest.position_error, 4),
+        "rest_tilt_deg": None if r.rest is None else round(math.degrees(r.rest.tilt_error), 2),
         "robot_contacts": int(r.robot_contacts),
         "contact_pairs": r.contact_pairs,
         "failure_stage": (r.direct_stage or r.failure_stage) if direct and not r.direct else r.failure_stage,
@@ -463,15 +469,26 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
 
 
 def _settings(spec: EvalSpec) -> dict[str, Any]:
+    """What the results depend on: the shared settings, and each method's own config block (its variant's, with the
+    variant's overrides applied)."""
+    from rb import reorient_methods
+
+    config = json.loads(spec.config.to_json())
+    methods = config.pop("methods")
     return {
         "layout": spec.layout,
         "pile_dir": str(spec.pile_dir) if spec.pile_dir else None,
-        "config": json.loads(spec.config.to_json()),
+        "config": config,
+        "methods": {m: reorient_methods.method_settings(m, methods) for m in spec.methods},
     }
 
 
 def _check_settings(spec: EvalSpec) -> None:
-    """Writes ``settings.json`` on a first run; raises ConfigError if a resume's settings differ."""
+    """Writes ``settings.json`` on a first run; raises ConfigError if a resume's settings differ.
+
+    A method not evaluated in the folder before adds its block, so a folder can gain methods; a method already
+    there must come with the same block, and the shared settings (layout, piles, pipeline) must match.
+    """
     path = spec.out / SETTINGS_FILE
     now = json.loads(json.dumps(_settings(spec)))
     if not path.is_file():
@@ -479,13 +496,28 @@ def _check_settings(spec: EvalSpec) -> None:
             raise ConfigError(f"{spec.out} holds results but no {SETTINGS_FILE}; use another --out")
         path.write_text(json.dumps(now, indent=1) + "\n")
         return
-    before = json.loads(path.read_text())
-    if before != now:
-        keys = sorted(k for k in now if before.get(k) != now[k])
+    before = _upgrade_settings(json.loads(path.read_text()), spec.out)
+    keys = sorted(k for k in now if k != "methods" and before.get(k) != now[k])
+    keys += [f"methods.{m}" for m, block in now["methods"].items() if before["methods"].get(m, block) != block]
+    if keys:
         raise ConfigError(
             f"{spec.out} was evaluated with other settings ({', '.join(keys)} differ; see {path}); "
             "resume with the same ones or use another --out"
         )
+    merged = {**before, "methods": {**before["methods"], **now["methods"]}}
+    if merged != before:
+        path.write_text(json.dumps(merged, indent=1) + "\n")
+
+
+def _upgrade_settings(before: dict[str, Any], out: Path) -> dict[str, Any]:
+    """Settings of the first format (every method's block inside ``config``) in today's: the blocks of the
+    methods that have results become that method's settings."""
+    if "methods" in before:
+        return before
+    config = dict(before["config"])
+    blocks = config.pop("methods", {})
+    ran = {r["method"] for r in read_results(out / RESULTS_FILE)} if (out / RESULTS_FILE).is_file() else set()
+    return {**before, "config": config, "methods": {m: b for m, b in blocks.items() if m in ran}}
 
 
 def read_runs(out: Path) -> list[dict[str, Any]]:

@@ -41,8 +41,8 @@ from plan.planner import MotionPlanner
 from rb import reorient_methods
 from rb.errors import ConfigError, RenderError, unknown
 from rb.geometry import pose_inv, pose_mul
+from sim import drops, raycast, render, shelf
 from sim import objects as object_registry
-from sim import raycast, render, shelf
 from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
 from sim.settle import SettleParams, WindowSettle
 from sim.suction import Suction
@@ -156,6 +156,8 @@ class TaskResult:
       reorient_execution_time: Simulated seconds of the reorientation carry (None when not reoriented).
       reorient_trajectory_length: Sum |dq| (rad) of the reorientation carry from the post-grasp on (None when not
         reoriented).
+      rest: The reorientation's actual rest pose against the drop that labels its release
+        (:func:`sim.drops.rest_agreement`; None when not reoriented).
       robot_contacts: Simulation steps with a robot contact other than the suction cup's with the target.
       contact_pairs: The most frequent such contacts, as text.
       n_checks: Collision checks.
@@ -185,6 +187,7 @@ class TaskResult:
     reorient_planning_time: float | None
     reorient_execution_time: float | None
     reorient_trajectory_length: float | None
+    rest: drops.RestAgreement | None
     robot_contacts: int
     contact_pairs: str
     n_checks: int
@@ -453,6 +456,7 @@ def run_task(
     reoriented = placed = False
     reorient_success: bool | None = None
     reorient_planning: float | None = None
+    rest: drops.RestAgreement | None = None
     rrt_times: list[float] = []
     plan = None
     with _Clock(run):
@@ -514,8 +518,9 @@ def run_task(
                 run.picture("reoriented")
                 rrt_times += ctx.rrt_times
                 run.n_checks += ctx.checker.n_checks
+                T1 = run.target_pose()
+                rest = drops.rest_agreement(ts.target_class, choice.pose, T1)
                 with _Clock(run):
-                    T1 = run.target_pose()
                     # Committed now (the object was moved): search the regrasp harder, and keep only the put
                     # plans that were found (a put that failed with less IK effort may succeed now).
                     found_puts: dict[bytes, primitives.PutPlan | None] = {
@@ -568,6 +573,7 @@ def run_task(
         reorient_trajectory_length=sum(mo.length for mo in carry if mo.name in CARRY_LENGTH_MOTIONS)
         if reoriented
         else None,
+        rest=rest,
         robot_contacts=contacts.steps,
         contact_pairs=contacts.summary(),
         n_checks=run.n_checks,
@@ -584,6 +590,8 @@ def result_to_json(result: TaskResult) -> dict:
     raw = dataclasses.asdict(result)
     raw["pictures"] = [str(p) for p in result.pictures]
     raw["adds"] = None if not np.isfinite(result.adds) else result.adds
+    if result.rest is not None:
+        raw["rest"]["predicted"] = result.rest.predicted.tolist()
     return raw
 
 

@@ -14,16 +14,18 @@ regrasp with, in order) or None.
   placed at all; free spots of the reorientation area nearest a preferred one; a pose is accepted only when the
   regrasp with that goal grasp passes its screen (IK and straight lines, no RRT) at the predicted settled pose;
   pick grasps with upward normals first; the regrasp tries the chosen goal grasp first.
-* ``reorientbot``: the learned selection (:mod:`rb.selection`): the scorers rank the candidates; the top ones are
-  planned in order, each with the pile grasps in the order of their predicted validity, until one plans; the
-  regrasp tries the goal grasps in the order of their predicted pickability at that pose.
+* ``reorientbot``: the learned selection (:mod:`rb.selection`): the pile grasps that can be picked are found
+  exactly (:func:`pickable_pile_grasps`); the scorers rank the candidates with them; the top ones are planned in
+  order, each with every pickable pile grasp, those of best predicted validity first, until one plans; the regrasp
+  tries the goal grasps in the order of their predicted pickability at that pose. Its ablations are
+  :data:`VARIANTS`.
 """
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -215,11 +217,29 @@ def plan_heuristic_screen(ctx: primitives.MotionContext, job: ReorientJob) -> Re
     return None
 
 
+def pickable_pile_grasps(
+    ctx: primitives.MotionContext, T_world_obj: np.ndarray, picks: grasps_lib.GraspSet
+) -> list[int]:
+    """Indices of the pile grasps whose pick (pre-grasp IK, approach, lift; any yaw) plans in the pile.
+
+    This does not depend on where the object will be put, so it is checked exactly, once per task; the plans are
+    cached in the context, and the transports reuse them.
+    """
+    return [
+        i
+        for i in range(len(picks))
+        if primitives.plan_pick(ctx, T_world_obj, picks.T_obj_tcp[i], HOME_Q, free_yaw=True) is not None
+    ]
+
+
 def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
     """The learned selection (see the module docstring and :mod:`rb.selection`)."""
     from rb import selection
 
     picks = job.pick_grasps(None)
+    usable = pickable_pile_grasps(ctx, job.T_world_obj, picks)
+    if not usable:
+        return None
     sel = selection.select(
         job.ts.gripper,
         job.ts.target_class,
@@ -230,21 +250,17 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
         picks,
         job.rng,
         job.config.reorientbot,
+        pickable_picks=usable,
     )
     if sel is None:
         return None
     above = _above(job)
     for k, R in enumerate(sel.poses):
+        # Every pickable pile grasp, those the model rates best for this pose first.
+        scored = [int(i) for i in sel.pick_order[k]]
+        order = scored + [i for i in usable if i not in set(scored)]
         plan = primitives.plan_transport(
-            ctx,
-            job.T_world_obj,
-            R,
-            picks,
-            above,
-            job.q_start,
-            order=[int(i) for i in sel.pick_order[k]],
-            q_seed=HOME_Q,
-            pick_first=True,
+            ctx, job.T_world_obj, R, picks, above, job.q_start, order=order, q_seed=HOME_Q, pick_first=True
         )
         if plan is not None:
             rest = [i for i in range(len(job.goal)) if i not in set(sel.goal_order[k].tolist())]
@@ -252,11 +268,35 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
     return None
 
 
-METHODS: dict[str, Method] = {
+BASE_METHODS: dict[str, Method] = {
     "heuristic": plan_heuristic,
     "heuristic_screen": plan_heuristic_screen,
     "reorientbot": plan_reorientbot,
 }
+
+# Ablations of the learned method: a base method with overrides of its config block (rb eval reports each as a row).
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "reorientbot_k1": ("reorientbot", {"top_k": 1}),
+    "reorientbot_k96": ("reorientbot", {"top_k": 96}),
+    "reorientbot_no_length": ("reorientbot", {"use_length": False}),
+    "reorientbot_no_pickable": ("reorientbot", {"use_pickable": False}),
+}
+
+
+def _variant(name: str) -> Method:
+    base, overrides = VARIANTS[name]
+
+    def run(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
+        config = ConfigDict(job.config.to_dict())
+        config[base].update(overrides)
+        return BASE_METHODS[base](ctx, replace(job, config=config))
+
+    run.__name__ = run.__qualname__ = f"plan_{name}"
+    run.__doc__ = f"{base} with {overrides}."
+    return run
+
+
+METHODS: dict[str, Method] = {**BASE_METHODS, **{name: _variant(name) for name in VARIANTS}}
 
 
 def method(name: str) -> Method:
@@ -264,3 +304,19 @@ def method(name: str) -> Method:
     if name not in METHODS:
         raise ConfigError(unknown("reorientation method", name, METHODS))
     return METHODS[name]
+
+
+def method_settings(name: str, methods_config: dict[str, Any]) -> dict[str, Any]:
+    """The config block a method runs with (a variant's base block with its overrides), as a plain dict.
+
+    Args:
+      name: Method name (:data:`METHODS`).
+      methods_config: The methods' config (:func:`default_config`) as a dict.
+    """
+    method(name)
+    base, overrides = VARIANTS.get(name, (name, {}))
+    block = dict(methods_config[base])
+    unknown_keys = sorted(set(overrides) - set(block))
+    if unknown_keys:
+        raise ConfigError(f"variant {name} overrides unknown {base} settings {unknown_keys}")
+    return {**block, **overrides}

@@ -2,22 +2,27 @@
 
 1. **Candidates**: the 10 x 8 grid x the 512 Euler orientations over the free reorientation area
    (:mod:`plan.candidates`), one orientation per distinct rotation (208 of the 512).
-2. **Pickable**: up to ``n_goal_grasps`` goal grasps; a candidate's score is the mean pickable probability over
-   them; the ``top_pickable`` best are kept.
-3. **Reorientable**: up to ``n_pick_grasps`` grasps on the target in the pile x the kept candidates; a pair's
-   validity is graspable x placable x reorientable; a candidate's validity is that of its best grasp. The ``top_k``
-   best candidates are kept and, with ``use_length``, tried in the order of their predicted trajectory length (the
-   paper's rule; the released code left the length head unused and tried them by validity).
+2. **Pickable**: ``n_goal_grasps`` goal grasps spread over the goal's visible surface (farthest-point order); a
+   candidate's score is the mean pickable probability over them; the ``top_pickable`` best are kept. With
+   ``use_pickable`` off (an ablation) as many candidates are drawn at random instead.
+3. **Reorientable**: the pile grasps the caller found pickable (whether a pile grasp can be picked does not depend
+   on the candidate, so it is checked exactly, once, rather than predicted), up to ``n_pick_grasps`` of them, x the
+   kept candidates; a pair's validity is graspable x placable x reorientable; a candidate's validity is that of its
+   best grasp. The ``top_k`` best candidates are kept and, with ``use_length``, tried in the order of their
+   predicted trajectory length (the paper's rule; the released code left the length head unused and tried them by
+   validity).
 
 The model inputs are those of data generation (:mod:`rb.datagen`): the scene heightmap *with* the target, the
 target's class and initial pose, the candidate pose, and a grasp as its point and suction axis (the negated surface
-normal) in the object frame.
+normal) in the object frame. Scoring costs grow with candidates x goal grasps: 8 goal grasps keep the whole
+selection near 0.35 s on one CPU core (``rb bench selection``).
 """
 
 from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,8 +36,9 @@ from plan.grasps import GraspSet
 def default_config() -> ConfigDict:
     """Sizes of the selection (the paper's)."""
     c = ConfigDict()
-    c.n_goal_grasps = 32
+    c.n_goal_grasps = 8  # the paper's 32 cost ~1.2 s on one CPU core, 8 spread ones ~0.35 s
     c.top_pickable = 1000
+    c.use_pickable = True  # off: top_pickable candidates drawn at random (the ablation of the pickable filter)
     c.n_pick_grasps = 32
     c.top_k = 10
     c.use_length = True
@@ -94,6 +100,7 @@ def select(
     picks: GraspSet,
     rng: np.random.Generator,
     config: ConfigDict | None = None,
+    pickable_picks: Sequence[int] | None = None,
 ) -> Selection | None:
     """Scores the reorientation candidates of a task and returns the ``top_k`` (None without candidates or grasps).
 
@@ -107,33 +114,41 @@ def select(
       picks: Grasps on the target in the pile (object frame).
       rng: Draws the grasp subsets when there are more than the config's counts.
       config: :func:`default_config`.
+      pickable_picks: Indices of the pile grasps that can be picked (None: all of them); only these are scored.
     """
     c = config or default_config()
     cands = cand_lib.reorientation_candidates(class_name, pile_heightmap, distinct=True)
-    if not len(cands) or not len(goal) or not len(picks):
+    usable = np.arange(len(picks)) if pickable_picks is None else np.asarray(pickable_picks, dtype=int)
+    if not len(cands) or not len(goal) or not len(usable):
         return None
     pickable, reorientable = load_scorers(gripper, str(c.scorers))
     t0 = time.perf_counter()
-    gsel = _subset(len(goal), int(c.n_goal_grasps), rng)
+    gsel = spread_subset(goal.points, int(c.n_goal_grasps), rng)
     emb_p = pickable.encode_scene(scene_heightmap)
-    P = np.stack(
-        [
-            pickable.score(emb_p, class_name, T_world_obj, cands.poses, goal.points[g], -goal.normals[g]).validity
-            for g in gsel
-        ],
-        axis=1,
-    )  # (N, goal grasps)
+    n_c, n_g = len(cands.poses), len(gsel)
+    P = np.asarray(
+        pickable.score(
+            emb_p,
+            class_name,
+            T_world_obj,
+            np.repeat(cands.poses, n_g, axis=0),
+            np.tile(goal.points[gsel], (n_c, 1)),
+            np.tile(-goal.normals[gsel], (n_c, 1)),
+        ).validity
+    ).reshape(n_c, n_g)
     mean_p = P.mean(axis=1)
-    keep = np.argsort(-mean_p, kind="stable")[: int(c.top_pickable)]
-    psel = _subset(len(picks), int(c.n_pick_grasps), rng)
+    if c.use_pickable:
+        keep = np.argsort(-mean_p, kind="stable")[: int(c.top_pickable)]
+    else:
+        keep = np.sort(rng.permutation(n_c)[: int(c.top_pickable)])
+    psel = usable[_subset(len(usable), int(c.n_pick_grasps), rng)]
     emb_r = reorientable.encode_scene(scene_heightmap)
     n, m = len(keep), len(psel)
-    poses = np.repeat(cands.poses[keep], m, axis=0)
     s = reorientable.score(
         emb_r,
         class_name,
         T_world_obj,
-        poses,
+        np.repeat(cands.poses[keep], m, axis=0),
         np.tile(picks.points[psel], (n, 1)),
         np.tile(-picks.normals[psel], (n, 1)),
     )
@@ -157,6 +172,21 @@ def select(
         all_pickable=mean_p,
         scoring_time=scoring,
     )
+
+
+def spread_subset(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of ``k`` of the points (all if fewer) spread over them: a random first one, then each next the
+    farthest from those chosen (farthest-point sampling), in that order."""
+    n = len(points)
+    if n <= k:
+        return np.arange(n)
+    chosen = [int(rng.integers(n))]
+    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(dist))
+        chosen.append(i)
+        dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
+    return np.asarray(chosen)
 
 
 def _subset(n: int, k: int, rng: np.random.Generator) -> np.ndarray:

@@ -280,3 +280,43 @@ def resting_face(poses: np.ndarray) -> np.ndarray:
     axis = np.argmax(np.abs(up), axis=1)
     sign = np.take_along_axis(up, axis[:, None], axis=1)[:, 0] < 0
     return 2 * axis + sign.astype(int)
+
+
+@dataclass(frozen=True)
+class RestAgreement:
+    """How a drop's predicted rest pose compares with where an object actually came to rest.
+
+    Attributes:
+      predicted: (7,) the drop's final pose (:func:`settle_c` of the release).
+      same_face: Both rest with the same object axis up (:func:`resting_face`).
+      position_error: Horizontal distance (m) between the predicted and the actual origin.
+      tilt_error: Angle (rad) between the world vertical seen from the object in the two poses (0 when the object
+        rests on the same face, whatever its yaw).
+    """
+
+    predicted: np.ndarray
+    same_face: bool
+    position_error: float
+    tilt_error: float
+
+
+def rest_agreement(class_name: str, released: np.ndarray, actual: np.ndarray) -> RestAgreement:
+    """The drop that labels a release (the datagen's reference engine and physics) against the actual rest pose.
+
+    Args:
+      class_name: Object class.
+      released: (7,) pose the object was released at.
+      actual: (7,) pose it came to rest at.
+    """
+    from rb.geometry import quat_to_mat
+
+    predicted = settle_c(class_name, np.asarray(released, dtype=float)[None]).poses[0]
+    both = np.stack([predicted, np.asarray(actual, dtype=float)])
+    up = quat_to_mat(both[:, 3:])[:, 2, :]
+    faces = resting_face(both)
+    return RestAgreement(
+        predicted=predicted,
+        same_face=bool(faces[0] == faces[1]),
+        position_error=float(np.linalg.norm(both[0, :2] - both[1, :2])),
+        tilt_error=float(np.arccos(np.clip(np.dot(up[0], up[1]), -1.0, 1.0))),
+    )

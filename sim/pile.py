@@ -91,10 +91,10 @@ class Pile:
         }
 
     def save(self, path: Path) -> None:
-        """Writes the pile as a small JSON file (atomically)."""
+        """Writes the pile as a small JSON file (atomically; processes saving the same pile at once do not clash)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps(self.to_json(), indent=1))
         os.replace(tmp, path)
 

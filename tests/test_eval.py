@@ -101,3 +101,56 @@ def test_a_unit_that_raises_is_recorded_and_the_run_goes_on(tmp_path, capsys, mo
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert len(records) == 3 + 3  # the direct filter "failed" every task, so the heuristic ran on all three
     assert all(r["failure_stage"] == "error" and "planner exploded" in r["failure"] for r in records)
+
+
+def test_a_folder_gains_methods_but_a_method_keeps_its_settings(tmp_path):
+    from dataclasses import replace
+
+    spec = evaluation.EvalSpec(
+        out=tmp_path,
+        grippers=("i_shape",),
+        methods=("heuristic",),
+        tasks=range(0, 1),
+        seeds=(0,),
+        pile_dir=None,
+        layout="original",
+        config=pipeline.default_config(),
+        workers=1,
+    )
+    evaluation._check_settings(spec)
+    evaluation._check_settings(replace(spec, methods=("heuristic", "reorientbot_k1")))  # a new method adds its block
+    saved = json.loads((tmp_path / "settings.json").read_text())
+    assert set(saved["methods"]) == {"heuristic", "reorientbot_k1"} and saved["methods"]["reorientbot_k1"]["top_k"] == 1
+    assert "methods" not in saved["config"]
+    changed = pipeline.default_config()
+    changed.methods.reorientbot.n_goal_grasps = 4
+    evaluation._check_settings(replace(spec, config=changed))  # heuristic alone: its block is unchanged
+    with pytest.raises(ConfigError, match=r"methods\.reorientbot_k1 differ"):
+        evaluation._check_settings(replace(spec, methods=("reorientbot_k1",), config=changed))
+    changed = pipeline.default_config()
+    changed.final_hold = 1.0
+    with pytest.raises(ConfigError, match="config differ"):
+        evaluation._check_settings(replace(spec, config=changed))
+
+
+def test_settings_of_the_first_format_are_upgraded(tmp_path):
+    from dataclasses import replace
+
+    spec = evaluation.EvalSpec(
+        out=tmp_path,
+        grippers=("i_shape",),
+        methods=("heuristic",),
+        tasks=range(0, 1),
+        seeds=(0,),
+        pile_dir=None,
+        layout="original",
+        config=pipeline.default_config(),
+        workers=1,
+    )
+    old = {"layout": "original", "pile_dir": None, "config": json.loads(spec.config.to_json())}
+    old["config"]["methods"]["reorientbot"]["top_k"] = 3  # never run in this folder: not binding
+    (tmp_path / "settings.json").write_text(json.dumps(old))
+    (tmp_path / "results.jsonl").write_text(json.dumps({"method": "heuristic"}) + "\n")
+    evaluation._check_settings(replace(spec, methods=("heuristic", "reorientbot")))
+    saved = json.loads((tmp_path / "settings.json").read_text())
+    assert saved["methods"]["reorientbot"]["top_k"] == 10 and "methods" not in saved["config"]

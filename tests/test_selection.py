@@ -54,8 +54,10 @@ def test_select_keeps_the_top_candidates_in_order(scene, use_length):
     assert np.all(np.diff(key) >= -1e-6)
     for row in s.pick_order:
         assert sorted(row.tolist()) == list(range(len(picks)))  # all 30 pile grasps, by validity
+    spread = sorted(s.goal_order[0].tolist())
+    assert len(spread) == c.n_goal_grasps == len(set(spread))  # the spread subset of the goal grasps
     for row in s.goal_order:
-        assert sorted(row.tolist()) == list(range(len(goal)))
+        assert sorted(row.tolist()) == spread
     again = selection.select(
         ts.gripper, ts.target_class, scene_hm, pile_hm, T0, goal, picks, np.random.default_rng(1), c
     )
@@ -79,3 +81,48 @@ def test_scorers_of_another_gripper_are_refused(tmp_path):
     (tmp_path / "pickable_l_shape").symlink_to(default_dir("pickable", "i_shape"))
     with pytest.raises(ModelError, match="trained for the 'i_shape' gripper, not 'l_shape'"):
         selection.load_scorers("l_shape", str(tmp_path))
+
+
+def test_only_the_pickable_pile_grasps_are_scored(scene):
+    ts, scene_hm, pile_hm, T0, goal, picks = scene
+    c = selection.default_config()
+    usable = [1, 4, 7]
+    s = selection.select(
+        ts.gripper, ts.target_class, scene_hm, pile_hm, T0, goal, picks, np.random.default_rng(1), c, usable
+    )
+    assert s is not None and all(sorted(row.tolist()) == usable for row in s.pick_order)
+    assert s.goal_order.shape == (c.top_k, c.n_goal_grasps)
+    none = selection.select(
+        ts.gripper, ts.target_class, scene_hm, pile_hm, T0, goal, picks, np.random.default_rng(1), c, []
+    )
+    assert none is None  # no pile grasp can be picked: nothing to score
+
+
+def test_goal_grasps_are_spread_over_the_surface():
+    points = np.stack([np.linspace(0.0, 0.09, 10), np.zeros(10), np.zeros(10)], axis=1)
+    rng = np.random.default_rng(3)
+    three = selection.spread_subset(points, 3, rng)
+    chosen = points[three]
+    gaps = np.linalg.norm(chosen[:, None] - chosen[None], axis=-1)[np.triu_indices(3, 1)]
+    assert len(set(three.tolist())) == 3 and gaps.min() >= 0.03  # spread along the 9 cm line, not bunched
+    assert np.abs(chosen[1, 0] - chosen[0, 0]) == np.abs(points[:, 0] - chosen[0, 0]).max()  # the farthest next
+    assert selection.spread_subset(points, 20, rng).tolist() == list(range(10))
+    again = selection.spread_subset(points, 3, np.random.default_rng(3))
+    assert again.tolist() == three.tolist()
+
+
+def test_ablation_variants_run_their_base_method_with_overrides(monkeypatch):
+    from dataclasses import fields
+
+    from rb import reorient_methods as rm
+
+    seen = {}
+    monkeypatch.setitem(rm.BASE_METHODS, "reorientbot", lambda ctx, job: seen.update(c=job.config.reorientbot))
+    job = rm.ReorientJob(**{f.name: None for f in fields(rm.ReorientJob)} | {"config": rm.default_config()})
+    rm.method("reorientbot_k96")(None, job)
+    assert seen["c"].top_k == 96 and seen["c"].use_length
+    rm.method("reorientbot_no_pickable")(None, job)
+    assert not seen["c"].use_pickable and seen["c"].top_k == 10
+    assert job.config.reorientbot.top_k == 10  # the job's own config is left alone
+    block = rm.method_settings("reorientbot_no_length", rm.default_config().to_dict())
+    assert block["use_length"] is False and block["top_k"] == 10

@@ -169,3 +169,21 @@ def test_tail_stages_give_the_same_results_as_one_batch(engine):
     assert all(0 < r.busy_at_start <= r.slots for r in staged.stage_log[1:])
     with pytest.raises(ValueError, match="tail_shrink"):
         settle_mjx.SettleEngine(CLASS, batch=8, tail_shrink=0)
+
+
+def test_rest_agreement_compares_a_release_with_where_it_came_to_rest():
+    from rb.geometry import axis_angle_to_quat, quat_mul
+
+    released = _drop_poses(1, 7)[0]
+    rested = drops.settle_c(CLASS, released[None]).poses[0]
+    same = drops.rest_agreement(CLASS, released, rested)
+    assert same.same_face and same.position_error < 1e-6 and same.tilt_error < 1e-3
+    assert np.allclose(same.predicted, rested)
+    # Moved 5 cm and tipped onto another face: both are seen.
+    tipped = rested.copy()
+    tipped[:2] += [0.03, 0.04]
+    tipped[3:] = quat_mul(axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), np.pi / 2), rested[3:])
+    other = drops.rest_agreement(CLASS, released, tipped)
+    assert not other.same_face
+    assert other.position_error == pytest.approx(0.05, abs=1e-6)
+    assert other.tilt_error == pytest.approx(np.pi / 2, abs=1e-3)
