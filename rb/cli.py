@@ -73,10 +73,24 @@ def _task_scene(args: argparse.Namespace):
     return task.build_task_scene(task.Task.parse(args.task), args.gripper, pile_dir=pile_dir)
 
 
-def _run_pipeline(ts, args: argparse.Namespace, out: Path | None) -> int:
+def _pipeline_config(args: argparse.Namespace):
+    """The pipeline config of ``rb run`` / ``rb demo``; the scorers of a learned method are loaded (and checked)
+    before any work."""
+    from rb import pipeline, reorient_methods, selection
+
+    config = pipeline.default_config()
+    if args.scorers:
+        config.methods.reorientbot.scorers = args.scorers
+    base = reorient_methods.VARIANTS.get(args.method, (args.method, {}))[0]
+    if base == "reorientbot":
+        selection.load_scorers(args.gripper, str(config.methods.reorientbot.scorers))
+    return config
+
+
+def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config) -> int:
     from rb import pipeline
 
-    result = pipeline.run_task(ts, method=args.method, seed=args.seed, out=out)
+    result = pipeline.run_task(ts, method=args.method, seed=args.seed, config=config, out=out)
     print(pipeline.format_results([result]))
     for p in result.pictures:
         print(f"wrote {p}")
@@ -89,6 +103,7 @@ def _run_pipeline(ts, args: argparse.Namespace, out: Path | None) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from sim import pictures
 
+    config = None if args.no_pipeline else _pipeline_config(args)
     ts = _task_scene(args)
     print(pictures.summary(ts))
     written, problems = pictures.write_task_pictures(ts, Path(args.out))
@@ -98,12 +113,13 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"note: {msg}", file=sys.stderr)
     if args.no_pipeline:
         return 0
-    return _run_pipeline(ts, args, None if problems else Path(args.out))
+    return _run_pipeline(ts, args, None if problems else Path(args.out), config)
 
 
 def _run(args: argparse.Namespace) -> int:
+    config = _pipeline_config(args)
     ts = _task_scene(args)
-    return _run_pipeline(ts, args, None if args.no_pictures else Path(args.out))
+    return _run_pipeline(ts, args, None if args.no_pictures else Path(args.out), config)
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -191,7 +207,13 @@ def _pipeline_options(sp: argparse.ArgumentParser) -> None:
     from rb.reorient_methods import METHODS
 
     sp.add_argument(
-        "--method", default="heuristic", choices=list(METHODS), help="reorientation method (default heuristic)"
+        "--method", default="reorientbot", choices=list(METHODS), help="reorientation method (default reorientbot)"
+    )
+    sp.add_argument(
+        "--scorers",
+        default=None,
+        metavar="DIR",
+        help="reorientbot: folder with pickable_<gripper>/ and reorientable_<gripper>/ (default: assets/scorers)",
     )
     sp.add_argument("--seed", type=int, default=0, help="seed of grasp sampling, IK restarts and the planner")
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")

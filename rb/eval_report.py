@@ -24,7 +24,7 @@ import json
 import statistics
 import warnings
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -363,40 +363,118 @@ def _round(x: float | None, digits: int) -> float | None:
     return None if x is None else round(x, digits)
 
 
-def summary_json(records: Sequence[dict[str, Any]], gripper: str) -> dict[str, Any]:
+@dataclass(frozen=True)
+class RestSummary:
+    """Labels against execution for one method: executed reorientations whose rest pose was compared with the drop
+    that labels their release (records without the comparison, from older runs, are left out).
+
+    Attributes:
+      method: Method name.
+      n: Compared reorientations.
+      same_face: % resting on the predicted face.
+      median_position_error_m: Median horizontal distance between predicted and actual rest (m).
+      median_tilt_deg: Median angle between the predicted and actual up direction (deg).
+    """
+
+    method: str
+    n: int
+    same_face: float
+    median_position_error_m: float
+    median_tilt_deg: float
+
+
+def rest_summary(records: Sequence[dict[str, Any]], gripper: str) -> list[RestSummary]:
+    """:class:`RestSummary` per method of a gripper (methods without any compared reorientation are left out)."""
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in _of_gripper(records, gripper):
+        if r["method"] != DIRECT and r.get("rest_same_face") is not None:
+            by.setdefault(r["method"], []).append(r)
+    return [
+        RestSummary(
+            method=m,
+            n=len(rs),
+            same_face=100.0 * sum(bool(r["rest_same_face"]) for r in rs) / len(rs),
+            median_position_error_m=float(np.median([r["rest_position_error_m"] for r in rs])),
+            median_tilt_deg=float(np.median([r["rest_tilt_deg"] for r in rs])),
+        )
+        for m, rs in sorted(by.items())
+    ]
+
+
+def main_methods(records: Sequence[dict[str, Any]], gripper: str, variants: Mapping[str, str]) -> list[str]:
+    """The methods of a gripper's main table: every method with records but the ablation variants."""
+    return [m for m in _by_method(_of_gripper(records, gripper)) if m not in variants]
+
+
+def ablation_tables(
+    records: Sequence[dict[str, Any]], gripper: str, variants: Mapping[str, str]
+) -> dict[str, list[MethodRow]]:
+    """Per base method with evaluated variants: the table of the base and its variants, on the (task, run seed)
+    pairs all of them ran (variants may run fewer seeds than the main evaluation).
+
+    Args:
+      records: Records of any grippers and methods.
+      gripper: The gripper to tabulate.
+      variants: Variant name -> base method name (``rb.reorient_methods.VARIANTS``).
+    """
+    by_method = _by_method(_of_gripper(records, gripper))
+    out: dict[str, list[MethodRow]] = {}
+    for base in sorted({b for v, b in variants.items() if v in by_method and b in by_method}):
+        group = [base, *sorted(v for v, b in variants.items() if b == base and v in by_method)]
+        keys = set.intersection(*(set(by_method[m]) for m in group))
+        if keys:
+            subset = [r for m in group for k, r in by_method[m].items() if k in keys]
+            out[base] = method_table(subset, gripper, group)
+    return out
+
+
+def _row_json(row: MethodRow, classes: Sequence[ClassSuccess], rest: Sequence[RestSummary]) -> dict[str, Any]:
+    """One method's entry of the summary JSON."""
+    out: dict[str, Any] = {
+        "n_tasks": row.n_tasks,
+        "n_seeds": row.n_seeds,
+        **{k: _round(getattr(row, k), 2) for k in ("reorient", "place", "overall", "overall_std")},
+        **{k: _round(getattr(row, k), 2) for k in ("overall_min", "overall_max")},
+        **{k: _round(getattr(row, k), 3) for k in ("planning_s", "execution_s", "trajectory_rad")},
+        "n_common": row.n_common,
+        **{k: _round(getattr(row, k), 3) for k in ("task_planning_s", "task_execution_s", "task_trajectory_rad")},
+        "robot_contact_tasks": row.robot_contact_tasks,
+        "failure_stages": dict(row.failure_stages),
+        "classes": {c.target_class: {"success": c.successes, "n": c.n} for c in classes if c.method == row.method},
+    }
+    for r in rest:
+        if r.method == row.method:
+            out["rest"] = {
+                "n": r.n,
+                "same_face": _round(r.same_face, 2),
+                "median_position_error_m": _round(r.median_position_error_m, 4),
+                "median_tilt_deg": _round(r.median_tilt_deg, 2),
+            }
+    return out
+
+
+def summary_json(
+    records: Sequence[dict[str, Any]], gripper: str, variants: Mapping[str, str] | None = None
+) -> dict[str, Any]:
     """The summary committed as ``docs/eval/<gripper>.json``.
 
     Rates are percentages rounded to 2 decimals; times (s) and lengths (rad) are rounded to 3 decimals; absent
-    medians are null. ``paper`` holds the paper's rows for the methods that have one.
+    medians are null. ``paper`` holds the paper's rows for the methods that have one. ``methods`` holds the main
+    table (every method but the ablation ``variants``, name -> base), ``ablations`` each base with its variants.
 
     Raises:
       ConfigError: No records of ``gripper``.
     """
+    variants = variants or {}
     d = direct_summary(records, gripper)
-    rows = method_table(records, gripper)
+    rows = method_table(records, gripper, main_methods(records, gripper, variants))
     classes = class_success(records, gripper)
-    methods: dict[str, dict[str, Any]] = {}
-    for row in rows:
-        methods[row.method] = {
-            "n_tasks": row.n_tasks,
-            "n_seeds": row.n_seeds,
-            **{k: _round(getattr(row, k), 2) for k in ("reorient", "place", "overall", "overall_std")},
-            **{k: _round(getattr(row, k), 2) for k in ("overall_min", "overall_max")},
-            **{k: _round(getattr(row, k), 3) for k in ("planning_s", "execution_s", "trajectory_rad")},
-            "n_common": row.n_common,
-            **{k: _round(getattr(row, k), 3) for k in ("task_planning_s", "task_execution_s", "task_trajectory_rad")},
-            "robot_contact_tasks": row.robot_contact_tasks,
-            "failure_stages": dict(row.failure_stages),
-            "classes": {c.target_class: {"success": c.successes, "n": c.n} for c in classes if c.method == row.method},
-        }
-    for rest in rest_summary(records, gripper):
-        if rest.method in methods:
-            methods[rest.method]["rest"] = {
-                "n": rest.n,
-                "same_face": _round(rest.same_face, 2),
-                "median_position_error_m": _round(rest.median_position_error_m, 4),
-                "median_tilt_deg": _round(rest.median_tilt_deg, 2),
-            }
+    rest = rest_summary(records, gripper)
+    methods = {row.method: _row_json(row, classes, rest) for row in rows}
+    ablations = {
+        base: {row.method: _row_json(row, (), ()) for row in table}
+        for base, table in ablation_tables(records, gripper, variants).items()
+    }
     paper = {m: asdict(p) for (g, m), p in PAPER.items() if g == gripper}
     return {
         "gripper": gripper,
@@ -408,6 +486,7 @@ def summary_json(records: Sequence[dict[str, Any]], gripper: str) -> dict[str, A
             "stages": dict(d.stages),
         },
         "methods": methods,
+        "ablations": ablations,
         "paper": {
             "n_tasks": PAPER_N_KEPT,
             "n_all": PAPER_N_ALL,
@@ -551,44 +630,6 @@ def write_plots(records: Sequence[dict[str, Any]], out_dir: str | Path) -> list[
     return paths
 
 
-@dataclass(frozen=True)
-class RestSummary:
-    """Labels against execution for one method: executed reorientations whose rest pose was compared with the drop
-    that labels their release (records without the comparison, from older runs, are left out).
-
-    Attributes:
-      method: Method name.
-      n: Compared reorientations.
-      same_face: % resting on the predicted face.
-      median_position_error_m: Median horizontal distance between predicted and actual rest (m).
-      median_tilt_deg: Median angle between the predicted and actual up direction (deg).
-    """
-
-    method: str
-    n: int
-    same_face: float
-    median_position_error_m: float
-    median_tilt_deg: float
-
-
-def rest_summary(records: Sequence[dict[str, Any]], gripper: str) -> list[RestSummary]:
-    """:class:`RestSummary` per method of a gripper (methods without any compared reorientation are left out)."""
-    by: dict[str, list[dict[str, Any]]] = {}
-    for r in _of_gripper(records, gripper):
-        if r["method"] != DIRECT and r.get("rest_same_face") is not None:
-            by.setdefault(r["method"], []).append(r)
-    return [
-        RestSummary(
-            method=m,
-            n=len(rs),
-            same_face=100.0 * sum(bool(r["rest_same_face"]) for r in rs) / len(rs),
-            median_position_error_m=float(np.median([r["rest_position_error_m"] for r in rs])),
-            median_tilt_deg=float(np.median([r["rest_tilt_deg"] for r in rs])),
-        )
-        for m, rs in sorted(by.items())
-    ]
-
-
 def _rest_table(rows: Sequence[RestSummary]) -> str:
     """Labels vs execution, one row per method."""
     lines = [
@@ -600,6 +641,28 @@ def _rest_table(rows: Sequence[RestSummary]) -> str:
         for r in rows
     ]
     return "\n".join(lines) + "\n"
+
+
+FAILURES_FILE = "failures.csv"
+FAILURE_COLUMNS = ("gripper", "method", "run_seed", "task", "target_class", "failure_stage", "failure")
+
+
+def write_failures(records: Sequence[dict[str, Any]], path: str | Path) -> int:
+    """Writes every failed method record (not the direct filter's) as one CSV row of :data:`FAILURE_COLUMNS`,
+    sorted by gripper, method, run seed and task; returns the number of rows."""
+    import csv
+
+    failed = sorted(
+        (r for r in records if r["method"] != DIRECT and not r["success"]),
+        key=lambda r: (r["gripper"], r["method"], r["run_seed"], r["task"]),
+    )
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(FAILURE_COLUMNS)
+        for r in failed:
+            row = {**r, "failure_stage": r["failure_stage"] or NO_STAGE}
+            w.writerow([row.get(k, "") for k in FAILURE_COLUMNS])
+    return len(failed)
 
 
 def _failure_table(d: DirectSummary, rows: Sequence[MethodRow]) -> str:
@@ -621,13 +684,20 @@ def _class_table(cs: Sequence[ClassSuccess]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(records: Sequence[dict[str, Any]], out_dir: str | Path, meta: dict[str, Any]) -> Path:
-    """Writes ``report.md``, ``<gripper>.json`` per gripper present (:func:`summary_json`) and the plots.
+def write_report(
+    records: Sequence[dict[str, Any]],
+    out_dir: str | Path,
+    meta: dict[str, Any],
+    variants: Mapping[str, str] | None = None,
+) -> Path:
+    """Writes ``report.md``, ``<gripper>.json`` per gripper present (:func:`summary_json`), ``failures.csv``
+    (:func:`write_failures`) and the plots.
 
     Args:
       records: Records of one evaluation (any grippers).
       out_dir: Output folder, created if needed; plots are linked relative to it.
       meta: What to record about the run (command, date, machine, wall time, ...), rendered as a list in order.
+      variants: Ablation variant -> base method (``rb.reorient_methods.VARIANTS``): tabulated apart, as ablations.
 
     Returns:
       The path of ``report.md``.
@@ -640,11 +710,13 @@ def write_report(records: Sequence[dict[str, Any]], out_dir: str | Path, meta: d
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     plots = write_plots(records, out_dir)
+    n_failed = write_failures(records, out_dir / FAILURES_FILE)
     parts = ["# Evaluation report\n", "\n".join(f"- **{k}**: {v}" for k, v in meta.items()) + "\n"]
+    parts.append(f"Every failed run and the stage that failed: [{FAILURES_FILE}]({FAILURES_FILE}) ({n_failed} rows).\n")
     for g in grippers(records):
-        (out_dir / f"{g}.json").write_text(json.dumps(summary_json(records, g), indent=2) + "\n")
+        (out_dir / f"{g}.json").write_text(json.dumps(summary_json(records, g, variants), indent=2) + "\n")
         d = direct_summary(records, g)
-        rows = method_table(records, g)
+        rows = method_table(records, g, main_methods(records, g, variants or {}))
         parts += [
             f"## {g}\n",
             f"Direct pick-and-place planned {d.planned} of {d.n_tasks} tasks ({_fmt(d.rate)} %; paper "
@@ -657,6 +729,8 @@ def write_report(records: Sequence[dict[str, Any]], out_dir: str | Path, meta: d
             "### Success per target class\n",
             _class_table(class_success(records, g)),
         ]
+        for base, table in ablation_tables(records, g, variants or {}).items():
+            parts += [f"### Ablations of {base}\n", markdown_table(table, g)]
         rest = rest_summary(records, g)
         if rest:
             parts += [

@@ -142,6 +142,11 @@ def validate(spec: EvalSpec) -> None:
         raise ConfigError("at least one run seed is needed")
     shelf.layout_config(spec.layout)
     pipeline.validate_config(spec.config)
+    if any(reorient_methods.VARIANTS.get(m, (m, {}))[0] == "reorientbot" for m in spec.methods):
+        from rb import selection
+
+        for g in spec.grippers:  # the scorers' errors (missing, other gripper or kind) before any work
+            selection.load_scorers(g, str(spec.config.methods.reorientbot.scorers))
 
 
 def _pile_path(folder: Path, seed: int) -> Path:
@@ -452,7 +457,7 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
         f.write(json.dumps(run) + "\n")
     report_path = None
     if report:
-        from rb import eval_report
+        from rb import eval_report, reorient_methods
 
         records = [done[u.key] for u in mine]
         meta: dict[str, Any] = {
@@ -464,7 +469,8 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
                 f"`{r['command']}` ({r['date']}; {r['machine']}; {r['wall_s']} s; {r['units_run']} units; "
                 f"layout {r['layout']}, scene {r['scene']})"
             )
-        report_path = eval_report.write_report(records, spec.out, meta)
+        variants = {v: base for v, (base, _) in reorient_methods.VARIANTS.items()}
+        report_path = eval_report.write_report(records, spec.out, meta, variants)
     return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
 
 

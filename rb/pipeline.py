@@ -201,6 +201,7 @@ class TaskResult:
 FAILURE_STAGES = (
     "no_goal_grasp",
     "direct",  # direct pick-and-place only, and it did not plan
+    "reorient_pick",  # no grasp on the target in the pile can be picked (methods that check it)
     "reorient_plan",
     "reorient_suction",
     "regrasp_plan",
@@ -500,14 +501,18 @@ def run_task(
         with _Clock(run):
             choice = plan_method(ctx, job)
         reorient_planning = time.perf_counter() - t0
-        if choice is not None and choice.selection is not None and run.out is not None:
+        if isinstance(choice, reorient_methods.NoReorientation):
+            failure, stage = choice.reason, choice.stage
+            choice = None
+        elif choice is not None and choice.selection is not None and run.out is not None:
             from rb import selection
 
             run.pictures.append(
                 selection.write_picture(choice.selection, heightmap, run.out / "selection.png", choice.poses_tried)
             )
         if choice is None:
-            failure, stage = f"no {method} reorientation could be planned", "reorient_plan"
+            if not stage:
+                failure, stage = f"no {method} reorientation could be planned", "reorient_plan"
         else:
             above = np.array([0.0, 0.0, c.primitives.reorient_above])
             failure = _execute_transport(run, ctx, choice.transport, choice.pose, above, "reorient")

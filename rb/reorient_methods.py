@@ -116,7 +116,20 @@ class ReorientChoice:
     selection: Any = None
 
 
-Method = Callable[[primitives.MotionContext, ReorientJob], "ReorientChoice | None"]
+@dataclass(frozen=True)
+class NoReorientation:
+    """Why a method has no reorientation, when it can tell more than "none planned" (None).
+
+    Attributes:
+      stage: The pipeline's failure stage (``rb.pipeline.FAILURE_STAGES``).
+      reason: One line for the task's failure message.
+    """
+
+    stage: str
+    reason: str
+
+
+Method = Callable[[primitives.MotionContext, ReorientJob], "ReorientChoice | NoReorientation | None"]
 
 
 def _above(job: ReorientJob) -> np.ndarray:
@@ -232,14 +245,16 @@ def pickable_pile_grasps(
     ]
 
 
-def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
+def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | NoReorientation | None:
     """The learned selection (see the module docstring and :mod:`rb.selection`)."""
     from rb import selection
 
     picks = job.pick_grasps(None)
     usable = pickable_pile_grasps(ctx, job.T_world_obj, picks)
     if not usable:
-        return None
+        return NoReorientation(
+            "reorient_pick", f"none of the {len(picks)} grasps on the target in the pile can be picked"
+        )
     sel = selection.select(
         job.ts.gripper,
         job.ts.target_class,
@@ -286,7 +301,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 def _variant(name: str) -> Method:
     base, overrides = VARIANTS[name]
 
-    def run(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | None:
+    def run(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | NoReorientation | None:
         config = ConfigDict(job.config.to_dict())
         config[base].update(overrides)
         return BASE_METHODS[base](ctx, replace(job, config=config))

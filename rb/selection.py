@@ -31,6 +31,7 @@ from ml_collections import ConfigDict
 
 from plan import candidates as cand_lib
 from plan.grasps import GraspSet
+from rb.errors import ModelError
 
 
 def default_config() -> ConfigDict:
@@ -77,17 +78,24 @@ class Selection:
 def load_scorers(gripper: str, folder: str = ""):
     """(pickable, reorientable) :class:`learn.scorer.Scorer` of a gripper, from ``folder`` or the shipped defaults.
 
-    Raises ModelError naming the kind and gripper of a folder that holds another (see ``Scorer.load``).
+    Raises ModelError naming the kind and gripper of a folder that holds another (see ``Scorer.load``), and, for a
+    folder without one of the two scorers, the commands that make it.
     """
-    from learn.scorer import Scorer
+    from learn.scorer import META_FILE, Scorer
 
-    if folder:
-        root = Path(folder)
-        return (
-            Scorer.load(root / f"pickable_{gripper}", kind="pickable", gripper=gripper),
-            Scorer.load(root / f"reorientable_{gripper}", kind="reorientable", gripper=gripper),
-        )
-    return Scorer.load(kind="pickable", gripper=gripper), Scorer.load(kind="reorientable", gripper=gripper)
+    if not folder:
+        return Scorer.load(kind="pickable", gripper=gripper), Scorer.load(kind="reorientable", gripper=gripper)
+    root = Path(folder)
+    out = []
+    for kind in ("pickable", "reorientable"):
+        path = root / f"{kind}_{gripper}"
+        if not (path / META_FILE).is_file():
+            raise ModelError(
+                f"no {kind} scorer for the {gripper} gripper in {root} (looked for {path / META_FILE}); make it with "
+                f"`rb train --config configs/{kind}.py --workdir W` and `rb export W --out {path}`"
+            )
+        out.append(Scorer.load(path, kind=kind, gripper=gripper))
+    return tuple(out)
 
 
 def select(

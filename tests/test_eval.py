@@ -26,6 +26,10 @@ def test_task_ranges():
         (["--layout", "tall"], "unknown shelf layout 'tall'"),
         (["--config.scene=voxels"], "unknown planning scene 'voxels'"),
         (["--repeats", "0"], "at least one run seed"),
+        (
+            ["--methods", "reorientbot_k1", "--config.methods.reorientbot.scorers=/no/scorers"],
+            "no pickable scorer for the i_shape gripper in /no/scorers",
+        ),
     ],
 )
 def test_bad_input_fails_in_one_line_before_any_work(tmp_path, capsys, args, message):

@@ -17,7 +17,7 @@ I_OUTCOMES = {
     ("reorientbot", 0): ("TTTTTT", "TFTTTT"),  # reorient 6/6, place 5/6, overall 5/6
     ("reorientbot", 1): ("TTTTTT", "TTTTTT"),  # all
 }
-BASE_S = {"heuristic": 1.0, "reorientbot": 0.5}
+BASE_S = {"heuristic": 1.0, "reorientbot": 0.5, "reorientbot_k1": 0.7}
 
 
 def record(method, task, seed, reoriented, success, gripper="i_shape", **kw):
@@ -239,3 +239,46 @@ def test_write_report_writes_plots_and_links_them(tmp_path, records):
         assert json.loads((tmp_path / "out" / f"{g}.json").read_text()) == er.summary_json(records, g)
     with pytest.raises(ConfigError):
         er.write_report([], tmp_path / "empty", meta)
+
+
+def test_ablations_are_tabulated_apart_on_the_pairs_all_of_them_ran(tmp_path, records):
+    # A variant of reorientbot on seed 0 only: it solves tasks 0-2 of the six.
+    variant = [record("reorientbot_k1", t, 0, True, t < 3) for t in range(6)]
+    rs = records + variant
+    variants = {"reorientbot_k1": "reorientbot"}
+    assert er.main_methods(rs, "i_shape", variants) == ["heuristic", "reorientbot"]
+    table = er.ablation_tables(rs, "i_shape", variants)["reorientbot"]
+    assert [r.method for r in table] == ["reorientbot", "reorientbot_k1"]
+    assert [r.n_seeds for r in table] == [1, 1]  # reorientbot restricted to the variant's seed
+    assert table[0].overall == pytest.approx(500 / 6) and table[1].overall == 50.0
+    assert table[0].n_common == 2  # tasks 0 and 2: both solved (reorientbot fails task 1 on seed 0)
+    s = er.summary_json(rs, "i_shape", variants)
+    assert list(s["methods"]) == ["heuristic", "reorientbot"]  # the main table's timing is not narrowed
+    assert s["methods"]["heuristic"]["n_common"] == 4
+    assert s["ablations"]["reorientbot"]["reorientbot_k1"]["overall"] == 50.0
+    text = er.write_report(rs, tmp_path / "out", {}, variants).read_text()
+    assert "### Ablations of reorientbot" in text and "| reorientbot_k1 | 100.0 | 50.0 | 50.0 |" in text
+
+
+def test_failures_csv_lists_every_failed_run_with_its_stage(tmp_path, records):
+    import csv
+
+    n = er.write_failures(records, tmp_path / "failures.csv")
+    with open(tmp_path / "failures.csv") as f:
+        rows = list(csv.DictReader(f))
+    failed = [r for r in records if r["method"] != "direct" and not r["success"]]
+    assert n == len(rows) == len(failed) > 0
+    assert tuple(rows[0]) == er.FAILURE_COLUMNS
+    assert {r["failure_stage"] for r in rows} <= {"placed_off_goal", "reorient_plan", "execution_contact"}
+    assert rows == sorted(rows, key=lambda r: (r["gripper"], r["method"], int(r["run_seed"]), r["task"]))
+
+
+def test_rest_summary_counts_the_compared_reorientations(records):
+    rs = [dict(r) for r in records]
+    compared = [r for r in rs if r["method"] == "reorientbot" and r["gripper"] == "i_shape"][:4]
+    for r, same, err in zip(compared, (True, True, True, False), (0.002, 0.004, 0.006, 0.2), strict=True):
+        r.update(rest_same_face=same, rest_position_error_m=err, rest_tilt_deg=0.0 if same else 90.0)
+    (row,) = er.rest_summary(rs, "i_shape")
+    assert (row.method, row.n, row.same_face) == ("reorientbot", 4, 75.0)
+    assert row.median_position_error_m == pytest.approx(0.005) and row.median_tilt_deg == 0.0
+    assert er.summary_json(rs, "i_shape")["methods"]["reorientbot"]["rest"]["same_face"] == 75.0

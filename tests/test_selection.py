@@ -126,3 +126,21 @@ def test_ablation_variants_run_their_base_method_with_overrides(monkeypatch):
     assert job.config.reorientbot.top_k == 10  # the job's own config is left alone
     block = rm.method_settings("reorientbot_no_length", rm.default_config().to_dict())
     assert block["use_length"] is False and block["top_k"] == 10
+
+
+def test_scorers_of_another_kind_are_refused(tmp_path):
+    from learn.scorer import default_dir
+    from rb.errors import ModelError
+
+    (tmp_path / "pickable_i_shape").symlink_to(default_dir("reorientable", "i_shape"))
+    with pytest.raises(ModelError, match="holds a 'reorientable' scorer, not 'pickable'"):
+        selection.load_scorers("i_shape", str(tmp_path))
+
+
+def test_a_missing_scorer_folder_says_how_to_make_it(tmp_path, capsys):
+    from rb import cli
+
+    assert cli.main(["run", "--task", "1006:right", "--scorers", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "no pickable scorer for the i_shape gripper" in err and "rb train --config configs/pickable.py" in err
+    assert "rb export W --out" in err and len(err.strip().splitlines()) == 1

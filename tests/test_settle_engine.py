@@ -160,7 +160,10 @@ def test_tail_stages_give_the_same_results_as_one_batch(engine):
     assert staged.stages == [8, 4] and engine.stages == [8]
     poses = _drop_poses(N_DROPS, seed=0)  # the queue of test_mjx_agrees_with_mujoco_c: its program is compiled
     a, b = engine.settle(poses), staged.settle(poses)
-    np.testing.assert_allclose(b.poses, a.poses, atol=1e-5)
+    # The same drops in a program of another batch size: equal up to float32 rounding carried through a settle
+    # (XLA's code for a batch of 4 is not bit-identical to that for 8: 2e-5 seen on one CPU), the same rest.
+    np.testing.assert_allclose(b.poses, a.poses, atol=1e-4)
+    np.testing.assert_array_equal(drops.resting_face(b.poses), drops.resting_face(a.poses))
     np.testing.assert_array_equal(b.settled, a.settled)
     np.testing.assert_array_equal(b.left_table, a.left_table)
     np.testing.assert_allclose(b.time_to_rest, a.time_to_rest, atol=1e-6)
