@@ -374,6 +374,9 @@ class RestSummary:
       same_face: % resting on the predicted face.
       median_position_error_m: Median horizontal distance between predicted and actual rest (m).
       median_tilt_deg: Median angle between the predicted and actual up direction (deg).
+      same_face_from_release: % whose drop from the object's pose at release (not the planned one) rests on the
+        actual face (None for records without it).
+      median_release_offset_m: Median distance between the planned and the actual release pose (m; None likewise).
     """
 
     method: str
@@ -381,6 +384,8 @@ class RestSummary:
     same_face: float
     median_position_error_m: float
     median_tilt_deg: float
+    same_face_from_release: float | None = None
+    median_release_offset_m: float | None = None
 
 
 def rest_summary(records: Sequence[dict[str, Any]], gripper: str) -> list[RestSummary]:
@@ -396,9 +401,17 @@ def rest_summary(records: Sequence[dict[str, Any]], gripper: str) -> list[RestSu
             same_face=100.0 * sum(bool(r["rest_same_face"]) for r in rs) / len(rs),
             median_position_error_m=float(np.median([r["rest_position_error_m"] for r in rs])),
             median_tilt_deg=float(np.median([r["rest_tilt_deg"] for r in rs])),
+            same_face_from_release=_percent([r.get("rest_same_face_from_release") for r in rs]),
+            median_release_offset_m=_median(r.get("release_offset_m") for r in rs),
         )
         for m, rs in sorted(by.items())
     ]
+
+
+def _percent(flags: Sequence[bool | None]) -> float | None:
+    """% True among the flags that are not None (None if all are)."""
+    known = [bool(f) for f in flags if f is not None]
+    return 100.0 * sum(known) / len(known) if known else None
 
 
 def main_methods(records: Sequence[dict[str, Any]], gripper: str, variants: Mapping[str, str]) -> list[str]:
@@ -449,6 +462,8 @@ def _row_json(row: MethodRow, classes: Sequence[ClassSuccess], rest: Sequence[Re
                 "same_face": _round(r.same_face, 2),
                 "median_position_error_m": _round(r.median_position_error_m, 4),
                 "median_tilt_deg": _round(r.median_tilt_deg, 2),
+                "same_face_from_release": _round(r.same_face_from_release, 2),
+                "median_release_offset_m": _round(r.median_release_offset_m, 4),
             }
     return out
 
@@ -633,13 +648,16 @@ def write_plots(records: Sequence[dict[str, Any]], out_dir: str | Path) -> list[
 def _rest_table(rows: Sequence[RestSummary]) -> str:
     """Labels vs execution, one row per method."""
     lines = [
-        "| method | reorientations compared | same face % | median position error (cm) | median tilt (deg) |",
-        "|---|---|---|---|---|",
+        "| method | reorientations compared | same face % | median position error (cm) | median tilt (deg) "
+        "| same face % from the actual release | median release offset (cm) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    lines += [
-        f"| {r.method} | {r.n} | {r.same_face:.1f} | {100 * r.median_position_error_m:.1f} | {r.median_tilt_deg:.1f} |"
-        for r in rows
-    ]
+    for r in rows:
+        offset = None if r.median_release_offset_m is None else 100 * r.median_release_offset_m
+        lines.append(
+            f"| {r.method} | {r.n} | {r.same_face:.1f} | {100 * r.median_position_error_m:.1f} | "
+            f"{r.median_tilt_deg:.1f} | {_fmt(r.same_face_from_release)} | {_fmt(offset)} |"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -227,6 +227,7 @@ class _Run:
     notes: list[str] = field(default_factory=list)
     extra_time: float = 0.0
     contacts: execute_lib.ContactMonitor | None = None
+    released: dict[str, np.ndarray] = field(default_factory=dict)  # stage -> the target's pose when the cup let go
 
     @property
     def m(self) -> mujoco.MjModel:
@@ -400,6 +401,7 @@ def _execute_transport(
     transfer, put = adapted if adapted is not None else (plan.transfer, plan.put)
     run.move(f"{stage}/transfer", transfer)
     run.move(f"{stage}/insert", put.insert)
+    run.released[stage] = run.target_pose()
     run.suction.release(run.d)
     run.move(f"{stage}/retreat", put.insert[::-1])
     return ""
@@ -524,7 +526,7 @@ def run_task(
                 rrt_times += ctx.rrt_times
                 run.n_checks += ctx.checker.n_checks
                 T1 = run.target_pose()
-                rest = drops.rest_agreement(ts.target_class, choice.pose, T1)
+                rest = drops.rest_agreement(ts.target_class, choice.pose, T1, run.released["reorient"])
                 with _Clock(run):
                     # Committed now (the object was moved): search the regrasp harder, and keep only the put
                     # plans that were found (a put that failed with less IK effort may succeed now).

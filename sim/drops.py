@@ -284,39 +284,59 @@ def resting_face(poses: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class RestAgreement:
-    """How a drop's predicted rest pose compares with where an object actually came to rest.
+    """How the drop that labels a release compares with where the object actually came to rest.
 
     Attributes:
-      predicted: (7,) the drop's final pose (:func:`settle_c` of the release).
-      same_face: Both rest with the same object axis up (:func:`resting_face`).
+      predicted: (7,) the drop's final pose (:func:`settle_c` of the planned release).
+      same_face: Predicted and actual rest with the same object axis up (:func:`resting_face`).
       position_error: Horizontal distance (m) between the predicted and the actual origin.
       tilt_error: Angle (rad) between the world vertical seen from the object in the two poses (0 when the object
         rests on the same face, whatever its yaw).
+      release_offset: Distance (m) between the planned release pose and the object's pose when the cup let go
+        (0 when not given).
+      release_angle: Rotation angle (rad) between the two.
+      same_face_from_release: The drop from the object's pose at release rests on the actual face: with
+        ``same_face`` False, the physics agrees and the release was off; with it False too, the drop world is not
+        the execution's (None when the release pose is not given).
     """
 
     predicted: np.ndarray
     same_face: bool
     position_error: float
     tilt_error: float
+    release_offset: float = 0.0
+    release_angle: float = 0.0
+    same_face_from_release: bool | None = None
 
 
-def rest_agreement(class_name: str, released: np.ndarray, actual: np.ndarray) -> RestAgreement:
+def rest_agreement(
+    class_name: str, planned: np.ndarray, actual: np.ndarray, released: np.ndarray | None = None
+) -> RestAgreement:
     """The drop that labels a release (the datagen's reference engine and physics) against the actual rest pose.
 
     Args:
       class_name: Object class.
-      released: (7,) pose the object was released at.
+      planned: (7,) pose the object was to be released at (what the label simulates).
       actual: (7,) pose it came to rest at.
+      released: (7,) its pose when the cup let go, if known.
     """
-    from rb.geometry import quat_to_mat
+    from rb.geometry import quat_angle, quat_to_mat
 
-    predicted = settle_c(class_name, np.asarray(released, dtype=float)[None]).poses[0]
-    both = np.stack([predicted, np.asarray(actual, dtype=float)])
+    starts = np.asarray(planned, dtype=float)[None]
+    if released is not None:
+        starts = np.concatenate([starts, np.asarray(released, dtype=float)[None]])
+    drops_ = settle_c(class_name, starts).poses
+    both = np.stack([drops_[0], np.asarray(actual, dtype=float)])
     up = quat_to_mat(both[:, 3:])[:, 2, :]
-    faces = resting_face(both)
-    return RestAgreement(
-        predicted=predicted,
-        same_face=bool(faces[0] == faces[1]),
-        position_error=float(np.linalg.norm(both[0, :2] - both[1, :2])),
-        tilt_error=float(np.arccos(np.clip(np.dot(up[0], up[1]), -1.0, 1.0))),
-    )
+    faces = resting_face(np.concatenate([both, drops_[1:]]))
+    out = {
+        "predicted": drops_[0],
+        "same_face": bool(faces[0] == faces[1]),
+        "position_error": float(np.linalg.norm(both[0, :2] - both[1, :2])),
+        "tilt_error": float(np.arccos(np.clip(np.dot(up[0], up[1]), -1.0, 1.0))),
+    }
+    if released is not None:
+        out["release_offset"] = float(np.linalg.norm(starts[1, :3] - starts[0, :3]))
+        out["release_angle"] = float(quat_angle(starts[1, 3:], starts[0, 3:]))
+        out["same_face_from_release"] = bool(faces[2] == faces[1])
+    return RestAgreement(**out)

@@ -278,7 +278,9 @@ def test_rest_summary_counts_the_compared_reorientations(records):
     compared = [r for r in rs if r["method"] == "reorientbot" and r["gripper"] == "i_shape"][:4]
     for r, same, err in zip(compared, (True, True, True, False), (0.002, 0.004, 0.006, 0.2), strict=True):
         r.update(rest_same_face=same, rest_position_error_m=err, rest_tilt_deg=0.0 if same else 90.0)
+    compared[0].update(rest_same_face_from_release=True, release_offset_m=0.01)  # one record with the release
     (row,) = er.rest_summary(rs, "i_shape")
     assert (row.method, row.n, row.same_face) == ("reorientbot", 4, 75.0)
+    assert row.same_face_from_release == 100.0 and row.median_release_offset_m == 0.01
     assert row.median_position_error_m == pytest.approx(0.005) and row.median_tilt_deg == 0.0
     assert er.summary_json(rs, "i_shape")["methods"]["reorientbot"]["rest"]["same_face"] == 75.0

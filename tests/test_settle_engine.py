@@ -190,3 +190,10 @@ def test_rest_agreement_compares_a_release_with_where_it_came_to_rest():
     assert not other.same_face
     assert other.position_error == pytest.approx(0.05, abs=1e-6)
     assert other.tilt_error == pytest.approx(np.pi / 2, abs=1e-3)
+    assert other.same_face_from_release is None and other.release_offset == 0.0
+    # Released 1 cm off the plan: the offset is measured, and the drop from there is compared too.
+    off = released.copy()
+    off[0] += 0.01
+    seen = drops.rest_agreement(CLASS, released, rested, released=off)
+    assert seen.release_offset == pytest.approx(0.01, abs=1e-9) and seen.release_angle < 1e-6
+    assert seen.same_face and seen.same_face_from_release
