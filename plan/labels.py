@@ -3,11 +3,18 @@
 Reorientable (FACTS "Reorientable labels"): for a grasp on the object in the pile and a reorientation candidate,
 graspable / placable / reorientable and the trajectory length, with the primitives the pipeline executes.
 
-Pickable (the paper's Sec. IV-B, FACTS "Pickable label"): an object settled at pose T_world_obj is pickable for
-a set of goal-feasible grasps (T_obj_tcp, the grasps that can place it at the goal) if one of them is reachable:
-IK (free yaw about the suction axis) at the pre-grasp ``pregrasp`` metres back along the suction axis and at
-``n_steps`` approach steps of ``step`` metres towards the surface, each solution collision-free against table,
-pile and shelf (and the object itself, except within ``contact_skip`` of the surface, where the cup touches it).
+Pickable (the paper's Sec. IV-B): an object settled at pose T_world_obj is pickable for a set of goal-feasible
+grasps (T_obj_tcp, the grasps that can place it at the goal) if one of them is reachable, by one of
+:data:`PICKABLE_CHECKS` (``check`` in :func:`default_config`):
+
+* ``approach`` (the original's test, and that of the shipped scorers' data): IK (free yaw about the suction axis) at
+  the pre-grasp ``pregrasp`` metres back along the suction axis and at ``n_steps`` approach steps of ``step`` metres
+  towards the surface, each solution collision-free against table, pile and shelf (and the object itself, except
+  within ``contact_skip`` of the surface, where the cup touches it);
+* ``regrasp``: what the regrasp after a reorientation needs, without its RRT queries (:func:`regrasp_label`): the
+  pick (pre-grasp, approach, lift with the object attached) and the put at the goal (pre-place 0.3 m out of the
+  opening, insertion) with one yaw about the suction axis;
+* ``regrasp_plan``: the regrasp as the pipeline plans it, RRT-Connect queries included.
 """
 
 import functools
@@ -26,10 +33,14 @@ from rb.geometry import pose_mul, rotate
 
 _AWAY = (10.0, 0.0, -5.0, 1.0, 0.0, 0.0, 0.0)  # where the target waits until a pose is labelled
 
+PICKABLE_CHECKS = ("approach", "regrasp", "regrasp_plan")
+
 
 def default_config() -> ConfigDict:
-    """The pickable test's geometry (the original's: 10 cm pre-grasp, 5 steps of 2 cm)."""
+    """The pickable test (``check``: :data:`PICKABLE_CHECKS`) and the approach test's geometry (the original's:
+    10 cm pre-grasp, 5 steps of 2 cm)."""
     c = ConfigDict()
+    c.check = "approach"
     c.pregrasp = 0.10
     c.n_steps = 5
     c.step = 0.02
@@ -141,6 +152,51 @@ class PickableLabeller:
         return np.asarray(path)
 
 
+def regrasp_label(
+    ctx: "MotionContext",
+    T_world_obj: np.ndarray,
+    T_obj_tcp: np.ndarray,
+    T_world_goal: np.ndarray,
+    offset: np.ndarray,
+    q_start: np.ndarray,
+    plan: bool = False,
+) -> bool:
+    """Whether a settled object can be regrasped with one goal grasp and put at the goal, as the pipeline does it.
+
+    Args:
+      ctx: Planning context of the scene (target class = the object; the shelf and its row); put plans are cached
+        in it, so the goal side is planned once per grasp for all the settled poses of a scene.
+      T_world_obj: (7,) the settled object.
+      T_obj_tcp: (7,) the goal grasp (object frame; the yaw about the suction axis is chosen at the put).
+      T_world_goal: (7,) the goal pose.
+      offset: (3,) world offset of the pre-place from the goal pose.
+      q_start: (7,) the arm's configuration (RRT start; IK seed).
+      plan: Also plan the two RRT-Connect queries (reach the pre-grasp, carry to the pre-place); without, only
+        the waypoints and straight lines (:func:`plan.primitives.screen_transport`).
+    """
+    from plan import primitives
+
+    if plan:
+        one = _one_grasp(T_obj_tcp)
+        done = primitives.plan_transport(ctx, T_world_obj, T_world_goal, one, offset, q_start, q_seed=q_start)
+        return done is not None
+    found = primitives.screen_transport(ctx, T_world_obj, T_world_goal, T_obj_tcp, offset, q_start)
+    return next(found, None) is not None
+
+
+def _one_grasp(T_obj_tcp: np.ndarray):
+    """A :class:`plan.grasps.GraspSet` of one grasp (7,) (point and normal from its pose)."""
+    from plan.grasps import GraspSet
+
+    T = np.asarray(T_obj_tcp, dtype=float)
+    return GraspSet(
+        points=T[None, :3],
+        normals=-rotate(T[3:], np.array([0.0, 0.0, 1.0]))[None],
+        T_obj_tcp=T[None],
+        pixels=np.zeros((1, 2), int),
+    )
+
+
 @dataclass(frozen=True)
 class ReorientableLabel:
     """Labels of one (grasp in the pile, reorientation candidate) pair.
@@ -178,7 +234,6 @@ def reorientable_label(
       preput: Height (m) of the pre-put above the candidate.
     """
     from plan import primitives
-    from plan.grasps import GraspSet
 
     offset = np.array([0.0, 0.0, preput])
     pick = primitives.plan_pick(ctx, T_world_obj, T_obj_tcp, q_start, free_yaw=True)
@@ -186,13 +241,9 @@ def reorientable_label(
     put = primitives.plan_put(ctx, T_world_candidate, grasp, offset, q_start, free_yaw=pick is None)
     if pick is None or put is None:
         return ReorientableLabel(pick is not None, put is not None, False, float("nan"))
-    one = GraspSet(
-        points=grasp[None, :3],
-        normals=-rotate(grasp[3:], np.array([0.0, 0.0, 1.0]))[None],
-        T_obj_tcp=grasp[None],
-        pixels=np.zeros((1, 2), int),
+    plan = primitives.plan_transport(
+        ctx, T_world_obj, T_world_candidate, _one_grasp(grasp), offset, q_start, pick_first=True
     )
-    plan = primitives.plan_transport(ctx, T_world_obj, T_world_candidate, one, offset, q_start, pick_first=True)
     if plan is None:
         return ReorientableLabel(True, True, False, float("nan"))
     return ReorientableLabel(True, True, True, plan.length)

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from ml_collections import ConfigDict
 
-from plan.collision import CollisionChecker
+from plan.collision import CollisionChecker, PlanningScene
 from plan.grasps import GraspSet
 from plan.ik import IKResult, IKSolver
 from plan.planner import MotionPlanner, PlanResult
@@ -123,6 +123,36 @@ class MotionContext:
     pick_cache: dict[bytes, PickPlan | None] = field(default_factory=dict)
     axis_cache: dict[bytes, bool] = field(default_factory=dict)
     last_failure: str = ""
+
+    @classmethod
+    def for_scene(
+        cls,
+        scene: PlanningScene,
+        rng: np.random.Generator,
+        config: ConfigDict | None = None,
+        margin: float | None = None,
+        put_cache: dict[bytes, PutPlan | None] | None = None,
+    ) -> MotionContext:
+        """The motion stack of a planning scene: its checker (``margin``: the checker's default if None), an IK
+        solver of the scene's gripper and RRT-Connect on the checker.
+
+        Args:
+          scene: The planning scene (its target class is the manipulated object).
+          rng: Seeds IK restarts and RRT queries.
+          config: :func:`default_config` if None.
+          margin: Collision margin (m) of the checker.
+          put_cache: Put plans carried over from an earlier context of the same static scene.
+        """
+        checker = CollisionChecker(scene) if margin is None else CollisionChecker(scene, margin=margin)
+        return cls(
+            checker=checker,
+            ik=IKSolver(scene.gripper),
+            planner=MotionPlanner(checker),
+            rng=rng,
+            config=config or default_config(),
+            target_class=scene.target_class or "",
+            put_cache={} if put_cache is None else put_cache,
+        )
 
     def rrt(self, q_start: np.ndarray, q_goal: np.ndarray) -> PlanResult:
         """One seeded RRT-Connect query in the checker's current state."""

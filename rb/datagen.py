@@ -141,6 +141,8 @@ class PickablePrep:
     goal_T_obj_tcp: np.ndarray  # (G, 7) goal-feasible grasps (T_obj_tcp)
     goal_points: np.ndarray  # (G, 3)
     goal_normals: np.ndarray  # (G, 3)
+    goal_pose: np.ndarray  # (7,) where the target goes on the shelf (the regrasp checks)
+    row: tuple[tuple[str, np.ndarray], ...]  # the shelf row's objects (class, pose)
 
 
 def pickable_prepare(unit: Unit, c: ConfigDict) -> tuple[PickablePrep | None, np.ndarray | None, dict]:
@@ -181,25 +183,46 @@ def pickable_prepare(unit: Unit, c: ConfigDict) -> tuple[PickablePrep | None, np
         goal_T_obj_tcp=goal.T_obj_tcp,
         goal_points=goal.points,
         goal_normals=goal.normals,
+        goal_pose=np.asarray(ts.goal.goal_pose, float),
+        row=tuple((ts.goal.class_name, np.asarray(p, float)) for p in ts.goal.row_poses),
     )
     return prep, scene_hm, stats
 
 
 def pickable_label(prep: PickablePrep, settled, c: ConfigDict) -> dict[str, np.ndarray]:
-    """Phase 2 of a pickable unit (in a worker): samples from its settled drops (:class:`sim.drops.DropResult`)."""
-    from plan.labels import PickableLabeller
+    """Phase 2 of a pickable unit (in a worker): samples from its settled drops (:class:`sim.drops.DropResult`),
+    labelled by the check ``c.labels.check`` (:data:`plan.labels.PICKABLE_CHECKS`)."""
+    from plan import labels
     from sim.robot import HOME_Q
 
     rng = prep.rng
-    labeller = PickableLabeller(c.gripper, prep.class_name, prep.heightmap, c.labels, shelf_config=prep.shelf_config)
+    check = c.labels.check
+    if check not in labels.PICKABLE_CHECKS:
+        raise ConfigError(unknown("pickable check", check, labels.PICKABLE_CHECKS))
+    if check == "approach":
+        labeller = labels.PickableLabeller(
+            c.gripper, prep.class_name, prep.heightmap, c.labels, shelf_config=prep.shelf_config
+        )
+    else:  # its own generator for IK and RRT, so that both regrasp checks draw the same grasps
+        u = prep.unit
+        ctx, offset = _regrasp_context(prep, c, np.random.default_rng([c.seed, u.pile_seed, u.slot, 3]))
     rows = []
     n_goal = len(prep.goal_T_obj_tcp)
     for i in range(len(prep.released)):
         for g in rng.choice(n_goal, size=min(c.grasps_per_candidate, n_goal), replace=False):
-            ok = (
-                bool(settled.settled[i])
-                and labeller.label(settled.poses[i], prep.goal_T_obj_tcp[g : g + 1], rng, HOME_Q).pickable
-            )
+            ok = bool(settled.settled[i])
+            if ok and check == "approach":
+                ok = labeller.label(settled.poses[i], prep.goal_T_obj_tcp[g : g + 1], rng, HOME_Q).pickable
+            elif ok:
+                ok = labels.regrasp_label(
+                    ctx,
+                    settled.poses[i],
+                    prep.goal_T_obj_tcp[g],
+                    prep.goal_pose,
+                    offset,
+                    HOME_Q,
+                    plan=check == "regrasp_plan",
+                )
             rows.append((i, int(g), ok))
     n = len(rows)
     idx = np.array([r[0] for r in rows], dtype=int)
@@ -213,6 +236,25 @@ def pickable_label(prep: PickablePrep, settled, c: ConfigDict) -> dict[str, np.n
         "grasp_axis": (-prep.goal_normals[gi]).astype(np.float32),
         "pickable": np.array([r[2] for r in rows], dtype=bool),
     }
+
+
+def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator):
+    """(motion context, pre-place offset) of a pickable unit's regrasp checks: the pile's height field without the
+    target, the shelf and its row, the primitives of a height-field scene."""
+    from plan import primitives
+    from plan.collision import PlanningScene
+
+    scene = PlanningScene(
+        gripper=c.gripper,
+        heightmap=prep.heightmap,
+        target_class=prep.class_name,
+        T_world_target=prep.init_pose,
+        static_objects=prep.row,
+        shelf_config=prep.shelf_config,
+    )
+    config = primitives.heightmap_scene_config()
+    ctx = primitives.MotionContext.for_scene(scene, rng, config)
+    return ctx, shelf.OPENING_DIRECTION * config.preplace_distance
 
 
 def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
@@ -237,10 +279,8 @@ def reorientable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray],
     """Samples, the pile heightmap (None without a target) and stats of one reorientable unit (in a worker)."""
     from plan import candidates as cand_lib
     from plan import primitives
-    from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
-    from plan.ik import IKSolver
+    from plan.collision import PlanningScene, pile_heightmap
     from plan.labels import reorientable_label
-    from plan.planner import MotionPlanner
     from rb import pipeline
     from sim import raycast, task
     from sim.robot import HOME_Q
@@ -262,24 +302,15 @@ def reorientable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray],
     stats.update(pick_grasps=len(grasps), candidates=len(cands))
     if len(grasps) == 0 or len(cands) == 0:
         return _empty("reorientable"), scene_hm, stats
-    checker = CollisionChecker(
-        PlanningScene(
-            gripper=c.gripper,
-            heightmap=hm,
-            target_class=cls,
-            T_world_target=T_init,
-            static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
-            shelf_config=ts.shelf_config,
-        )
-    )
-    ctx = primitives.MotionContext(
-        checker=checker,
-        ik=IKSolver(c.gripper),
-        planner=MotionPlanner(checker),
-        rng=rng,
-        config=c.primitives,
+    scene = PlanningScene(
+        gripper=c.gripper,
+        heightmap=hm,
         target_class=cls,
+        T_world_target=T_init,
+        static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
+        shelf_config=ts.shelf_config,
     )
+    ctx = primitives.MotionContext.for_scene(scene, rng, c.primitives)
     g_idx = rng.integers(0, len(grasps), c.pairs_per_unit)
     c_idx = rng.integers(0, len(cands), c.pairs_per_unit)
     labels = [

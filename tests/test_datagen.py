@@ -119,3 +119,27 @@ def test_mjx_settling_gives_the_c_engines_samples(dataset, tiny_config, tmp_path
         return
     with pytest.raises(ConfigError, match="mjx_batch"):
         datagen.generate(tmp_path / "y", "pickable", bad, workers=1, progress=False)
+
+
+def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
+    """The three pickable checks on the same settled drops: planning the regrasp (with its RRTs) implies its screen."""
+    from sim import drops
+
+    unit = next(u for u in datagen.units(tiny_config) if u.split == "val")
+    prep, _, _ = datagen.pickable_prepare(unit, tiny_config)
+    assert prep is not None
+    settled = drops.settle_c(prep.class_name, prep.released)
+    out = {}
+    for check in ("approach", "regrasp", "regrasp_plan"):
+        c = tiny_config.copy_and_resolve_references()
+        c.labels.check = check
+        again, _, _ = datagen.pickable_prepare(unit, c)  # the same draws for every check
+        out[check] = datagen.pickable_label(again, settled, c)
+    assert all(np.array_equal(out[k]["candidate_pose"], out["approach"]["candidate_pose"]) for k in out)
+    a, b = out["regrasp"], out["regrasp_plan"]
+    assert np.array_equal(a["grasp_point"], b["grasp_point"])  # the same grasps drawn: the labels compare
+    assert np.all(b["pickable"] <= a["pickable"])
+    bad = tiny_config.copy_and_resolve_references()
+    bad.labels.check = "teleport"
+    with pytest.raises(ConfigError, match="unknown pickable check 'teleport'"):
+        datagen.pickable_label(prep, settled, bad)
