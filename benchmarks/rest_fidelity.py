@@ -1,0 +1,137 @@
+"""Why a reorientation comes to rest elsewhere than its label's drop says: the same release in other drop worlds.
+
+For each task of an ``rb eval`` folder that a method reoriented, the task is run again (same method and run seed)
+and the object's pose when the cup let go is recorded; the release is then settled in
+
+* ``label``: the drop world of the labels (:func:`sim.drops.default_config`: one convex hull on a plane, 4 / 8
+  solver iterations), which is what the learned pickable scorer was trained on;
+* ``pieces``: the same with the object's convex pieces instead of their hull;
+* ``solver``: one hull, MuJoCo's default 100 / 50 solver iterations and the box table of the task world;
+* ``task_world``: the task's own world (pile, shelf, row) with the arm parked at home, no cup;
+
+and each rest is compared with the executed one by its resting face (:func:`sim.drops.resting_face`). Where only
+``task_world`` agrees, the pile or the world's contact model matters; where none does, the cup's release and retreat
+move the object.
+
+Usage: ``python benchmarks/rest_fidelity.py --eval docs/eval --gripper i_shape --method reorientbot --n 40
+[--workers 2] [--json out.json]``
+"""
+
+import argparse
+import json
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+WORLDS = ("label", "pieces", "solver", "task_world")
+
+
+def _settle_in_task_world(ts, release: np.ndarray) -> np.ndarray:
+    from plan import execute
+    from sim.robot import HOME_Q
+    from sim.settle import SettleParams, WindowSettle
+
+    d = ts.new_data(HOME_Q)
+    poses = ts.world.object_poses(d)
+    poses[ts.target] = release
+    ts.world.set_object_poses(d, poses)
+    m = ts.world.model
+    params = SettleParams()
+    tracker = WindowSettle(1, params)
+    steps = max(1, round(params.window / m.opt.timestep))
+    while d.time < params.horizon:
+        execute.hold(m, d, HOME_Q, steps * m.opt.timestep)
+        if tracker.update(ts.world.object_poses(d)[ts.target][None])[0]:
+            break
+    return ts.world.object_poses(d)[ts.target]
+
+
+def one(args: tuple[dict, str]) -> dict:
+    """Reruns one record's task and settles its release in each of :data:`WORLDS`."""
+    rec, layout = args
+    from rb import pipeline
+    from sim import drops, shelf, task
+    from sim import pile as pile_lib
+
+    p = pile_lib.simulate_pile(rec["pile_seed"])
+    ts = task.build_task_scene(
+        task.Task(rec["pile_seed"], rec["face"], rec["target"]),
+        rec["gripper"],
+        pile=p,
+        shelf_config=shelf.layout_config(layout),
+    )
+    seen: dict[str, np.ndarray] = {}
+    real = drops.rest_agreement
+
+    def spy(class_name, planned, actual, released=None):
+        seen.update(actual=np.asarray(actual), released=np.asarray(released))
+        return real(class_name, planned, actual, released)
+
+    drops.rest_agreement = spy
+    try:
+        pipeline.run_task(ts, method=rec["method"], seed=rec["run_seed"], try_direct=False)
+    finally:
+        drops.rest_agreement = real
+    out = {"task": rec["task"], "target_class": ts.target_class, "reoriented": bool(seen)}
+    if not seen:
+        return out
+    rel, cls = seen["released"], ts.target_class
+    pieces = drops.default_config()
+    pieces.collision = "pieces"
+    solver = drops.default_config()
+    solver.iterations, solver.ls_iterations, solver.table_type = 100, 50, "box"
+    rests = {
+        "label": drops.settle_c(cls, rel[None]).poses[0],
+        "pieces": drops.settle_c(cls, rel[None], config=pieces).poses[0],
+        "solver": drops.settle_c(cls, rel[None], config=solver).poses[0],
+        "task_world": _settle_in_task_world(ts, rel),
+    }
+    actual = int(drops.resting_face(seen["actual"][None])[0])
+    out.update({w: int(drops.resting_face(r[None])[0]) == actual for w, r in rests.items()})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--eval", required=True, help="an rb eval folder (results.jsonl, settings.json)")
+    ap.add_argument("--gripper", default="i_shape")
+    ap.add_argument("--method", default="reorientbot")
+    ap.add_argument("--seed", type=int, default=0, help="run seed of the records rerun")
+    ap.add_argument("--n", type=int, default=40, help="reoriented records rerun (the first ones)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    from rb.evaluation import read_results
+
+    folder = Path(args.eval)
+    layout = json.loads((folder / "settings.json").read_text())["layout"]
+    recs = [
+        r
+        for r in read_results(folder / "results.jsonl")
+        if r["gripper"] == args.gripper
+        and r["method"] == args.method
+        and r["run_seed"] == args.seed
+        and r["reoriented"]
+    ][: args.n]
+    with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+        rows = list(pool.map(one, [(r, layout) for r in recs]))
+    done = [r for r in rows if r["reoriented"]]
+    summary = {
+        "gripper": args.gripper,
+        "method": args.method,
+        "rerun": len(rows),
+        "reoriented_again": len(done),
+        "same_face_pct": {w: round(100.0 * sum(r[w] for r in done) / max(1, len(done)), 1) for w in WORLDS},
+        "none_agree": sum(not any(r[w] for w in WORLDS) for r in done),
+        "rows": rows,
+    }
+    print(json.dumps({k: v for k, v in summary.items() if k != "rows"}, indent=1))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(summary, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
