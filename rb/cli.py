@@ -151,6 +151,9 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
 def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import evaluation, pipeline
 
+    if args.report_only:
+        print(f"wrote {evaluation.report_folder(Path(args.out))}")
+        return 0
     config = apply_overrides(pipeline.default_config(), overrides)
     spec = evaluation.EvalSpec(
         out=Path(args.out),
@@ -319,6 +322,9 @@ def build_parser() -> argparse.ArgumentParser:
     evp.add_argument("--out", required=True, help="output folder (new, or this run's to resume it)")
     evp.add_argument("--direct-only", action="store_true", help="only the direct filter (no method runs)")
     evp.add_argument("--no-report", action="store_true", help="skip the tables, plots and report at the end")
+    evp.add_argument(
+        "--report-only", action="store_true", help="only write the report of every record already in --out (no runs)"
+    )
     evp.set_defaults(func=_eval, takes_overrides=True)
 
     dp = sub.add_parser(

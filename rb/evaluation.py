@@ -460,21 +460,41 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
         f.write(json.dumps(run) + "\n")
     report_path = None
     if report:
-        from rb import eval_report, reorient_methods
-
         records = [done[u.key] for u in mine]
-        meta: dict[str, Any] = {
-            "tasks": f"task seeds {spec.tasks.start}-{spec.tasks.stop - 1} x 3 faces = {len(tasks)} tasks",
-            "run seeds": ", ".join(str(s) for s in spec.seeds),
-        }
-        for i, r in enumerate(read_runs(spec.out), start=1):
-            meta[f"run {i}"] = (
-                f"`{r['command']}` ({r['date']}; {r['machine']}; {r['wall_s']} s; {r['units_run']} units; "
-                f"layout {r['layout']}, scene {r['scene']})"
-            )
-        variants = {v: base for v, (base, _) in reorient_methods.VARIANTS.items()}
-        report_path = eval_report.write_report(records, spec.out, meta, variants)
+        seeds = ", ".join(str(s) for s in spec.seeds)
+        tasks_line = f"task seeds {spec.tasks.start}-{spec.tasks.stop - 1} x 3 faces = {len(tasks)} tasks"
+        report_path = _write_report(spec.out, records, {"tasks": tasks_line, "run seeds": seeds})
     return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
+
+
+def _write_report(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) -> Path:
+    """The report of ``records`` in ``out``, the folder's invocations listed after ``meta``."""
+    from rb import eval_report, reorient_methods
+
+    meta = dict(meta)
+    for i, r in enumerate(read_runs(out), start=1):
+        meta[f"run {i}"] = (
+            f"`{r['command']}` ({r['date']}; {r['machine']}; {r['wall_s']} s; {r['units_run']} units; "
+            f"layout {r['layout']}, scene {r['scene']})"
+        )
+    variants = {v: base for v, (base, _) in reorient_methods.VARIANTS.items()}
+    return eval_report.write_report(records, out, meta, variants)
+
+
+def report_folder(out: Path) -> Path:
+    """Writes the report of every record in an evaluation folder (``rb eval --report-only``), running nothing.
+
+    Raises:
+      ConfigError: The folder holds no results.
+    """
+    path = Path(out) / RESULTS_FILE
+    if not path.is_file():
+        raise ConfigError(f"{out} holds no {RESULTS_FILE}; run `rb eval --out {out}` first")
+    records = read_results(path)
+    seeds = sorted({r["run_seed"] for r in records if r["method"] != DIRECT})
+    tasks = {r["task"] for r in records if r["method"] == DIRECT}
+    meta = {"tasks": f"{len(tasks)} tasks (every record of the folder)", "run seeds": ", ".join(map(str, seeds))}
+    return _write_report(Path(out), records, meta)
 
 
 def _settings(spec: EvalSpec) -> dict[str, Any]:

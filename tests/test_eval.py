@@ -158,3 +158,34 @@ def test_settings_of_the_first_format_are_upgraded(tmp_path):
     evaluation._check_settings(replace(spec, methods=("heuristic", "reorientbot")))
     saved = json.loads((tmp_path / "settings.json").read_text())
     assert saved["methods"]["reorientbot"]["top_k"] == 10 and "methods" not in saved["config"]
+
+
+def test_report_only_writes_the_report_of_every_record_and_runs_nothing(tmp_path, capsys):
+    out = tmp_path / "ev"
+    assert cli.main(["eval", "--out", str(out), "--report-only"]) == 2
+    assert "holds no results.jsonl" in capsys.readouterr().err
+    out.mkdir()
+    rec = {"task": "1:front", "target_class": "003_cracker_box", "gripper": "i_shape", "run_seed": 0}
+    lines = [
+        {**rec, "method": "direct", "direct_planned": False, "failure_stage": "pick_ik"},
+        {
+            **rec,
+            "method": "heuristic",
+            "direct_planned": False,
+            "reoriented": True,
+            "success": True,
+            "planning_s": 0.5,
+            "execution_s": 4.0,
+            "trajectory_rad": 3.0,
+            "task_planning_s": 1.0,
+            "task_execution_s": 9.0,
+            "task_trajectory_rad": 8.0,
+            "robot_contacts": 0,
+            "failure_stage": "",
+        },
+    ]
+    (out / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    assert cli.main(["eval", "--out", str(out), "--report-only"]) == 0
+    assert json.loads((out / "i_shape.json").read_text())["methods"]["heuristic"]["overall"] == 100.0
+    assert "1 tasks (every record of the folder)" in (out / "report.md").read_text()
+    assert (out / "results.jsonl").read_text().count("\n") == 2  # nothing was run
