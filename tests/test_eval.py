@@ -107,11 +107,10 @@ def test_a_unit_that_raises_is_recorded_and_the_run_goes_on(tmp_path, capsys, mo
     assert all(r["failure_stage"] == "error" and "planner exploded" in r["failure"] for r in records)
 
 
-def test_a_folder_gains_methods_but_a_method_keeps_its_settings(tmp_path):
-    from dataclasses import replace
-
-    spec = evaluation.EvalSpec(
-        out=tmp_path,
+def _spec(out):
+    """A one-task spec of the heuristic into ``out``."""
+    return evaluation.EvalSpec(
+        out=out,
         grippers=("i_shape",),
         methods=("heuristic",),
         tasks=range(0, 1),
@@ -121,6 +120,12 @@ def test_a_folder_gains_methods_but_a_method_keeps_its_settings(tmp_path):
         config=pipeline.default_config(),
         workers=1,
     )
+
+
+def test_a_folder_gains_methods_but_a_method_keeps_its_settings(tmp_path):
+    from dataclasses import replace
+
+    spec = _spec(tmp_path)
     evaluation._check_settings(spec)
     evaluation._check_settings(replace(spec, methods=("heuristic", "reorientbot_k1")))  # a new method adds its block
     saved = json.loads((tmp_path / "settings.json").read_text())
@@ -140,17 +145,7 @@ def test_a_folder_gains_methods_but_a_method_keeps_its_settings(tmp_path):
 def test_settings_of_the_first_format_are_upgraded(tmp_path):
     from dataclasses import replace
 
-    spec = evaluation.EvalSpec(
-        out=tmp_path,
-        grippers=("i_shape",),
-        methods=("heuristic",),
-        tasks=range(0, 1),
-        seeds=(0,),
-        pile_dir=None,
-        layout="original",
-        config=pipeline.default_config(),
-        workers=1,
-    )
+    spec = _spec(tmp_path)
     old = {"layout": "original", "pile_dir": None, "config": json.loads(spec.config.to_json())}
     old["config"]["methods"]["reorientbot"]["top_k"] = 3  # never run in this folder: not binding
     (tmp_path / "settings.json").write_text(json.dumps(old))
