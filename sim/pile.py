@@ -47,6 +47,11 @@ def default_config() -> ConfigDict:
     c.max_settle_time = 4.0
     c.table_margin = 0.0
     c.min_z = -0.02
+    # The original's containment rule: an object whose collision hull does not lie inside the square of this
+    # half-size (m) around the bin centre once the pile has settled is removed, and the rest settled again (its
+    # environment drops objects whose bounding box leaves (0.5, 0) +- 0.25 m). 0: off (objects that slid away from
+    # the pile stay, up to the table's edge).
+    c.keep_box = 0.0
     return c
 
 
@@ -58,7 +63,7 @@ class Pile:
       seed: The seed it was generated from.
       classes: Class name per kept object, (n,).
       poses: (n, 7) T_world_obj of the kept objects.
-      discarded: Classes of the objects that left the table.
+      discarded: Classes of the objects that left the table (or the ``keep_box``).
       settled: Whether every kept object passed the settle test before the time limit.
       sim_time: Simulated seconds used.
       config: The pile config, as a plain dict.
@@ -190,6 +195,23 @@ def on_table(poses: np.ndarray, c: ConfigDict) -> np.ndarray:
     return inside & (poses[:, 2] > c.min_z)
 
 
+def in_keep_box(classes: Sequence[str], poses: np.ndarray, c: ConfigDict) -> np.ndarray:
+    """Which objects' collision hulls lie inside the ``keep_box`` square around the bin centre, (n,) bool (all
+    True when the box is off)."""
+    from rb.geometry import rotate
+
+    half = float(c.get("keep_box", 0.0))
+    if half <= 0:
+        return np.ones(len(classes), bool)
+    center = np.asarray(c.bin_center, float)
+    out = np.zeros(len(classes), bool)
+    for i, (name, pose) in enumerate(zip(classes, np.asarray(poses), strict=True)):
+        v = object_registry.load(name).hull_vertices()
+        xy = (rotate(np.broadcast_to(pose[3:], (len(v), 4)), v) + pose[:3])[:, :2]
+        out[i] = bool(np.all(np.abs(xy - center) <= half))
+    return out
+
+
 def _settle(world: scene.World, d: mujoco.MjData, c: ConfigDict, params: SettleParams) -> bool:
     m = world.model
     steps = max(1, round(params.window / c.timestep))
@@ -234,11 +256,27 @@ def simulate_pile(seed: int, config: ConfigDict | None = None) -> Pile:
     if not np.isfinite(final).all():
         raise SceneError(f"pile seed {seed}: the simulation diverged (NaN poses)")
     keep = on_table(final, c)
+    classes, discarded = plan.classes, tuple(cls for cls, k in zip(plan.classes, keep, strict=True) if not k)
+    classes, final = tuple(cls for cls, k in zip(classes, keep, strict=True) if k), final[keep]
+    boxed = in_keep_box(classes, final, c)
+    if not boxed.all():
+        # The objects outside the box are removed; what they held up settles again, in a world without them.
+        discarded += tuple(cls for cls, b in zip(classes, boxed, strict=True) if not b)
+        classes, final = tuple(cls for cls, b in zip(classes, boxed, strict=True) if b), final[boxed]
+        world = build_pile_world(classes, c, with_bin=False, visuals=False)
+        t, d = d.time, mujoco.MjData(world.model)
+        world.set_object_poses(d, final)
+        d.time = t
+        settled = _settle(world, d, c, params) and settled
+        final = world.object_poses(d)
+        keep = on_table(final, c)
+        discarded += tuple(cls for cls, k in zip(classes, keep, strict=True) if not k)
+        classes, final = tuple(cls for cls, k in zip(classes, keep, strict=True) if k), final[keep]
     return Pile(
         seed=int(seed),
-        classes=tuple(cls for cls, k in zip(plan.classes, keep, strict=True) if k),
-        poses=final[keep],
-        discarded=tuple(cls for cls, k in zip(plan.classes, keep, strict=True) if not k),
+        classes=classes,
+        poses=final,
+        discarded=discarded,
         settled=bool(settled),
         sim_time=float(d.time),
         config=config_dict(c),
