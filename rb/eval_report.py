@@ -727,7 +727,7 @@ def write_report(
         raise ConfigError("no eval records to report")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    plots = write_plots(records, out_dir)
+    plots = write_plots([r for r in records if r["method"] not in (variants or {})], out_dir)  # the main methods
     n_failed = write_failures(records, out_dir / FAILURES_FILE)
     parts = ["# Evaluation report\n", "\n".join(f"- **{k}**: {v}" for k, v in meta.items()) + "\n"]
     parts.append(f"Every failed run and the stage that failed: [{FAILURES_FILE}]({FAILURES_FILE}) ({n_failed} rows).\n")
