@@ -144,3 +144,13 @@ def test_a_missing_scorer_folder_says_how_to_make_it(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "no pickable scorer for the i_shape gripper" in err and "rb train --config configs/pickable.py" in err
     assert "rb export W --out" in err and len(err.strip().splitlines()) == 1
+
+
+def test_bench_selection_times_the_real_selection():
+    from rb import bench
+
+    r = bench.bench_selection(1, "i_shape", None, repeats=1)
+    assert r["tasks"] == 1 and r["n_goal_grasps"] == selection.default_config().n_goal_grasps
+    (row,) = r["per_task"]
+    assert row["task"] == "0:front" and row["candidates"] > 1000 and row["scoring_s"] > 0
+    assert r["scoring_s_median"] == pytest.approx(row["scoring_s"], abs=1e-4)
