@@ -81,8 +81,7 @@ def _pipeline_config(args: argparse.Namespace):
     config = pipeline.default_config()
     if args.scorers:
         config.methods.reorientbot.scorers = args.scorers
-    base = reorient_methods.VARIANTS.get(args.method, (args.method, {}))[0]
-    if base == "reorientbot":
+    if reorient_methods.base_method(args.method) == "reorientbot":
         selection.load_scorers(args.gripper, str(config.methods.reorientbot.scorers))
     return config
 

@@ -142,7 +142,7 @@ def validate(spec: EvalSpec) -> None:
         raise ConfigError("at least one run seed is needed")
     shelf.layout_config(spec.layout)
     pipeline.validate_config(spec.config)
-    if any(reorient_methods.VARIANTS.get(m, (m, {}))[0] == "reorientbot" for m in spec.methods):
+    if any(reorient_methods.base_method(m) == "reorientbot" for m in spec.methods):
         from rb import selection
 
         for g in spec.grippers:  # the scorers' errors (missing, other gripper or kind) before any work
@@ -271,17 +271,36 @@ def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
         "task_planning_s": round(r.planning_time, 4),
         "task_execution_s": round(r.execution_time, 3),
         "task_trajectory_rad": round(r.trajectory_length, 3),
-        "rest_same_face": None if r.rest is None else r.rest.same_face,
-        "rest_position_error_m": None if r.rest is None else round(r.rest.position_error, 4),
-        "rest_tilt_deg": None if r.rest is None else round(math.degrees(r.rest.tilt_error), 2),
-        "release_offset_m": None if r.rest is None else round(r.rest.release_offset, 4),
-        "release_angle_deg": None if r.rest is None else round(math.degrees(r.rest.release_angle), 2),
-        "rest_same_face_from_release": None if r.rest is None else r.rest.same_face_from_release,
+        **_rest_fields(r.rest),
         "robot_contacts": int(r.robot_contacts),
         "contact_pairs": r.contact_pairs,
         "failure_stage": (r.direct_stage or r.failure_stage) if direct and not r.direct else r.failure_stage,
         "failure": r.failure,
         "wall_s": round(wall, 2),
+    }
+
+
+REST_FIELDS = (
+    "rest_same_face",
+    "rest_position_error_m",
+    "rest_tilt_deg",
+    "release_offset_m",
+    "release_angle_deg",
+    "rest_same_face_from_release",
+)
+
+
+def _rest_fields(rest) -> dict[str, Any]:
+    """The record's fields of a :class:`sim.drops.RestAgreement` (all None when nothing was reoriented)."""
+    if rest is None:
+        return dict.fromkeys(REST_FIELDS)
+    return {
+        "rest_same_face": rest.same_face,
+        "rest_position_error_m": round(rest.position_error, 4),
+        "rest_tilt_deg": round(math.degrees(rest.tilt_error), 2),
+        "release_offset_m": round(rest.release_offset, 4),
+        "release_angle_deg": round(math.degrees(rest.release_angle), 2),
+        "rest_same_face_from_release": rest.same_face_from_release,
     }
 
 
@@ -477,8 +496,7 @@ def _write_report(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]
             f"`{r['command']}` ({r['date']}; {r['machine']}; {r['wall_s']} s; {r['units_run']} units; "
             f"layout {r['layout']}, scene {r['scene']})"
         )
-    variants = {v: base for v, (base, _) in reorient_methods.VARIANTS.items()}
-    return eval_report.write_report(records, out, meta, variants)
+    return eval_report.write_report(records, out, meta, reorient_methods.variant_bases())
 
 
 def report_folder(out: Path) -> Path:

@@ -273,12 +273,14 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
     for k, R in enumerate(sel.poses):
         # Every pickable pile grasp, those the model rates best for this pose first.
         scored = [int(i) for i in sel.pick_order[k]]
-        order = scored + [i for i in usable if i not in set(scored)]
+        seen = set(scored)
+        order = scored + [i for i in usable if i not in seen]
         plan = primitives.plan_transport(
             ctx, job.T_world_obj, R, picks, above, job.q_start, order=order, q_seed=HOME_Q, pick_first=True
         )
         if plan is not None:
-            rest = [i for i in range(len(job.goal)) if i not in set(sel.goal_order[k].tolist())]
+            rated = set(sel.goal_order[k].tolist())
+            rest = [i for i in range(len(job.goal)) if i not in rated]
             return ReorientChoice(plan, R, (*(int(i) for i in sel.goal_order[k]), *rest), k + 1, sel)
     return None
 
@@ -319,6 +321,16 @@ def method(name: str) -> Method:
     if name not in METHODS:
         raise ConfigError(unknown("reorientation method", name, METHODS))
     return METHODS[name]
+
+
+def base_method(name: str) -> str:
+    """The method a name runs: a variant's base, else the name itself."""
+    return VARIANTS[name][0] if name in VARIANTS else name
+
+
+def variant_bases() -> dict[str, str]:
+    """Variant name -> base method name, for the reports' ablation tables."""
+    return {name: base for name, (base, _) in VARIANTS.items()}
 
 
 def method_settings(name: str, methods_config: dict[str, Any]) -> dict[str, Any]:
