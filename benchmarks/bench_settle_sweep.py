@@ -1,6 +1,6 @@
 """Settles/s of the MJX engine under drop-physics variants, and how often each agrees with the default physics.
 
-Each variant overrides fields of :func:`sim.drops.default_config` (``timestep``, ``cone``, ``impratio``,
+Each variant overrides fields of :func:`sim.drops.batched_config` (``timestep``, ``cone``, ``impratio``,
 ``iterations``, ``ls_iterations``, ``max_contact_points``, ``collision``). Per class, the same ``--n`` drops
 (:func:`sim.drops.random_drop_poses`, seed 0) are settled by MJX with each variant; the first ``200 x workers``
 are also settled once by MuJoCo C with the default physics (or ``--reference``'s overrides) in a process pool,
@@ -73,7 +73,7 @@ def main() -> None:
 
     variants = [parse_variant(v) for v in args.variant] or [("default", [])]
     _, ref_overrides = parse_variant(f"reference:{args.reference}")
-    ref_config = apply_overrides(drops.default_config(), ref_overrides)
+    ref_config = apply_overrides(drops.batched_config(), ref_overrides)
     results = {
         "device": str(jax.devices()[0]),
         "n": args.n,
@@ -84,7 +84,7 @@ def main() -> None:
     if args.step_cost:
         for name in args.classes:
             for vname, overrides in variants:
-                rate = step_cost(name, apply_overrides(drops.default_config(), overrides), args.batch, args.step_cost)
+                rate = step_cost(name, apply_overrides(drops.batched_config(), overrides), args.batch, args.step_cost)
                 row = {"class": name, "variant": vname, "overrides": overrides, "env_steps_per_s": round(rate, 1)}
                 results["runs"].append(row)
                 print(json.dumps(row), flush=True)
@@ -97,7 +97,7 @@ def main() -> None:
             ref = list(pool.map(functools.partial(drops.settle_c, name, config=ref_config), chunks))
         faces_c = np.concatenate([drops.resting_face(r.poses) for r in ref])
         for vname, overrides in variants:
-            config = apply_overrides(drops.default_config(), overrides)
+            config = apply_overrides(drops.batched_config(), overrides)
             tail = {"min_tail_batch": args.min_tail_batch}
             if args.tail_shrink is not None:
                 tail["tail_shrink"] = args.tail_shrink

@@ -3,10 +3,12 @@
 For each task of an ``rb eval`` folder that a method reoriented, the task is run again (same method and run seed)
 and the object's pose when the cup let go is recorded; the release is then settled in
 
-* ``label``: the drop world of the labels (:func:`sim.drops.default_config`: one convex hull on a plane, 4 / 8
-  solver iterations), which is what the learned pickable scorer was trained on;
-* ``pieces``: the same with the object's convex pieces instead of their hull;
-* ``solver``: one hull, MuJoCo's default 100 / 50 solver iterations and the box table of the task world;
+* ``label``: the drop world of the labels (:func:`sim.drops.default_config`: one convex hull, the world's box
+  table and solver caps), which the pickable scorer's datasets are settled in;
+* ``label_pieces``: the same with the object's convex pieces instead of their hull;
+* ``batched``: the batched engines' drop world (:func:`sim.drops.batched_config`: one hull on a plane, 4 / 8 solver
+  iterations), which labelled the datasets before 2026-12-17;
+* ``batched_pieces``: the same with the pieces;
 * ``task_world``: the task's own world (pile, shelf, row) with the arm parked at home, no cup;
 
 and each rest is compared with the executed one by its resting face (:func:`sim.drops.resting_face`). Where only
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-WORLDS = ("label", "pieces", "solver", "task_world")
+WORLDS = ("label", "label_pieces", "batched", "batched_pieces", "task_world")
 
 
 def _settle_in_task_world(ts, release: np.ndarray) -> np.ndarray:
@@ -78,16 +80,12 @@ def one(args: tuple[dict, str]) -> dict:
     if not seen:
         return out
     rel, cls = seen["released"], ts.target_class
-    pieces = drops.default_config()
-    pieces.collision = "pieces"
-    solver = drops.default_config()
-    solver.iterations, solver.ls_iterations, solver.table_type = 100, 50, "box"
-    rests = {
-        "label": drops.settle_c(cls, rel[None]).poses[0],
-        "pieces": drops.settle_c(cls, rel[None], config=pieces).poses[0],
-        "solver": drops.settle_c(cls, rel[None], config=solver).poses[0],
-        "task_world": _settle_in_task_world(ts, rel),
-    }
+    configs = {"label": drops.default_config(), "batched": drops.batched_config()}
+    for name in list(configs):
+        configs[f"{name}_pieces"] = configs[name].copy_and_resolve_references()
+        configs[f"{name}_pieces"].collision = "pieces"
+    rests = {w: drops.settle_c(cls, rel[None], config=c).poses[0] for w, c in configs.items()}
+    rests["task_world"] = _settle_in_task_world(ts, rel)
     actual = int(drops.resting_face(seen["actual"][None])[0])
     out.update({w: int(drops.resting_face(r[None])[0]) == actual for w, r in rests.items()})
     return out

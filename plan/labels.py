@@ -38,9 +38,13 @@ PICKABLE_CHECKS = ("approach", "regrasp", "regrasp_plan")
 
 def default_config() -> ConfigDict:
     """The pickable test (``check``: :data:`PICKABLE_CHECKS`) and the approach test's geometry (the original's:
-    10 cm pre-grasp, 5 steps of 2 cm)."""
+    10 cm pre-grasp, 5 steps of 2 cm).
+
+    The default is ``"regrasp"``: the whole regrasp transport to the goal screened (pick, lift, put on the shelf),
+    which agreed with planning it (``"regrasp_plan"``, RRTs included) on 99.3 % of 5,376 samples, where the
+    original's ``"approach"`` test calls a third more poses pickable than a regrasp can use (docs/BENCHMARKS.md)."""
     c = ConfigDict()
-    c.check = "approach"
+    c.check = "regrasp"
     c.pregrasp = 0.10
     c.n_steps = 5
     c.step = 0.02

@@ -127,6 +127,15 @@ def _warm_pool(workers: int, class_name: str, pose):
     return pool
 
 
+def _batched_args(workers: int) -> tuple[list, list]:
+    """settle_c's params and config arguments for a pool.map of ``workers`` calls: the batched engines' physics
+    (:func:`sim.drops.batched_config`), so that MuJoCo C settles what the MJX and planar engines do."""
+    from sim import drops
+    from sim.settle import SettleParams
+
+    return [SettleParams()] * workers, [drops.batched_config()] * workers
+
+
 def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) -> dict:
     """Settles/s of the MJX engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool."""
     import jax
@@ -147,7 +156,7 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
         chunks = np.array_split(poses[:n_c], workers)
         with _warm_pool(workers, name, poses[0]) as pool:
             t = time.perf_counter()
-            ref = list(pool.map(drops.settle_c, [name] * workers, chunks))
+            ref = list(pool.map(drops.settle_c, [name] * workers, chunks, *_batched_args(workers)))
             c_s = time.perf_counter() - t
         faces_c = np.concatenate([drops.resting_face(x.poses) for x in ref])
         out[name] = {
@@ -213,7 +222,14 @@ def bench_candidates(
                     pick = rng.choice(len(cands), min(check, len(cands)), replace=False)
                     t = time.perf_counter()
                     ref = drops.DropResult.concatenate(
-                        list(pool.map(drops.settle_c, [name] * workers, np.array_split(cands.poses[pick], workers)))
+                        list(
+                            pool.map(
+                                drops.settle_c,
+                                [name] * workers,
+                                np.array_split(cands.poses[pick], workers),
+                                *_batched_args(workers),
+                            )
+                        )
                     )
                     direct_s = time.perf_counter() - t
                     got = one.result[pick]

@@ -44,8 +44,9 @@ def default_pickable_config() -> ConfigDict:
     c.targets_per_pile = 2  # target-class objects labelled per pile (each with a random goal face)
     c.candidates_per_unit = 32  # 1,050 piles x 2 targets x 32 drops x 2 grasps = 134,400 samples at most
     c.grasps_per_candidate = 2
-    # Settling engine of the released candidates: "c" (MuJoCo C in each worker) or "mjx" (each round's drops
-    # batched by class on the default JAX device, e.g. a GPU, in the main process).
+    # Settling engine of the released candidates: "c" (MuJoCo C in each worker, the world's physics) or "mjx"
+    # (each round's drops batched by class on the default JAX device, e.g. a GPU, in the main process, with the
+    # batched engines' physics); see drop_physics.
     c.settle_engine = "c"
     c.mjx_units_per_round = 256  # units whose drops are settled together (mjx)
     c.mjx_batch = 4096  # MJX slots per class (mjx)
@@ -264,7 +265,7 @@ def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.
     prep, scene_hm, stats = pickable_prepare(unit, c)
     if prep is None:
         return _empty("pickable"), scene_hm, stats
-    settled = drops.settle_c(prep.class_name, prep.released)
+    settled = drops.settle_c(prep.class_name, prep.released, config=drop_physics(c.settle_engine))
     stats["settled"] = int(settled.settled.sum())
     return pickable_label(prep, settled, c), scene_hm, stats
 
@@ -352,13 +353,22 @@ ENGINE_ONLY = ("mjx_units_per_round", "mjx_batch", "mjx_queue")  # how drops are
 
 def identity(c: ConfigDict) -> dict:
     """What a dataset's samples depend on, recorded in its manifest and compared on resume: the config without the
-    fields that only say how drops are batched, plus the drop physics of :func:`sim.drops.default_config`."""
-    from sim import drops
-
+    fields that only say how drops are batched, plus the drop physics of its settle engine (:func:`drop_physics`)."""
     out = {k: v for k, v in c.to_dict().items() if k not in ENGINE_ONLY}
     if "settle_engine" in out:
-        out["drop_physics"] = drops.default_config().to_dict()
+        out["drop_physics"] = drop_physics(out["settle_engine"]).to_dict()
     return out
+
+
+def drop_physics(settle_engine: str) -> ConfigDict:
+    """The drop physics a settle engine labels with: MuJoCo C the world's (:func:`sim.drops.default_config`, what the
+    executed releases rest in), MJX the batched engines' (:func:`sim.drops.batched_config`: a plane, 4 / 8 solver
+    caps; faster on a GPU, and its labels agree less often with execution)."""
+    from sim import drops
+
+    if settle_engine not in SETTLE_ENGINES:
+        raise ConfigError(unknown("settle_engine", settle_engine, SETTLE_ENGINES))
+    return drops.default_config() if settle_engine == "c" else drops.batched_config()
 
 
 def _prepare_work(args: tuple[Unit, str]):
@@ -406,7 +416,7 @@ def _pickable_mjx(
         for name in sorted({preps[i][0].class_name for i in ready}):
             mine = [i for i in ready if preps[i][0].class_name == name]
             if name not in engines:
-                engines[name] = settle_mjx.SettleEngine(name, batch=c.mjx_batch)
+                engines[name] = settle_mjx.SettleEngine(name, batch=c.mjx_batch, config=drop_physics("mjx"))
             result = engines[name].settle(np.concatenate([preps[i][0].released for i in mine]), queue=c.mjx_queue)
             ends = np.cumsum([len(preps[i][0].released) for i in mine])
             for i, a, b in zip(mine, np.concatenate([[0], ends[:-1]]), ends, strict=True):

@@ -18,31 +18,46 @@ from sim.settle import SettleParams, WindowSettle
 
 
 def default_config() -> ConfigDict:
-    """Drop physics (the world's, :func:`sim.scene.default_config`, with solver caps) and the leave-the-table rule.
+    """Drop physics of the labels: the world's (:func:`sim.scene.default_config`: box table, MuJoCo's 100 / 50
+    solver caps), the object as one convex hull, and the leave-the-table rule.
 
-    The table is a plane (MJX's box-mesh contacts let resting objects slide, its plane-mesh contacts agree with
-    MuJoCo C), so leaving the table is judged by the footprint ``table_half_size`` around ``table_center``.
+    This is the physics the executed robot's releases come to rest in. Re-settled in other drop worlds, 40 executed
+    I-shape reorientations rested on the labelled face for 95.0 % with this world, 95.0 % with the object's pieces
+    instead of the hull, and 87.5 % with :func:`batched_config` (``benchmarks/rest_fidelity.py``; docs/BENCHMARKS.md).
+    Leaving the table is judged by the footprint ``table_half_size`` around ``table_center``.
     """
     c = scene.default_config()
-    c.table_type = "plane"
     c.min_z = -0.05
-    # Solver caps for the batched engine (MJX runs a batch's solver loop until its slowest slot converges, so every
-    # iteration allowed is paid in every step). With MuJoCo C and the pieces, 8 / 8 rested 98.7-99.7 % of 300 drops
-    # per class on the same face as MuJoCo's 100 / 50, about what C agrees with itself under tiny perturbations. With
-    # one hull (below) 4 / 8 agrees with 8 / 8 as closely (97.7-99.7 % of 300 drops per class, none timed out; C with
-    # every drop 10 um higher: 98.3-100 %); 3 / 8, 4 / 6 and 4 / 4 do not (76-99 %, timeouts). See docs/BENCHMARKS.md.
-    c.iterations = 4
-    c.ls_iterations = 8
     # Contact dimensionality of the object's geoms: 0 keeps the assets' (condim 6: sliding, torsional and rolling
     # friction); 3 is sliding friction only, cheaper (see docs/BENCHMARKS.md for speed and agreement).
     c.contact_condim = 0
     # The object's collision shape: "hull", one convex hull of all its convex pieces; "pieces", the assets' pieces.
-    # Against a plane the two are the same shape: a plane only ever touches the extreme points of a body, and those
-    # are the vertices of the union's hull (mass and inertia are the assets' explicit ones either way). MuJoCo makes
-    # contact points per geom pair, so the contact model differs a little: resting faces agree with the pieces' for
-    # 91-100 % of drops per class. One hull means one collision pair instead of up to 16, which the batched engine
-    # pays for in every step (docs/BENCHMARKS.md). Objects resting on other objects need the pieces.
+    # Against a table the two are the same shape: a flat top only ever touches the extreme points of a body, and
+    # those are the vertices of the union's hull (mass and inertia are the assets' explicit ones either way). MuJoCo
+    # makes contact points per geom pair, so the contact model differs a little (resting faces agree with the
+    # pieces' for 91-100 % of drops per class). One hull means one collision pair instead of up to 16: MuJoCo C
+    # settles a drop ~1.3x faster, the batched engine pays every pair in every step. Objects resting on other
+    # objects need the pieces.
     c.collision = "hull"
+    return c
+
+
+def batched_config() -> ConfigDict:
+    """Drop physics of the batched engines (:mod:`sim.settle_mjx`, :mod:`sim.planar`): :func:`default_config` on a
+    plane, with solver caps for speed.
+
+    The table is a plane: MJX's box-mesh contacts let resting objects slide, its plane-mesh contacts agree with
+    MuJoCo C; and a plane is unchanged by the moves and turns of planar groups. MJX runs a batch's solver loop until
+    its slowest slot converges, so every iteration allowed is paid in every step. With MuJoCo C and the pieces, 8 / 8
+    rested 98.7-99.7 % of 300 random drops per class on the same face as MuJoCo's 100 / 50; with one hull 4 / 8
+    agrees with 8 / 8 as closely (97.7-99.7 %, none timed out); 3 / 8, 4 / 6 and 4 / 4 do not (76-99 %, timeouts).
+    Releases near a tipping point are another matter: executed reorientations rest on the face this physics
+    predicts less often than :func:`default_config`'s (87.5 % against 95.0 % of 40; docs/BENCHMARKS.md).
+    """
+    c = default_config()
+    c.table_type = "plane"
+    c.iterations = 4
+    c.ls_iterations = 8
     return c
 
 

@@ -72,7 +72,7 @@ def transfer(
     ``rep_poses`` (G, 7)): each trajectory is moved to the release, and the drop ends at the first window that
     the moved pose is off the table's footprint, else where the trajectory ended (settled, below the table or
     at the horizon), as :func:`sim.drops.settle_c` decides it."""
-    c = config or drops.default_config()
+    c = config or drops.batched_config()
     g = classes.group
     cos, sin = np.cos(classes.yaw)[:, None], np.sin(classes.yaw)[:, None]
     rel = traj.windows[:, :, :2][g] - rep_poses[g, None, :2]  # (N, K + 1, 2)
@@ -123,7 +123,7 @@ def settle_planar(
     The results are :func:`sim.drops.settle_c`'s, up to rounding (module docstring). Raises ConfigError for a
     drop world that planar moves change (a box table, whose edges the drops can meet, or pyramidal cones).
     """
-    c = config or drops.default_config()
+    c = config or drops.batched_config()
     if c.table_type != "plane" or c.cone != "elliptic":
         raise ConfigError(
             f"planar groups need a drop world unchanged by moves along the table and turns about the vertical: "

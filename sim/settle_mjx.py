@@ -72,7 +72,7 @@ class SettleEngine:
       class_name: Object class.
       batch: Slots simulated at once.
       params: Window settle test and horizon.
-      config: Drop physics (:func:`sim.drops.default_config`).
+      config: Drop physics (:func:`sim.drops.batched_config`).
       windows_per_call: Settle windows per device loop iteration between refills.
       tail_shrink: Once the queue is empty and at most ``batch // tail_shrink`` slots are busy, they continue in a
         batch that much smaller, and so on while a stage holds at least ``min_tail_batch`` slots (each stage is
@@ -99,7 +99,7 @@ class SettleEngine:
         self.class_name = class_name
         self.batch = batch
         self.params = params
-        self.config = config or drops.default_config()
+        self.config = config or drops.batched_config()
         self.world = drops.drop_world(class_name, self.config)
         self.model = mjx.put_model(self.world.model)
         self.qadr = int(self.world.object_qpos_adr[0])

@@ -55,7 +55,7 @@ def _sliding_trajectory(n_win: int, step: float) -> drops.DropTrajectories:
 
 
 def test_transfer_applies_the_footprint_to_each_moved_trajectory():
-    c = drops.default_config()
+    c = drops.batched_config()
     c.table_center, c.table_half_size = (0.0, 0.0), (1.0, 1.0, 0.025)
     traj = _sliding_trajectory(n_win=5, step=0.1)  # from x = 0.4 to 0.9, settled after 5 windows
     rep = traj.windows[:, 0]
@@ -93,7 +93,7 @@ def moved_drops():
 
 def test_planar_settle_matches_mujoco_c(moved_drops):
     got = planar.settle_planar(CLASS, moved_drops)
-    ref = drops.settle_c(CLASS, moved_drops)
+    ref = drops.settle_c(CLASS, moved_drops, config=drops.batched_config())
     assert len(got.classes) == 3, "the off-table drop shares its group with the first"
     np.testing.assert_array_equal(got.result.settled, ref.settled)
     np.testing.assert_array_equal(got.result.left_table, ref.left_table)
@@ -103,7 +103,7 @@ def test_planar_settle_matches_mujoco_c(moved_drops):
 
 
 def test_planar_settle_matches_mujoco_c_leaving_the_footprint_and_timing_out():
-    c = drops.default_config()
+    c = drops.batched_config()
     c.table_center, c.table_half_size = (0.5, -0.4), (0.03, 0.03, 0.025)  # drops topple over its edges
     poses = drops.random_drop_poses(CLASS, 12, np.random.default_rng(5), area=((0.49, 0.51), (-0.41, -0.39)))
     for params in (SettleParams(), SettleParams(horizon=0.3)):
@@ -118,7 +118,7 @@ def test_planar_settle_matches_mujoco_c_leaving_the_footprint_and_timing_out():
 
 
 def test_planar_settle_rejects_worlds_that_moves_change():
-    c = drops.default_config()
+    c = drops.batched_config()
     c.table_type = "box"
     with pytest.raises(ConfigError, match="table_type 'plane'"):
         planar.settle_planar(CLASS, drops.random_drop_poses(CLASS, 2, np.random.default_rng(0)), config=c)

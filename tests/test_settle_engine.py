@@ -3,6 +3,7 @@
 Compiling the MJX program takes ~15-25 s on CPU per engine; the engines are built once per module.
 """
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -28,7 +29,7 @@ def engine():
 
 def test_mjx_agrees_with_mujoco_c(engine):
     poses = _drop_poses(N_DROPS, seed=0)
-    ref = drops.settle_c(CLASS, poses)
+    ref = drops.settle_c(CLASS, poses, config=drops.batched_config())  # the physics the engine runs
     got = engine.settle(poses)  # 24 drops through 8 slots: every slot is refilled at least twice
     assert ref.settled.all() and got.settled.all()
     assert not got.left_table.any() and not got.timed_out.any()
@@ -48,7 +49,7 @@ def test_timeout_and_leaving_the_table():
     poses[0, :2] = (2.0, 0.0)  # beyond the table's footprint
     for result in (
         settle_mjx.SettleEngine(CLASS, batch=4, params=params).settle(poses),
-        drops.settle_c(CLASS, poses, params),
+        drops.settle_c(CLASS, poses, params, drops.batched_config()),
     ):
         assert result.left_table[0] and not result.settled[0]
         assert result.timed_out[1:].all(), "0.3 s is too short for any drop to pass two quiet windows"
@@ -74,9 +75,19 @@ def test_resting_face_names_the_up_axis():
 
 
 def test_drop_physics_options_and_result_slicing():
+    """The labels' drops run the world's physics (box table, solver caps); the batched engines' a plane and 4 / 8."""
+    from sim import scene
+
+    world = scene.default_config()
     c = drops.default_config()
+    for key in ("timestep", "cone", "impratio", "iterations", "ls_iterations", "table_type", "table_half_size"):
+        assert c[key] == world[key], key
     w = drops.drop_world(CLASS, c)
-    assert (w.model.opt.iterations, w.model.opt.ls_iterations) == (4, 8) and 6 in set(w.model.geom_condim)
+    assert (w.model.opt.iterations, w.model.opt.ls_iterations) == (100, 50) and 6 in set(w.model.geom_condim)
+    assert w.model.geom_type[0] == mujoco.mjtGeom.mjGEOM_BOX
+    b = drops.drop_world(CLASS, drops.batched_config())
+    assert (b.model.opt.iterations, b.model.opt.ls_iterations) == (4, 8)
+    assert b.model.geom_type[0] == mujoco.mjtGeom.mjGEOM_PLANE
     c.contact_condim = 3
     assert set(drops.drop_world(CLASS, c).model.geom_condim) == {3}
     c.contact_condim = 5
