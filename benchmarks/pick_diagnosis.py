@@ -137,6 +137,19 @@ def _first_invalid(ctx, path: np.ndarray, first: int, last: int, margin: float, 
     return {"what": ["none_found"], "parts": [], "piles": [], "min_dist": None, "segment": None}
 
 
+def base_contacts(checker, pile_classes: list[str], margin: float | None = None) -> list[str]:
+    """What touches the Panda's base capsules (link0, link1: on the z axis, so the same for every configuration)
+    in the checker's current state: when anything does, every configuration is invalid."""
+    from sim.robot import HOME_Q
+
+    hit = set()
+    for a, b in checker.check(HOME_Q, margin=margin).pairs:
+        for x, y in ((a, b), (b, a)):
+            if x.startswith(("panda/link0", "panda/link1")) and not y.startswith(("panda/", "gripper/")):
+                hit.add(_side(y, pile_classes))
+    return sorted(hit)
+
+
 # ------------------------------------------------------------------------------------------------- the funnel
 
 
@@ -369,7 +382,10 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
     ctx, T, picks = seen["ctx"], seen["T"], seen["picks"]
     pile_classes = [cls for cls, _ in ctx.checker.scene.pile_objects]
     c = ctx.config
+    primitives._set_state(ctx, T, None)
     out.update(
+        base_blocked=base_contacts(ctx.checker, pile_classes),
+        base_blocked_margin0=base_contacts(ctx.checker, pile_classes, 0.0),
         target_rel_base=np.round(T[:3] - base_xyz, 3).tolist(),
         target_in_original_keep_box=bool(pile_lib.in_keep_box([ts.target_class], T[None], keep)[0]),
         n_grasps=len(picks),
@@ -411,8 +427,10 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
     return out
 
 
-def survey_one(args: tuple[int, int]) -> tuple[int, int, list[float], bool]:
-    """(pile seed, target, target position, target inside the original's keep box) of one pile."""
+def survey_one(args: tuple[int, int]) -> tuple[int, int, list[float], bool, bool]:
+    """(pile seed, target, target position, target inside the original's keep box, a pile object (target included)
+    within the checker's margin of the Panda's base capsules) of one pile."""
+    from plan.collision import CollisionChecker, PlanningScene
     from sim import pile as pile_lib
 
     seed, target = args
@@ -420,7 +438,10 @@ def survey_one(args: tuple[int, int]) -> tuple[int, int, list[float], bool]:
     keep = pile_lib.default_config()
     keep.keep_box = 0.25
     T = p.poses[target]
-    return seed, target, np.round(T[:3], 3).tolist(), bool(pile_lib.in_keep_box([p.classes[target]], T[None], keep)[0])
+    ps = PlanningScene(gripper="i_shape", pile_objects=tuple(zip(p.classes, p.poses, strict=True)))
+    blocked = bool(base_contacts(CollisionChecker(ps), list(p.classes)))
+    inside = bool(pile_lib.in_keep_box([p.classes[target]], T[None], keep)[0])
+    return seed, target, np.round(T[:3], 3).tolist(), inside, blocked
 
 
 def survey(records: list[dict], gripper: str, method: str, seed: int, info: dict) -> dict:
@@ -440,6 +461,8 @@ def survey(records: list[dict], gripper: str, method: str, seed: int, info: dict
         for label, sel in (
             ("inside_keep_box", lambda r: info[(r["pile_seed"], r["target"])][1]),
             ("outside_keep_box", lambda r: not info[(r["pile_seed"], r["target"])][1]),
+            ("base_blocked_by_pile", lambda r: info[(r["pile_seed"], r["target"])][2]),
+            ("base_free", lambda r: not info[(r["pile_seed"], r["target"])][2]),
             ("target_r_xy<0.30", lambda r: np.linalg.norm(info[(r["pile_seed"], r["target"])][0][:2]) < 0.30),
             (
                 "target_r_xy_0.30-0.45",
@@ -525,6 +548,8 @@ def main() -> None:
             "ik_no_solution_kinematics": dict(unreachable),
             "robot_parts_in_collisions": dict(what_parts.most_common()),
             "targets_in_original_keep_box": sum(r["target_in_original_keep_box"] for r in rs),
+            "tasks_base_blocked": sum(bool(r["base_blocked"]) for r in rs),
+            "tasks_base_blocked_margin0": sum(bool(r["base_blocked_margin0"]) for r in rs),
             "target_x_median": float(np.median([r["target_rel_base"][0] for r in rs])) if rs else None,
             "tasks_with_pickable_grasp": {v: sum(r["pickable"][v] > 0 for r in rs) for v in variants},
             "pickable_grasps": {v: sum(r["pickable"][v] for r in rs) for v in variants},
@@ -543,6 +568,7 @@ def main() -> None:
                         "target_class",
                         "target_rel_base",
                         "target_in_original_keep_box",
+                        "base_blocked",
                         "n_grasps",
                         "reproduced",
                         "reasons",
@@ -559,7 +585,7 @@ def main() -> None:
         records = [r for r in read_results(folder / "results.jsonl") if r["gripper"] in args.grippers.split(",")]
         keys = sorted({(r["pile_seed"], r["target"]) for r in records})
         with ProcessPoolExecutor(min(args.workers, 2), mp_context=get_context("spawn")) as pool:
-            info = {(s, t): (xyz, inside) for s, t, xyz, inside in pool.map(survey_one, keys)}
+            info = {(s, t): (xyz, inside, blk) for s, t, xyz, inside, blk in pool.map(survey_one, keys)}
         for gripper in args.grippers.split(","):
             summary[gripper]["survey"] = survey(records, gripper, args.method, args.seed, info)
     summary["wall_s"] = round(time.perf_counter() - t0, 1)

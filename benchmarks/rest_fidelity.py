@@ -17,6 +17,11 @@ move the object.
 
 Usage: ``python benchmarks/rest_fidelity.py --eval docs/eval --gripper i_shape --method reorientbot --n 40
 [--workers 2] [--json out.json]``
+
+``--offline`` reruns nothing: records written since 2026-12-17 carry the planned, released and rested poses
+(``rest_*_pose``), and every reorientation of the folder (all run seeds; ``--n`` ignored) is settled again in the drop
+worlds from them (``task_world`` needs a rerun and is left out). Each world is scored from the planned release (what
+a label simulates) and from the pose at release.
 """
 
 import argparse
@@ -91,6 +96,51 @@ def one(args: tuple[dict, str]) -> dict:
     return out
 
 
+def _settle_world(args: tuple[str, str, np.ndarray]) -> np.ndarray:
+    from sim import drops
+
+    world, cls, poses = args
+    c = drops.default_config() if world.startswith("label") else drops.batched_config()
+    if world.endswith("_pieces"):
+        c.collision = "pieces"
+    return drops.settle_c(cls, poses, config=c).poses
+
+
+def offline(recs: list[dict], workers: int) -> dict:
+    """Same-face rates (%) and median position errors (m) of the records' reorientations in each drop world but the
+    task's, from the planned release and from the pose at release."""
+    from sim import drops
+
+    recs = [r for r in recs if r.get("rest_planned_pose") is not None]
+    worlds = [w for w in WORLDS if w != "task_world"]
+    actual = np.array([r["rest_actual_pose"] for r in recs])
+    faces = drops.resting_face(actual) if recs else np.zeros(0, int)
+    jobs, keys = [], []
+    for w in worlds:
+        for start in ("planned", "released"):
+            for cls in sorted({r["target_class"] for r in recs}):
+                idx = [i for i, r in enumerate(recs) if r["target_class"] == cls and r[f"rest_{start}_pose"]]
+                if idx:
+                    jobs.append((w, cls, np.array([recs[i][f"rest_{start}_pose"] for i in idx])))
+                    keys.append((w, start, idx))
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        rests = list(pool.map(_settle_world, jobs))
+    out: dict = {"reorientations": len(recs)}
+    for w in worlds:
+        for start in ("planned", "released"):
+            same, err = [], []
+            for (kw, ks, idx), rest in zip(keys, rests, strict=True):
+                if (kw, ks) == (w, start):
+                    same += list(drops.resting_face(rest) == faces[idx])
+                    err += list(np.linalg.norm(rest[:, :2] - actual[idx, :2], axis=1))
+            out[f"{w}_from_{start}"] = {
+                "n": len(same),
+                "same_face_pct": round(100.0 * float(np.mean(same)), 1) if same else None,
+                "median_position_error_m": round(float(np.median(err)), 4) if err else None,
+            }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eval", required=True, help="an rb eval folder (results.jsonl, settings.json)")
@@ -100,10 +150,22 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=40, help="reoriented records rerun (the first ones)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--offline", action="store_true", help="settle the recorded poses again; rerun no task")
     args = ap.parse_args()
     from rb.evaluation import read_results
 
     folder = Path(args.eval)
+    if args.offline:
+        mine = [
+            r
+            for r in read_results(folder / "results.jsonl")
+            if r["gripper"] == args.gripper and r["method"] == args.method and r["reoriented"]
+        ]
+        summary = {"gripper": args.gripper, "method": args.method, **offline(mine, args.workers)}
+        print(json.dumps(summary, indent=1))
+        if args.json:
+            Path(args.json).write_text(json.dumps(summary, indent=1))
+        return
     layout = json.loads((folder / "settings.json").read_text())["layout"]
     recs = [
         r

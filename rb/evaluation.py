@@ -287,7 +287,14 @@ REST_FIELDS = (
     "release_offset_m",
     "release_angle_deg",
     "rest_same_face_from_release",
+    "rest_planned_pose",
+    "rest_actual_pose",
+    "rest_released_pose",
 )
+
+
+def _pose(p) -> list[float] | None:
+    return None if p is None else [round(float(x), 6) for x in p]
 
 
 def _rest_fields(rest) -> dict[str, Any]:
@@ -301,6 +308,11 @@ def _rest_fields(rest) -> dict[str, Any]:
         "release_offset_m": round(rest.release_offset, 4),
         "release_angle_deg": round(math.degrees(rest.release_angle), 2),
         "rest_same_face_from_release": rest.same_face_from_release,
+        # The poses themselves, so that a folder's reorientations can be settled again in another drop world
+        # (benchmarks/rest_fidelity.py --offline).
+        "rest_planned_pose": _pose(rest.planned),
+        "rest_actual_pose": _pose(rest.actual),
+        "rest_released_pose": _pose(rest.released),
     }
 
 

@@ -313,6 +313,8 @@ class RestAgreement:
       same_face_from_release: The drop from the object's pose at release rests on the actual face: with
         ``same_face`` False, the physics agrees and the release was off; with it False too, the drop world is not
         the execution's (None when the release pose is not given).
+      planned, actual, released: (7,) the poses compared (``released`` None when not given), kept so that a record
+        can be settled again in another drop world.
     """
 
     predicted: np.ndarray
@@ -322,6 +324,9 @@ class RestAgreement:
     release_offset: float = 0.0
     release_angle: float = 0.0
     same_face_from_release: bool | None = None
+    planned: np.ndarray | None = None
+    actual: np.ndarray | None = None
+    released: np.ndarray | None = None
 
 
 def rest_agreement(
@@ -345,6 +350,9 @@ def rest_agreement(
     up = quat_to_mat(both[:, 3:])[:, 2, :]
     faces = resting_face(np.concatenate([both, drops_[1:]]))
     out = {
+        "planned": starts[0],
+        "actual": both[1],
+        "released": None if released is None else starts[1],
         "predicted": drops_[0],
         "same_face": bool(faces[0] == faces[1]),
         "position_error": float(np.linalg.norm(both[0, :2] - both[1, :2])),

@@ -71,6 +71,9 @@ def test_eval_end_to_end_resumes_and_reports(tmp_path, capsys):
             assert r["success"] or r["failure_stage"] in pipeline.FAILURE_STAGES, r
             assert r["planning_s"] > 0  # the method ran on every kept task
             assert (r["trajectory_rad"] is None) == (not r["reoriented"])
+            # A reorientation records the poses its rest was compared from (for settling them again offline).
+            for k in ("rest_planned_pose", "rest_actual_pose", "rest_released_pose"):
+                assert (r[k] is not None and len(r[k]) == 7) == r["reoriented"], (k, r[k])
     tasks = json.loads((out / "tasks.json").read_text())["tasks"]
     assert tasks[0]["task_seed"] == 1 and tasks[0]["pile_seed"] == 1001
     assert (out / "piles" / "eval" / "pile_001001.json").is_file()

@@ -208,3 +208,6 @@ def test_rest_agreement_compares_a_release_with_where_it_came_to_rest():
     seen = drops.rest_agreement(CLASS, released, rested, released=off)
     assert seen.release_offset == pytest.approx(0.01, abs=1e-9) and seen.release_angle < 1e-6
     assert seen.same_face and seen.same_face_from_release
+    np.testing.assert_array_equal(seen.released, off)  # the poses compared are kept
+    np.testing.assert_array_equal(seen.planned, released)
+    np.testing.assert_array_equal(seen.actual, rested)
