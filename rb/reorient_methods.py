@@ -16,15 +16,16 @@ regrasp with, in order) or None.
   pick grasps with upward normals first; the regrasp tries the chosen goal grasp first.
 * ``reorientbot``: the learned selection (:mod:`rb.selection`): the pile grasps that can be picked are found
   exactly (:func:`pickable_pile_grasps`); the scorers rank the candidates with them; the top ones are planned in
-  order, each with every pickable pile grasp, those of best predicted validity first, until one plans; the regrasp
-  tries the goal grasps in the order of their predicted pickability at that pose. Its ablations are
-  :data:`VARIANTS`.
+  order, each with every pickable pile grasp, those of best predicted validity first, until one plans; with
+  ``screen_regrasp`` a pose is planned only when a regrasp from its predicted rest passes the pickable label's test
+  (:func:`regrasp_screen`); the regrasp tries that goal grasp first, then the others in the order of their
+  predicted pickability at that pose. Its ablations are :data:`VARIANTS`.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -270,7 +271,27 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
     if sel is None:
         return None
     above = _above(job)
+    c = job.config.reorientbot
+    first: list[int | None] = [None] * len(sel.poses)  # per pose, the goal grasp that passed the screen
+    if c.screen_regrasp:
+        passed: dict[int, int] = {}  # row -> the goal grasp that passed
+        for k, R in enumerate(sel.poses):
+            fit = regrasp_screen(ctx, job, R, [int(i) for i in sel.goal_order[k][: int(c.screen_goal_grasps)]])
+            if fit is not None:
+                passed[k] = fit
+                if len(passed) == int(c.top_k):
+                    break
+        if not passed:
+            return NoReorientation(
+                "reorient_plan", f"none of the {len(sel.poses)} best poses passed the regrasp screen from its rest"
+            )
+        rows = selection.trying_order(sel, list(passed), bool(c.use_length))
+        sel = sel.take(rows)
+        first = [passed[r] for r in rows]
     for k, R in enumerate(sel.poses):
+        goal_order = [int(i) for i in sel.goal_order[k]]
+        if first[k] is not None:
+            goal_order = [first[k], *(i for i in goal_order if i != first[k])]
         # Every pickable pile grasp, those the model rates best for this pose first.
         scored = [int(i) for i in sel.pick_order[k]]
         seen = set(scored)
@@ -279,9 +300,29 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
             ctx, job.T_world_obj, R, picks, above, job.q_start, order=order, q_seed=HOME_Q, pick_first=True
         )
         if plan is not None:
-            rated = set(sel.goal_order[k].tolist())
+            rated = set(goal_order)
             rest = [i for i in range(len(job.goal)) if i not in rated]
-            return ReorientChoice(plan, R, (*(int(i) for i in sel.goal_order[k]), *rest), k + 1, sel)
+            return ReorientChoice(plan, R, (*goal_order, *rest), k + 1, sel)
+    return None
+
+
+def regrasp_screen(
+    ctx: primitives.MotionContext, job: ReorientJob, pose: np.ndarray, goal_grasps: Sequence[int]
+) -> int | None:
+    """The first of ``goal_grasps`` (indices into ``job.goal``) that can regrasp the object from where a release at
+    ``pose`` comes to rest in the labels' drop world (:func:`sim.drops.settle_c`) and put it at the goal, by the
+    pickable label's regrasp test (:func:`plan.labels.regrasp_label`); None if none can, or the drop leaves the
+    table or does not settle."""
+    from plan import labels
+    from sim import drops
+
+    drop = drops.settle_c(job.ts.target_class, np.asarray(pose, dtype=float)[None])
+    if not drop.settled[0] or drop.left_table[0]:
+        return None
+    rest = drop.poses[0]
+    for gi in goal_grasps:
+        if labels.regrasp_label(ctx, rest, job.goal.T_obj_tcp[gi], job.ts.goal.goal_pose, job.place_offset, HOME_Q):
+            return int(gi)
     return None
 
 
@@ -297,6 +338,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "reorientbot_k96": ("reorientbot", {"top_k": 96}),
     "reorientbot_no_length": ("reorientbot", {"use_length": False}),
     "reorientbot_no_pickable": ("reorientbot", {"use_pickable": False}),
+    "reorientbot_no_screen": ("reorientbot", {"screen_regrasp": False}),
 }
 
 

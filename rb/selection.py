@@ -11,6 +11,11 @@
    best grasp. The ``top_k`` best candidates are kept and, with ``use_length``, tried in the order of their
    predicted trajectory length (the paper's rule; the released code left the length head unused and tried them by
    validity).
+4. **Regrasp screen** (``screen_regrasp``, beyond the paper): the ``screen_pool`` best candidates by validity are
+   returned instead, and the method (:func:`rb.reorient_methods.plan_reorientbot`) settles each in the labels' drop
+   world, in that order, keeping it only when one of its best-rated goal grasps passes the regrasp label's test from
+   that rest, until ``top_k`` are kept (:func:`trying_order` then orders those); what the pickable scorer got wrong
+   is caught before the robot moves.
 
 The model inputs are those of data generation (:mod:`rb.datagen`): the scene heightmap *with* the target, the
 target's class and initial pose, the candidate pose, and a grasp as its point and suction axis (the negated surface
@@ -23,7 +28,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,13 +48,19 @@ def default_config() -> ConfigDict:
     c.n_pick_grasps = 32
     c.top_k = 10
     c.use_length = True
+    # Before a pose is planned, its predicted rest (the labels' drop) is screened for a regrasp to the goal with up
+    # to screen_goal_grasps of its best-rated goal grasps (plan.labels.regrasp_label): the screen_pool best by
+    # validity are screened in that order until top_k pass; off: the paper's rule (the top_k best, unscreened).
+    c.screen_regrasp = True
+    c.screen_goal_grasps = 8
+    c.screen_pool = 96
     c.scorers = ""  # folder holding pickable_<gripper>/ and reorientable_<gripper>/; empty: assets/scorers
     return c
 
 
 @dataclass(frozen=True)
 class Selection:
-    """The chosen candidates, in the order they are tried.
+    """The chosen candidates, in the order they are tried (with the regrasp screen: the pool, by validity).
 
     Attributes:
       poses: (K, 7) candidate poses.
@@ -72,6 +83,19 @@ class Selection:
     all_poses: np.ndarray
     all_pickable: np.ndarray
     scoring_time: float
+
+    def take(self, rows: Sequence[int]) -> Selection:
+        """The selection of these rows only (e.g. in the order they were tried), every candidate kept."""
+        r = np.asarray(rows, dtype=int)
+        return replace(
+            self,
+            poses=self.poses[r],
+            pick_order=self.pick_order[r],
+            goal_order=self.goal_order[r],
+            pickable=self.pickable[r],
+            validity=self.validity[r],
+            length=self.length[r],
+        )
 
 
 @functools.lru_cache(maxsize=8)
@@ -164,8 +188,8 @@ def select(
     L = np.asarray(s.length).reshape(n, m)
     best = V.argmax(axis=1)
     v_best = V[np.arange(n), best]
-    top = np.argsort(-v_best, kind="stable")[: int(c.top_k)]
-    if c.use_length:
+    top = np.argsort(-v_best, kind="stable")[: int(c.screen_pool if c.screen_regrasp else c.top_k)]
+    if c.use_length and not c.screen_regrasp:
         top = top[np.argsort(L[top, best[top]], kind="stable")]
     scoring = time.perf_counter() - t0
     rows = keep[top]
@@ -180,6 +204,13 @@ def select(
         all_pickable=mean_p,
         scoring_time=scoring,
     )
+
+
+def trying_order(sel: Selection, rows: Sequence[int], use_length: bool) -> list[int]:
+    """Rows of a selection (e.g. those that passed the regrasp screen, in validity order) in the order they are
+    planned: by predicted trajectory length with ``use_length``, else as given."""
+    rows = [int(r) for r in rows]
+    return sorted(rows, key=lambda r: float(sel.length[r])) if use_length else rows
 
 
 def spread_subset(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:

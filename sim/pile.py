@@ -49,9 +49,11 @@ def default_config() -> ConfigDict:
     c.min_z = -0.02
     # The original's containment rule: an object whose collision hull does not lie inside the square of this
     # half-size (m) around the bin centre once the pile has settled is removed, and the rest settled again (its
-    # environment drops objects whose bounding box leaves (0.5, 0) +- 0.25 m). 0: off (objects that slid away from
+    # environment drops objects whose bounding box leaves (0.5, 0) +- 0.25 m). Piles are simulated without the
+    # robot: without the rule, objects that slid away can come to rest where the robot's base stands (14 of the
+    # 200 evaluation piles), and no arm configuration is then collision-free. 0: off (objects that slid away from
     # the pile stay, up to the table's edge).
-    c.keep_box = 0.0
+    c.keep_box = 0.25
     return c
 
 

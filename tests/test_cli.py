@@ -64,7 +64,8 @@ def test_pile_folder_feeds_show(tmp_path, capsys):
         cli.main(["demo", "--no-pipeline", "--task", "1000:right", "--piles", str(out), "--out", str(tmp_path / "d")])
         == 0
     )
-    assert "pile seed 1000, 2 objects" in capsys.readouterr().out
+    said = capsys.readouterr().out  # the pitcher slid out of the original's pile box and was removed
+    assert "pile seed 1000, 1 objects" in said and "019_pitcher_base" in said
     assert cli.main(["demo", "--no-pipeline", "--task", "1005:right", "--piles", str(out)]) == 2
     assert "no pile with seed 1005" in capsys.readouterr().err
 

@@ -90,8 +90,15 @@ def test_heuristic_reorientation_end_to_end():
     assert not again.direct and again.direct_stage == "" and again.reoriented
 
 
+def _spread_pile(seed: int, config=None):
+    """A pile simulated without the original's containment rule (the scenes these tests were chosen in)."""
+    c = (config or pile.default_config()).copy_and_resolve_references()
+    c.keep_box = 0.0
+    return pile.simulate_pile(seed, c)
+
+
 def test_direct_filter_diagnoses_where_it_fails():
-    ts = task.build_task_scene(task.Task(1000, "front"), "i_shape")
+    ts = task.build_task_scene(task.Task(1000, "front"), "i_shape", pile=_spread_pile(1000))
     r = pipeline.run_task(ts, method=None, seed=0)
     assert not r.direct and not r.reoriented and not r.placed and not r.success
     assert r.failure_stage == "direct" and r.direct_stage in primitives.TRANSPORT_STAGES
@@ -105,7 +112,7 @@ def test_direct_filter_diagnoses_where_it_fails():
 def test_execution_contact_fails_the_task(small_pile_config):
     # Pile seed 9 (4 objects), right face: the direct plan is found, but at execution link 7 grazes the shelf's
     # top board (the plan keeps 5 mm in free space; the executed arm tracks it within a few mm).
-    ts = task.build_task_scene(task.Task(9, "right"), "i_shape", pile=pile.simulate_pile(9, small_pile_config))
+    ts = task.build_task_scene(task.Task(9, "right"), "i_shape", pile=_spread_pile(9, small_pile_config))
     r = pipeline.run_task(ts, method=None, seed=0)
     assert r.direct and r.placed and r.robot_contacts > 0 and not r.success
     assert r.failure_stage == "execution_contact" and "shelf/board" in r.contact_pairs

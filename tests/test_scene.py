@@ -41,16 +41,18 @@ def test_loaded_pile_stays_at_rest_in_the_task_world(task_scene):
 
 def test_the_original_keep_box_removes_what_slid_away_and_resettles_the_rest():
     # Pile 1000 of the evaluation: its pitcher slides to x ~ 0.2 once the bin is gone (20 cm from the arm's base).
-    spread = pile.simulate_pile(1000)
+    off = pile.default_config()
+    off.keep_box = 0.0
+    spread = pile.simulate_pile(1000, off)
     c = pile.default_config()
-    c.keep_box = 0.25
+    assert c.keep_box == 0.25  # the default is the original's rule
     boxed = pile.simulate_pile(1000, c)
     outside = ~pile.in_keep_box(spread.classes, spread.poses, c)
     assert outside.any() and pile.in_keep_box(boxed.classes, boxed.poses, c).all()
     assert len(boxed.classes) + len(boxed.discarded) == c.n_objects
     assert len(boxed.classes) <= len(spread.classes) - outside.sum()
     assert boxed.settled and boxed.config["keep_box"] == 0.25
-    assert pile.in_keep_box(spread.classes, spread.poses, pile.default_config()).all()  # off: nothing is outside
+    assert pile.in_keep_box(spread.classes, spread.poses, off).all()  # off: nothing is outside
 
 
 def test_seed_changes_the_pile(small_pile_config, small_pile):

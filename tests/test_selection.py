@@ -38,20 +38,28 @@ def scene():
     )
 
 
-@pytest.mark.parametrize("use_length", [True, False])
-def test_select_keeps_the_top_candidates_in_order(scene, use_length):
+@pytest.mark.parametrize("use_length,screen", [(True, False), (False, False), (True, True)])
+def test_select_keeps_the_top_candidates_in_order(scene, use_length, screen):
     ts, scene_hm, pile_hm, T0, goal, picks = scene
     c = selection.default_config()
     c.use_length = use_length
+    c.screen_regrasp = screen
     c.top_pickable = 200
     s = selection.select(ts.gripper, ts.target_class, scene_hm, pile_hm, T0, goal, picks, np.random.default_rng(1), c)
-    assert s is not None and len(s.poses) == c.top_k and s.scoring_time > 0
+    # With the regrasp screen, the pool to screen comes back in validity order; the method orders what passes.
+    assert s is not None and len(s.poses) == (c.screen_pool if screen else c.top_k) and s.scoring_time > 0
     assert len(s.all_poses) == len(s.all_pickable) > c.top_pickable
     # The chosen ones are among the best pickable ones, and the best validities of those.
     assert s.pickable.min() >= np.sort(s.all_pickable)[-c.top_pickable] - 1e-6
     assert np.all((s.validity >= 0) & (s.validity <= 1))
-    key = s.length if use_length else -s.validity
+    key = s.length if use_length and not screen else -s.validity
     assert np.all(np.diff(key) >= -1e-6)
+    if screen:  # what passed (here every third row), in the order it is planned, and the selection of those rows
+        rows = selection.trying_order(s, range(0, len(s.poses), 3), use_length)
+        assert sorted(rows) == list(range(0, len(s.poses), 3)) and np.all(np.diff(s.length[rows]) >= 0)
+        kept = s.take(rows)
+        assert np.array_equal(kept.poses, s.poses[rows]) and np.array_equal(kept.goal_order, s.goal_order[rows])
+        assert len(kept.all_poses) == len(s.all_poses)
     for row in s.pick_order:
         assert sorted(row.tolist()) == list(range(len(picks)))  # all 30 pile grasps, by validity
     spread = sorted(s.goal_order[0].tolist())
@@ -86,6 +94,7 @@ def test_scorers_of_another_gripper_are_refused(tmp_path):
 def test_only_the_pickable_pile_grasps_are_scored(scene):
     ts, scene_hm, pile_hm, T0, goal, picks = scene
     c = selection.default_config()
+    c.screen_regrasp = False
     usable = [1, 4, 7]
     s = selection.select(
         ts.gripper, ts.target_class, scene_hm, pile_hm, T0, goal, picks, np.random.default_rng(1), c, usable
@@ -123,6 +132,8 @@ def test_ablation_variants_run_their_base_method_with_overrides(monkeypatch):
     assert seen["c"].top_k == 96 and seen["c"].use_length
     rm.method("reorientbot_no_pickable")(None, job)
     assert not seen["c"].use_pickable and seen["c"].top_k == 10
+    rm.method("reorientbot_no_screen")(None, job)
+    assert not seen["c"].screen_regrasp and seen["c"].use_pickable
     assert job.config.reorientbot.top_k == 10  # the job's own config is left alone
     block = rm.method_settings("reorientbot_no_length", rm.default_config().to_dict())
     assert block["use_length"] is False and block["top_k"] == 10
