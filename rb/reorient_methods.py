@@ -290,8 +290,9 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
         first = [passed[r] for r in rows]
     for k, R in enumerate(sel.poses):
         goal_order = [int(i) for i in sel.goal_order[k]]
-        if first[k] is not None:
-            goal_order = [first[k], *(i for i in goal_order if i != first[k])]
+        fit = first[k]
+        if fit is not None:
+            goal_order = [fit, *(i for i in goal_order if i != fit)]
         # Every pickable pile grasp, those the model rates best for this pose first.
         scored = [int(i) for i in sel.pick_order[k]]
         seen = set(scored)
