@@ -21,7 +21,8 @@ Usage: ``python benchmarks/rest_fidelity.py --eval docs/eval --gripper i_shape -
 ``--offline`` reruns nothing: records written since 2026-12-17 carry the planned, released and rested poses
 (``rest_*_pose``), and every reorientation of the folder (all run seeds; ``--n`` ignored) is settled again in the drop
 worlds from them (``task_world`` needs a rerun and is left out). Each world is scored from the planned release (what
-a label simulates) and from the pose at release.
+a label simulates) and from the pose at release. ``--jitter N`` also settles each planned release N times moved by
+1 mm and turned by 1 deg: how many labels' drops are stable, and how often the stable ones match execution.
 """
 
 import argparse
@@ -141,6 +142,42 @@ def offline(recs: list[dict], workers: int) -> dict:
     return out
 
 
+def jitter_stability(recs: list[dict], n: int = 4, shift: float = 0.001, turn_deg: float = 1.0, seed: int = 0) -> dict:
+    """Whether the labels' drop of each recorded planned release is stable: the same face after ``n`` releases moved
+    by ``shift`` (m, per axis, normal) and turned by ``turn_deg`` (normal, random axes); and how often the stable and
+    the unstable ones match the executed rest."""
+    from rb.geometry import axis_angle_to_quat, quat_mul
+    from sim import drops
+
+    recs = [r for r in recs if r.get("rest_planned_pose") is not None]
+    rng = np.random.default_rng(seed)
+    rows = []
+    for r in recs:
+        p = np.asarray(r["rest_planned_pose"], dtype=float)
+        moved = np.repeat(p[None], n, axis=0)
+        moved[:, :3] += rng.normal(0.0, shift, (n, 3))
+        axes = rng.normal(size=(n, 3))
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        moved[:, 3:] = quat_mul(axis_angle_to_quat(axes, np.radians(rng.normal(0.0, turn_deg, n))), moved[:, 3:])
+        faces = drops.resting_face(drops.settle_c(r["target_class"], np.concatenate([p[None], moved])).poses)
+        actual = int(drops.resting_face(np.asarray(r["rest_actual_pose"])[None])[0])
+        rows.append((r["target_class"], bool((faces[1:] == faces[0]).all()), int(faces[0]) == actual))
+    stable = [m for _, s, m in rows if s]
+    unstable = [m for _, s, m in rows if not s]
+    per_class: dict[str, list[int]] = {}
+    for cls, s, _ in rows:
+        c = per_class.setdefault(cls, [0, 0])
+        c[0] += int(s)
+        c[1] += 1
+    return {
+        "n": len(rows),
+        "stable_pct": round(100.0 * len(stable) / max(1, len(rows)), 1),
+        "same_face_when_stable_pct": round(100.0 * float(np.mean(stable)), 1) if stable else None,
+        "same_face_when_unstable_pct": round(100.0 * float(np.mean(unstable)), 1) if unstable else None,
+        "stable_per_class": per_class,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eval", required=True, help="an rb eval folder (results.jsonl, settings.json)")
@@ -151,6 +188,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
     ap.add_argument("--offline", action="store_true", help="settle the recorded poses again; rerun no task")
+    ap.add_argument("--jitter", type=int, default=0, help="with --offline: also N perturbed releases per record")
     args = ap.parse_args()
     from rb.evaluation import read_results
 
@@ -162,6 +200,8 @@ def main() -> None:
             if r["gripper"] == args.gripper and r["method"] == args.method and r["reoriented"]
         ]
         summary = {"gripper": args.gripper, "method": args.method, **offline(mine, args.workers)}
+        if args.jitter:
+            summary["jitter"] = jitter_stability(mine, args.jitter)
         print(json.dumps(summary, indent=1))
         if args.json:
             Path(args.json).write_text(json.dumps(summary, indent=1))
