@@ -127,13 +127,24 @@ def _warm_pool(workers: int, class_name: str, pose):
     return pool
 
 
-def _batched_args(workers: int) -> tuple[list, list]:
-    """settle_c's params and config arguments for a pool.map of ``workers`` calls: the batched engines' physics
-    (:func:`sim.drops.batched_config`), so that MuJoCo C settles what the MJX and planar engines do."""
-    from sim import drops
-    from sim.settle import SettleParams
+def _engine_config(name: str, chunks: int = 1, batch: int = 1, queue: int = 1):
+    """A settle engine config (:func:`sim.settle_engines.default_config`); every engine with the batched engines'
+    physics (:func:`sim.drops.batched_config`), so that MuJoCo C settles what the MJX and planar engines do."""
+    from sim import drops, settle_engines
 
-    return [SettleParams()] * workers, [drops.batched_config()] * workers
+    c = settle_engines.default_config()
+    c.name, c.physics, c.chunks = name, drops.batched_config(), chunks
+    c.mjx.batch, c.mjx.queue = batch, queue
+    return c
+
+
+def _mjx_engine(batch: int, queue: int):
+    """The MJX settle engine of ``batch`` slots and ``queue`` drops per compiled call."""
+    from sim import settle_engines
+
+    engine = settle_engines.make_engine(_engine_config("mjx", batch=batch, queue=queue))
+    assert isinstance(engine, settle_engines.MjxEngine)
+    return engine
 
 
 def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) -> dict:
@@ -141,24 +152,24 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
     import jax
     import numpy as np
 
-    from sim import drops, settle_mjx
+    from sim import drops, settle_engines
 
     workers = workers or os.cpu_count() or 1
     out: dict[str, dict] = {}
+    engine = _mjx_engine(batch, max(1, n))
     for name in classes:
         poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
-        engine = settle_mjx.SettleEngine(name, batch=batch)
-        compile_s = engine.compile(n)
+        compile_s = engine.for_class(name).compile(max(1, n))
         t = time.perf_counter()
-        r = engine.settle(poses)
+        r = engine.settle(name, poses)
         mjx_s = time.perf_counter() - t
         n_c = min(n, 200 * workers)
-        chunks = np.array_split(poses[:n_c], workers)
         with _warm_pool(workers, name, poses[0]) as pool:
+            c_engine = settle_engines.make_engine(_engine_config("c", chunks=workers), executor=pool)
             t = time.perf_counter()
-            ref = list(pool.map(drops.settle_c, [name] * workers, chunks, *_batched_args(workers)))
+            ref = c_engine.settle(name, poses[:n_c])
             c_s = time.perf_counter() - t
-        faces_c = np.concatenate([drops.resting_face(x.poses) for x in ref])
+        faces_c = drops.resting_face(ref.poses)
         out[name] = {
             "mjx_compile_s": round(compile_s, 1),
             "mjx_settles_per_s": round(n / mjx_s, 1),
@@ -166,7 +177,7 @@ def bench_settle(n: int, batch: int, classes: list[str], workers: int | None) ->
             "mjx_mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
             "c_pool_settles_per_s": round(n_c / c_s, 1),
             "face_agreement_mjx_vs_c": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
-            "mjx_stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.stage_log],
+            "mjx_stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.for_class(name).stage_log],
         }
         print(name, out[name], flush=True)
     return {"device": str(jax.devices()[0]), "n": n, "batch": batch, "c_workers": workers, "per_class": out}
@@ -191,7 +202,7 @@ def bench_candidates(
     from plan import candidates as cand_lib
     from plan.collision import pile_heightmap
     from rb.errors import ConfigError
-    from sim import drops, planar, settle_mjx, task
+    from sim import drops, settle_engines, task
 
     if n_piles < 1 or check < 1 or mjx_batch < 0:
         raise ConfigError(f"need --n >= 1 piles, --check >= 1, --mjx-batch >= 0; got {n_piles}, {check}, {mjx_batch}")
@@ -204,45 +215,42 @@ def bench_candidates(
     out: dict[str, dict] = {}
     for name in classes:
         rows: dict[str, list] = {"euler": [], "uniform": []}
-        engine = settle_mjx.SettleEngine(name, batch=mjx_batch) if mjx_batch > 0 else None
+        engine = _mjx_engine(mjx_batch, 40_960) if mjx_batch > 0 else None
         if engine is not None:
-            engine.compile(40_960)  # every pile's Euler candidates go through this one program (untimed)
+            engine.for_class(name).compile(40_960)  # every pile's Euler candidates go through this program (untimed)
         with _warm_pool(workers, name, drops.random_drop_poses(name, 1, rng)[0]) as pool:
+            alone = settle_engines.make_engine(_engine_config("planar"))
+            assert isinstance(alone, settle_engines.PlanarEngine)
+            pooled_engine = settle_engines.make_engine(_engine_config("planar", chunks=workers), executor=pool)
+            direct = settle_engines.make_engine(_engine_config("c", chunks=workers), executor=pool)
             for seed, hm in scenes:
                 for mode in rows:
                     cands = cand_lib.reorientation_candidates(name, hm, mode=mode, rng=np.random.default_rng(seed))
                     if len(cands) == 0:
                         continue
                     t = time.perf_counter()
-                    one = planar.settle_planar(name, cands.poses)
+                    one = alone.settle(name, cands.poses)
                     one_s = time.perf_counter() - t
+                    assert alone.classes is not None
+                    simulated = len(alone.classes)
                     t = time.perf_counter()
-                    pooled = planar.settle_planar(name, cands.poses, executor=pool, chunks=workers)
+                    pooled = pooled_engine.settle(name, cands.poses)
                     pool_s = time.perf_counter() - t
                     pick = rng.choice(len(cands), min(check, len(cands)), replace=False)
                     t = time.perf_counter()
-                    ref = drops.DropResult.concatenate(
-                        list(
-                            pool.map(
-                                drops.settle_c,
-                                [name] * workers,
-                                np.array_split(cands.poses[pick], workers),
-                                *_batched_args(workers),
-                            )
-                        )
-                    )
+                    ref = direct.settle(name, cands.poses[pick])
                     direct_s = time.perf_counter() - t
-                    got = one.result[pick]
+                    got = one[pick]
                     both = got.settled & ref.settled
                     err = np.linalg.norm(got.poses[both, :3] - ref.poses[both, :3], axis=1)
                     row = {
                         "pile": seed,
                         "candidates": len(cands),
-                        "simulated": len(one.classes),
+                        "simulated": simulated,
                         "planar_s": one_s,
                         "planar_pool_s": pool_s,
                         "same_as_pool": all(
-                            np.array_equal(getattr(one.result, f), getattr(pooled.result, f))
+                            np.array_equal(getattr(one, f), getattr(pooled, f))
                             for f in ("poses", "settled", "left_table", "time_to_rest")
                         ),
                         "checked": len(pick),
@@ -256,16 +264,16 @@ def bench_candidates(
                         ),
                         "position_error_median_um": float(1e6 * np.median(err)) if err.size else None,
                         "position_error_max_um": float(1e6 * np.max(err)) if err.size else None,
-                        "settled_fraction": float(one.result.settled.mean()),
-                        "left_table_fraction": float(one.result.left_table.mean()),
+                        "settled_fraction": float(one.settled.mean()),
+                        "left_table_fraction": float(one.left_table.mean()),
                     }
                     if engine is not None and mode == "euler":
                         t = time.perf_counter()
-                        m = engine.settle(cands.poses, queue=40_960)
+                        m = engine.settle(name, cands.poses)
                         row["mjx_direct_s"] = time.perf_counter() - t
-                        ok = m.settled & one.result.settled
+                        ok = m.settled & one.settled
                         row["mjx_face_agreement_vs_planar"] = float(
-                            np.mean(drops.resting_face(m.poses[ok]) == drops.resting_face(one.result.poses[ok]))
+                            np.mean(drops.resting_face(m.poses[ok]) == drops.resting_face(one.poses[ok]))
                         )
                     rows[mode].append(row)
                     print(name, mode, _rounded(row), flush=True)

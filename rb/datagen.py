@@ -3,11 +3,11 @@
 Pickable (issue: data at scale, part 3): a work unit is (pile seed, target object, goal face). In its task scene,
 the goal-feasible grasps are sampled on the target at its goal pose (visible from the shelf opening), the
 reorientation candidates of the target's class are built against the pile heightmap without the target
-(:mod:`plan.candidates`), ``candidates_per_unit`` of them are released and settled (:mod:`sim.drops`, MuJoCo C
-here; the MJX engine serves the same drops on a GPU), and each settled pose is labelled for ``grasps_per_candidate``
-random goal grasps by :class:`plan.labels.PickableLabeller`. A drop that did not settle or left the table is
-labelled not pickable. Each unit is seeded from ``(config.seed, pile seed, slot, face)`` and written whole
-(:class:`rb.dataset.DatasetWriter`), so a killed run resumes where it stopped.
+(:mod:`plan.candidates`), ``candidates_per_unit`` of them are released and settled by the engine ``settle_engine``
+names (:mod:`sim.settle_engines`: MuJoCo C in the workers by default, MJX batched on a GPU), and each settled pose
+is labelled for ``grasps_per_candidate`` random goal grasps by :class:`plan.labels.PickableLabeller`. A drop that
+did not settle or left the table is labelled not pickable. Each unit is seeded from ``(config.seed, pile seed,
+slot, face)`` and written whole (:class:`rb.dataset.DatasetWriter`), so a killed run resumes where it stopped.
 """
 
 import os
@@ -24,10 +24,9 @@ from tqdm import tqdm
 
 from rb.dataset import DatasetWriter
 from rb.errors import ConfigError, unknown
-from sim import objects, shelf
+from sim import objects, settle_engines, shelf
 
 SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
-SETTLE_ENGINES = ("c", "mjx")
 
 
 def default_pickable_config() -> ConfigDict:
@@ -44,13 +43,15 @@ def default_pickable_config() -> ConfigDict:
     c.targets_per_pile = 2  # target-class objects labelled per pile (each with a random goal face)
     c.candidates_per_unit = 32  # 1,050 piles x 2 targets x 32 drops x 2 grasps = 134,400 samples at most
     c.grasps_per_candidate = 2
-    # Settling engine of the released candidates: "c" (MuJoCo C in each worker, the world's physics) or "mjx"
-    # (each round's drops batched by class on the default JAX device, e.g. a GPU, in the main process, with the
-    # batched engines' physics); see drop_physics.
+    # Settling engine of the released candidates (sim.settle_engines.ENGINES), each with its default physics: "c"
+    # (MuJoCo C in each worker, the world's physics), "planar" (MuJoCo C in each worker, one drop per planar group,
+    # the batched engines' physics) or "mjx" (each round's drops batched by class on the default JAX device, e.g.
+    # a GPU, in the main process, with the batched engines' physics); see settle_engine.
     c.settle_engine = "c"
+    mjx = settle_engines.default_config().mjx
     c.mjx_units_per_round = 256  # units whose drops are settled together (mjx)
-    c.mjx_batch = 4096  # MJX slots per class (mjx)
-    c.mjx_queue = 8192  # drops per compiled MJX call: one compilation per class serves any count (mjx)
+    c.mjx_batch = mjx.batch  # MJX slots per class (mjx)
+    c.mjx_queue = mjx.queue  # drops per compiled MJX call: one compilation per class serves any count (mjx)
     c.shard_size = 4096
     c.labels = labels.default_config()
     return c
@@ -258,14 +259,15 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
     return ctx, shelf.OPENING_DIRECTION * config.preplace_distance
 
 
-def pickable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
-    """Samples, the pile heightmap (None for a unit without a target) and stats of one unit, settled by MuJoCo C."""
-    from sim import drops
-
+def pickable_unit(
+    unit: Unit, c: ConfigDict, engine: settle_engines.Engine | None = None
+) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
+    """Samples, the pile heightmap (None for a unit without a target) and stats of one unit, its drops settled in
+    this process by ``engine`` (default: the config's, :func:`settle_engine`)."""
     prep, scene_hm, stats = pickable_prepare(unit, c)
     if prep is None:
         return _empty("pickable"), scene_hm, stats
-    settled = drops.settle_c(prep.class_name, prep.released, config=drop_physics(c.settle_engine))
+    settled = (settle_engine(c) if engine is None else engine).settle(prep.class_name, prep.released)
     stats["settled"] = int(settled.settled.sum())
     return pickable_label(prep, settled, c), scene_hm, stats
 
@@ -339,12 +341,15 @@ _LABELS = {"pickable": ("pickable",), "reorientable": ("graspable", "placable", 
 KINDS = tuple(_UNIT_FUNCTIONS)
 
 
-def _work(args: tuple[str, Unit, str]) -> tuple[Unit, dict[str, np.ndarray], np.ndarray | None, dict, float]:
+def _work(
+    args: tuple[str, Unit, str, settle_engines.Engine | None],
+) -> tuple[Unit, dict[str, np.ndarray], np.ndarray | None, dict, float]:
     import json
 
-    kind, unit, cj = args
+    kind, unit, cj, engine = args
     t = time.perf_counter()
-    samples, hm, stats = _UNIT_FUNCTIONS[kind](unit, ConfigDict(json.loads(cj)))
+    c = ConfigDict(json.loads(cj))
+    samples, hm, stats = pickable_unit(unit, c, engine) if engine is not None else _UNIT_FUNCTIONS[kind](unit, c)
     return unit, samples, hm, stats, time.perf_counter() - t
 
 
@@ -353,22 +358,32 @@ ENGINE_ONLY = ("mjx_units_per_round", "mjx_batch", "mjx_queue")  # how drops are
 
 def identity(c: ConfigDict) -> dict:
     """What a dataset's samples depend on, recorded in its manifest and compared on resume: the config without the
-    fields that only say how drops are batched, plus the drop physics of its settle engine (:func:`drop_physics`)."""
+    fields that only say how drops are batched, plus the drop physics of its settle engine
+    (:func:`sim.settle_engines.default_physics`)."""
     out = {k: v for k, v in c.to_dict().items() if k not in ENGINE_ONLY}
     if "settle_engine" in out:
-        out["drop_physics"] = drop_physics(out["settle_engine"]).to_dict()
+        out["drop_physics"] = settle_engines.default_physics(out["settle_engine"]).to_dict()
     return out
 
 
-def drop_physics(settle_engine: str) -> ConfigDict:
-    """The drop physics a settle engine labels with: MuJoCo C the world's (:func:`sim.drops.default_config`, what the
-    executed releases rest in), MJX the batched engines' (:func:`sim.drops.batched_config`: a plane, 4 / 8 solver
-    caps; faster on a GPU, and its labels agree less often with execution)."""
-    from sim import drops
+def settle_engine_config(c: ConfigDict) -> ConfigDict:
+    """The settle engine config (:func:`sim.settle_engines.default_config`) that a pickable config's fields give:
+    MuJoCo C labels with the world's physics, the batched engines with theirs."""
+    e = settle_engines.default_config()
+    e.name = c.settle_engine
+    e.mjx.batch, e.mjx.queue = c.mjx_batch, c.mjx_queue
+    return e
 
-    if settle_engine not in SETTLE_ENGINES:
-        raise ConfigError(unknown("settle_engine", settle_engine, SETTLE_ENGINES))
-    return drops.default_config() if settle_engine == "c" else drops.batched_config()
+
+def settle_engine(c: ConfigDict) -> settle_engines.Engine:
+    """The settle engine a pickable config names; raises ConfigError naming the config fields at fault."""
+    try:
+        return settle_engines.make_engine(settle_engine_config(c))
+    except ConfigError as e:
+        where = f"settle_engine={c.settle_engine!r}"
+        if c.settle_engine == "mjx":
+            where += f", mjx_batch={c.mjx_batch}, mjx_queue={c.mjx_queue}"
+        raise ConfigError(f"{where}: {e}") from e
 
 
 def _prepare_work(args: tuple[Unit, str]):
@@ -385,16 +400,15 @@ def _label_work(args) -> dict[str, np.ndarray]:
     return pickable_label(prep, settled, ConfigDict(json.loads(cj)))
 
 
-def _pickable_mjx(
-    pool: ProcessPoolExecutor, todo: list[Unit], c: ConfigDict, cj: str
+def _pickable_rounds(
+    pool: ProcessPoolExecutor, todo: list[Unit], c: ConfigDict, cj: str, engine: settle_engines.Engine
 ) -> Iterator[tuple[Unit, dict[str, np.ndarray], np.ndarray | None]]:
-    """Pickable units in rounds of ``mjx_units_per_round``: scenes and candidates in the pool, every round's drops
-    settled by class on the default JAX device (one compiled :class:`sim.settle_mjx.SettleEngine` per class),
-    labels in the pool. Pipelined: while the device settles round k, the pool labels round k - 1 and prepares round
-    k + 1, so neither the device nor the CPU cores wait for the other's whole round. Units come out in order."""
-    from sim import drops, settle_mjx
+    """Pickable units in rounds of ``mjx_units_per_round`` for a batched engine (MJX on the default JAX device):
+    scenes and candidates in the pool, every round's drops settled by class in this process, labels in the pool.
+    Pipelined: while the engine settles round k, the pool labels round k - 1 and prepares round k + 1, so neither
+    the device nor the CPU cores wait for the other's whole round. Units come out in order."""
+    from sim import drops
 
-    engines: dict[str, settle_mjx.SettleEngine] = {}
     step = max(1, c.mjx_units_per_round)
     rounds = [todo[start : start + step] for start in range(0, len(todo), step)]
 
@@ -415,9 +429,7 @@ def _pickable_mjx(
         settled: dict[int, drops.DropResult] = {}
         for name in sorted({preps[i][0].class_name for i in ready}):
             mine = [i for i in ready if preps[i][0].class_name == name]
-            if name not in engines:
-                engines[name] = settle_mjx.SettleEngine(name, batch=c.mjx_batch, config=drop_physics("mjx"))
-            result = engines[name].settle(np.concatenate([preps[i][0].released for i in mine]), queue=c.mjx_queue)
+            result = engine.settle(name, np.concatenate([preps[i][0].released for i in mine]))
             ends = np.cumsum([len(preps[i][0].released) for i in mine])
             for i, a, b in zip(mine, np.concatenate([[0], ends[:-1]]), ends, strict=True):
                 settled[i] = result[a:b]
@@ -440,13 +452,7 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     if kind not in _UNIT_FUNCTIONS:
         raise ConfigError(unknown("dataset kind", kind, KINDS))
     check_gripper(c.gripper)
-    if kind == "pickable" and c.settle_engine not in SETTLE_ENGINES:
-        raise ConfigError(unknown("settle_engine", c.settle_engine, SETTLE_ENGINES))
-    mjx = kind == "pickable" and c.settle_engine == "mjx"
-    if mjx:  # before any work: the engines are built once the first round's drops are known
-        from sim.settle_mjx import check_cpu_batch
-
-        check_cpu_batch(c.mjx_batch, "mjx_batch")
+    engine = settle_engine(c) if kind == "pickable" else None  # chosen once, before any work
     seeds = splits(c)
     writer = DatasetWriter(out, kind, identity(c), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
     todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
@@ -457,10 +463,11 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
     with writer, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        if mjx:
-            results = _pickable_mjx(pool, todo, c, cj)
+        if engine is not None and engine.batched:
+            results = _pickable_rounds(pool, todo, c, cj, engine)
         else:
-            results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, [(kind, u, cj) for u in todo], chunksize=1))
+            work = [(kind, u, cj, engine) for u in todo]
+            results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, work, chunksize=1))
         for unit, samples, hm in results:
             writer.write_unit(unit.unit_id, unit.split, samples, {} if hm is None else {unit.pile_seed: hm})
             n_samples += len(samples["pile_seed"])

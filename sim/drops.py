@@ -3,7 +3,8 @@
 A drop releases one object at rest at a pose above the table and simulates it until the window settle test
 (:mod:`sim.settle`) says it rests, it leaves the table, or the horizon passes. This module holds what both
 engines share -- the drop world (table + one object, the world's physics), the result type, resting-face
-classification -- and the MuJoCo C reference engine; :mod:`sim.settle_mjx` is the batched MJX engine.
+classification -- and the MuJoCo C reference engine; :mod:`sim.settle_mjx` is the batched MJX engine, and
+:mod:`sim.settle_engines` puts every engine behind one interface.
 """
 
 from dataclasses import dataclass, fields

@@ -109,6 +109,17 @@ class PlanarSettle:
     classes: PlanarClasses
 
 
+def check_physics(config: ConfigDict) -> None:
+    """Raises ConfigError for a drop world that planar moves change (a box table, whose edges the drops can meet,
+    or pyramidal cones)."""
+    if config.table_type != "plane" or config.cone != "elliptic":
+        raise ConfigError(
+            f"planar groups need a drop world unchanged by moves along the table and turns about the vertical: "
+            f"table_type 'plane' and cone 'elliptic' (got {config.table_type!r}, {config.cone!r}); "
+            "use sim.drops.settle_c"
+        )
+
+
 def settle_planar(
     class_name: str,
     poses: np.ndarray,
@@ -121,14 +132,10 @@ def settle_planar(
 
     With ``executor`` (e.g. a process pool), the groups' simulations are split into ``chunks`` calls on it.
     The results are :func:`sim.drops.settle_c`'s, up to rounding (module docstring). Raises ConfigError for a
-    drop world that planar moves change (a box table, whose edges the drops can meet, or pyramidal cones).
+    drop world that planar moves change (:func:`check_physics`).
     """
     c = config or drops.batched_config()
-    if c.table_type != "plane" or c.cone != "elliptic":
-        raise ConfigError(
-            f"planar groups need a drop world unchanged by moves along the table and turns about the vertical: "
-            f"table_type 'plane' and cone 'elliptic' (got {c.table_type!r}, {c.cone!r}); use sim.drops.settle_c"
-        )
+    check_physics(c)
     poses = drops.check_poses(poses)
     classes = planar_classes(poses)
     reps = poses[classes.reps]

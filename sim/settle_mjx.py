@@ -25,13 +25,13 @@ from sim.settle import SettleParams
 CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see check_cpu_batch)
 
 
-def check_cpu_batch(batch: int, name: str) -> None:
-    """Raises ConfigError for more than CPU_MAX_BATCH MJX slots on the CPU backend (``name``: the setting)."""
+def check_cpu_batch(batch: int) -> None:
+    """Raises ConfigError for more than CPU_MAX_BATCH MJX slots on the CPU backend (callers add which setting)."""
     if jax.default_backend() == "cpu" and batch > CPU_MAX_BATCH:
         raise ConfigError(
-            f"{name}={batch} MJX slots on the CPU: batches above {CPU_MAX_BATCH} wedged XLA's CPU runtime here "
-            f"(jax 0.10, 2 cores: 4096 slots never finished, at 0 % CPU); use {name} <= {CPU_MAX_BATCH}, a GPU, or "
-            "MuJoCo C (sim.drops.settle_c, settle_engine=c; faster on CPUs)"
+            f"{batch} MJX slots on the CPU: batches above {CPU_MAX_BATCH} wedged XLA's CPU runtime here "
+            f"(jax 0.10, 2 cores: 4096 slots never finished, at 0 % CPU); use at most {CPU_MAX_BATCH} slots, a GPU, "
+            "or MuJoCo C (settle engine 'c', sim.drops.settle_c; faster on CPUs)"
         )
 
 
@@ -95,7 +95,7 @@ class SettleEngine:
             raise ValueError(f"batch must be >= 1, got {batch}")
         if tail_shrink < 1 or min_tail_batch < 1:
             raise ValueError(f"tail_shrink and min_tail_batch must be >= 1, got {tail_shrink}, {min_tail_batch}")
-        check_cpu_batch(batch, "batch")
+        check_cpu_batch(batch)
         self.class_name = class_name
         self.batch = batch
         self.params = params

@@ -121,6 +121,24 @@ def test_mjx_settling_gives_the_c_engines_samples(dataset, tiny_config, tmp_path
         datagen.generate(tmp_path / "y", "pickable", bad, workers=1, progress=False)
 
 
+def test_the_settle_engine_fields_choose_one_engine(tiny_config):
+    """settle_engine names an engine of the registry, with its default physics recorded in the dataset identity."""
+    from sim import drops, settle_engines
+
+    c = tiny_config.copy_and_resolve_references()
+    ids = {}
+    for name in settle_engines.NAMES:
+        c.settle_engine = name
+        e = datagen.settle_engine_config(c)
+        assert e.name == name and (e.mjx.batch, e.mjx.queue) == (c.mjx_batch, c.mjx_queue)
+        ids[name] = datagen.identity(c)
+        assert set(ids[name]) == (set(c.to_dict()) - set(datagen.ENGINE_ONLY)) | {"drop_physics"}
+    assert ids["c"]["drop_physics"] == drops.default_config().to_dict()
+    assert ids["mjx"]["drop_physics"] == ids["planar"]["drop_physics"] == drops.batched_config().to_dict()
+    c.settle_engine = "planar"
+    assert isinstance(datagen.settle_engine(c), settle_engines.PlanarEngine)
+
+
 def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
     """The three pickable checks on the same settled drops: planning the regrasp (with its RRTs) implies its screen."""
     from sim import drops

@@ -21,10 +21,35 @@ def _drop_poses(n: int, seed: int) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def engine():
+def mjx_engine():
+    """The MJX engine of the registry, 8 slots, its program compiled for N_DROPS drops (once, for the module)."""
+    from sim import settle_engines
+
+    c = settle_engines.default_config()
+    c.name, c.mjx.batch, c.mjx.queue = "mjx", 8, N_DROPS
+    return settle_engines.make_engine(c)
+
+
+@pytest.fixture(scope="module")
+def engine(mjx_engine):
+    return mjx_engine.for_class(CLASS)
+
+
+def test_mjx_engine_through_the_interface(mjx_engine, engine):
+    """settle(class, poses) goes through the class's one compiled engine (the batched physics, the config's slots
+    and queue), whatever the count: the results of calling that engine directly."""
     from sim import settle_mjx
 
-    return settle_mjx.SettleEngine(CLASS, batch=8)
+    assert mjx_engine.name == "mjx" and mjx_engine.batched
+    assert isinstance(engine, settle_mjx.SettleEngine) and mjx_engine.for_class(CLASS) is engine
+    assert engine.batch == 8 and engine.stages == [8]
+    assert engine.config.to_dict() == drops.batched_config().to_dict()
+    poses = _drop_poses(5, seed=4)  # fewer drops than the queue: padded into the same program
+    got = mjx_engine.settle(CLASS, poses)
+    ref = engine.settle(poses, queue=N_DROPS)
+    for f in ("poses", "settled", "left_table", "time_to_rest"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f))
+    assert got.settled.all() and engine.compile(N_DROPS) == 0.0  # compiled once, for the queue
 
 
 def test_mjx_agrees_with_mujoco_c(engine):

@@ -1,0 +1,201 @@
+"""One interface for the settle engines, and the registry beside them that picks one by name.
+
+A settle engine takes drops of one object class -- release poses -- and says where they came to rest
+(:class:`sim.drops.DropResult`, in the poses' order). The engines answer the same question at different costs:
+MuJoCo C one drop after another (``"c"``, :func:`sim.drops.settle_c`, the reference), MJX continuous batching on a
+JAX device (``"mjx"``, :class:`sim.settle_mjx.SettleEngine`), and one MuJoCo C simulation per group of releases
+equal up to a planar motion (``"planar"``, :func:`sim.planar.settle_planar`). docs/BENCHMARKS.md compares their
+speed and agreement.
+
+A caller chooses once, at its boundary: :func:`make_engine` builds an engine from one nested config
+(:func:`default_config`) and the engine is passed down as a value. Building the MJX engine imports JAX; nothing
+else here does, so CPU-only callers never pay JAX's start-up.
+"""
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from concurrent.futures import Executor
+from typing import TYPE_CHECKING, ClassVar, NamedTuple, Protocol
+
+import numpy as np
+from ml_collections import ConfigDict
+
+from rb.errors import ConfigError, unknown
+from sim import drops, planar
+from sim.settle import SettleParams
+
+if TYPE_CHECKING:
+    from sim import settle_mjx
+
+
+class Engine(Protocol):
+    """What every settle engine offers; :func:`make_engine` builds one."""
+
+    @property
+    def name(self) -> str:
+        """Its name in :data:`ENGINES`."""
+        ...
+
+    @property
+    def physics(self) -> ConfigDict:
+        """The drop physics it simulates (a :func:`sim.drops.drop_world` config): with the poses, what its results
+        depend on."""
+        ...
+
+    @property
+    def batched(self) -> bool:
+        """Whether it settles many drops at once in one process (costly to build, e.g. compiled for a device), so
+        that callers gather drops for it instead of building one in every worker process."""
+        ...
+
+    def settle(self, class_name: str, poses: np.ndarray) -> drops.DropResult:
+        """Settles drops of ``class_name`` released at ``poses`` (N, 7); returns their results in the same order."""
+        ...
+
+
+def default_config() -> ConfigDict:
+    """The engine's name and its parameters; fields an engine does not use are ignored by it."""
+    c = ConfigDict()
+    c.name = "c"  # a name in ENGINES
+    c.physics = None  # a drop_world config; None: the engine's default_physics
+    c.params = ConfigDict(dataclasses.asdict(SettleParams()))  # the window settle test (sim.settle.SettleParams)
+    c.chunks = 1  # c, planar with an executor: each call's simulations split into this many parts on it
+    c.mjx = ConfigDict()
+    c.mjx.batch = 4096  # slots simulated at once
+    c.mjx.queue = 8192  # drops per compiled call: one compilation per class serves any count
+    c.mjx.windows_per_call = 1
+    c.mjx.tail_shrink = 8  # tail stages (sim.settle_mjx.SettleEngine); 1: none
+    c.mjx.min_tail_batch = 512
+    return c
+
+
+class CEngine:
+    """MuJoCo C, one drop after another (:func:`sim.drops.settle_c`); with an executor, each call's drops are
+    split into ``chunks`` parts settled on it."""
+
+    name: ClassVar[str] = "c"
+    batched: ClassVar[bool] = False
+
+    def __init__(self, params: SettleParams, physics: ConfigDict, executor: Executor | None = None, chunks: int = 1):
+        self.params = params
+        self.physics = physics
+        self.executor = executor
+        self.chunks = chunks
+
+    def settle(self, class_name: str, poses: np.ndarray) -> drops.DropResult:
+        """Settles drops released at ``poses`` (N, 7), in order."""
+        run = functools.partial(drops.settle_c, class_name, params=self.params, config=self.physics)
+        if self.executor is None or self.chunks <= 1:
+            return run(poses)
+        parts = np.array_split(drops.check_poses(poses), self.chunks)
+        return drops.DropResult.concatenate(list(self.executor.map(run, parts)))
+
+
+class PlanarEngine:
+    """One MuJoCo C simulation per planar group of the releases (:func:`sim.planar.settle_planar`); with an
+    executor, each call's groups are split into ``chunks`` parts simulated on it."""
+
+    name: ClassVar[str] = "planar"
+    batched: ClassVar[bool] = False
+
+    def __init__(self, params: SettleParams, physics: ConfigDict, executor: Executor | None = None, chunks: int = 1):
+        planar.check_physics(physics)
+        self.params = params
+        self.physics = physics
+        self.executor = executor
+        self.chunks = chunks
+        self.classes: planar.PlanarClasses | None = None  # the groups of the last settle (how many were simulated)
+
+    def settle(self, class_name: str, poses: np.ndarray) -> drops.DropResult:
+        """Settles drops released at ``poses`` (N, 7), in order."""
+        out = planar.settle_planar(class_name, poses, self.params, self.physics, self.executor, self.chunks)
+        self.classes = out.classes
+        return out.result
+
+
+class MjxEngine:
+    """MJX continuous batching on the default JAX device: one compiled :class:`sim.settle_mjx.SettleEngine` per
+    object class, built at its first drops and kept, every call going through its program for ``queue`` drops."""
+
+    name: ClassVar[str] = "mjx"
+    batched: ClassVar[bool] = True
+
+    def __init__(self, params: SettleParams, physics: ConfigDict, mjx: ConfigDict):
+        from sim import settle_mjx
+
+        settle_mjx.check_cpu_batch(mjx.batch)  # before any work: a class's engine is built at its first drops
+        if mjx.queue < 1:
+            raise ConfigError(f"the MJX queue must be >= 1 drops, got {mjx.queue}")
+        self.params = params
+        self.physics = physics
+        self.batch = int(mjx.batch)
+        self.queue = int(mjx.queue)
+        self._options = {k: int(mjx[k]) for k in ("windows_per_call", "tail_shrink", "min_tail_batch")}
+        self._engines: dict[str, settle_mjx.SettleEngine] = {}
+
+    def for_class(self, class_name: str) -> "settle_mjx.SettleEngine":
+        """The class's compiled engine (built on first use; its ``compile`` and ``stage_log`` serve benchmarks)."""
+        if class_name not in self._engines:
+            from sim import settle_mjx
+
+            self._engines[class_name] = settle_mjx.SettleEngine(
+                class_name, self.batch, self.params, self.physics, **self._options
+            )
+        return self._engines[class_name]
+
+    def settle(self, class_name: str, poses: np.ndarray) -> drops.DropResult:
+        """Settles drops released at ``poses`` (N, 7), in order."""
+        return self.for_class(class_name).settle(poses, queue=self.queue)
+
+
+class EngineEntry(NamedTuple):
+    """A registered engine: how to build it from a config (given its params, physics and an executor), and the
+    drop physics it runs when the config names none."""
+
+    build: Callable[[ConfigDict, SettleParams, ConfigDict, Executor | None], Engine]
+    default_physics: Callable[[], ConfigDict]
+
+
+def _build_mjx(c: ConfigDict, params: SettleParams, physics: ConfigDict, executor: Executor | None) -> Engine:
+    if executor is not None:
+        raise ConfigError("the mjx settle engine runs on the JAX device; it takes no executor")
+    return MjxEngine(params, physics, c.mjx)
+
+
+# The MuJoCo C engines label with the world's physics (what executed releases rest in), the batched ones with
+# drops.batched_config (a plane: unchanged by planar moves, and cheap solver caps on a device).
+ENGINES: dict[str, EngineEntry] = {
+    "c": EngineEntry(lambda c, p, ph, ex: CEngine(p, ph, ex, c.chunks), drops.default_config),
+    "mjx": EngineEntry(_build_mjx, drops.batched_config),
+    "planar": EngineEntry(lambda c, p, ph, ex: PlanarEngine(p, ph, ex, c.chunks), drops.batched_config),
+}
+NAMES = tuple(ENGINES)
+
+
+def _entry(name: str) -> EngineEntry:
+    if name not in ENGINES:
+        raise ConfigError(unknown("settle engine", name, NAMES))
+    return ENGINES[name]
+
+
+def default_physics(name: str) -> ConfigDict:
+    """The drop physics engine ``name`` runs when its config names none; raises ConfigError for an unknown name."""
+    return _entry(name).default_physics()
+
+
+def make_engine(config: ConfigDict | None = None, executor: Executor | None = None) -> Engine:
+    """The settle engine a config names (:func:`default_config`: MuJoCo C).
+
+    Args:
+      config: Engine config.
+      executor: For the MuJoCo C engines (``c``, ``planar``), a pool (e.g. of processes) that each call's
+        simulations are spread over, in ``config.chunks`` parts.
+
+    Raises:
+      ConfigError: an unknown name, or parameters the engine cannot run.
+    """
+    c = config or default_config()
+    entry = _entry(c.name)
+    physics = c.physics if c.physics is not None else entry.default_physics()
+    return entry.build(c, SettleParams(**c.params.to_dict()), physics, executor)
