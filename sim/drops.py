@@ -7,6 +7,8 @@ classification -- and the MuJoCo C reference engine; :mod:`sim.settle_mjx` is th
 :mod:`sim.settle_engines` puts every engine behind one interface.
 """
 
+import functools
+import json
 from dataclasses import dataclass, fields
 
 import mujoco
@@ -14,6 +16,7 @@ import numpy as np
 from ml_collections import ConfigDict
 
 from rb.errors import ConfigError, unknown
+from rb.paths import objects_dir
 from sim import objects, scene
 from sim.settle import SettleParams, WindowSettle
 
@@ -117,6 +120,22 @@ def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World
         for g in spec.geoms:
             g.condim = condim
     return scene.compile_world(spec, slots, gripper=None)
+
+
+def _settle_world(class_name: str, c: ConfigDict) -> scene.World:
+    """:func:`drop_world`, compiled once per class, physics and asset version in this process. The settle loop only
+    reads the model (each call steps its own MjData), and callers that settle one drop at a time (the learned
+    method's regrasp screen, the rest records) would otherwise compile the world for every drop."""
+    meta = objects_dir().resolve() / class_name / objects.META_NAME
+    st = meta.stat() if meta.is_file() else None  # a missing class: drop_world raises the registry's error
+    stamp = None if st is None else (str(meta), st.st_mtime_ns, st.st_size)
+    return _cached_world(class_name, json.dumps(c.to_dict(), sort_keys=True), stamp)
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_world(class_name: str, config_json: str, stamp: tuple | None) -> scene.World:
+    del stamp  # the asset folder's meta.json path and stat: a rebuilt class compiles again
+    return drop_world(class_name, ConfigDict(json.loads(config_json)))
 
 
 def _merge_pieces(spec: mujoco.MjSpec, body_name: str, vertices: np.ndarray) -> None:
@@ -233,7 +252,7 @@ def _settle_c(
     class_name: str, poses: np.ndarray, params: SettleParams, c: ConfigDict, footprint: bool, record: bool
 ) -> tuple[DropResult, DropTrajectories | None]:
     poses = check_poses(poses)
-    world = drop_world(class_name, c)
+    world = _settle_world(class_name, c)
     m = world.model
     d = mujoco.MjData(m)
     steps = max(1, round(params.window / m.opt.timestep))
