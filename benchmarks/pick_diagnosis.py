@@ -335,7 +335,6 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
     from rb import pipeline, reorient_methods
     from rb.geometry import pose_mul
     from sim import pile as pile_lib
-    from sim import shelf, task
     from sim.robot import HOME_Q
 
     config = ConfigDict(json.loads(json.dumps(config_raw["config"])))
@@ -345,13 +344,9 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
         if name == base:
             config.methods[base] = ConfigDict(block)
 
-    p = pile_lib.simulate_pile(rec["pile_seed"])
-    ts = task.build_task_scene(
-        task.Task(rec["pile_seed"], rec["face"], rec["target"]),
-        rec["gripper"],
-        pile=p,
-        shelf_config=shelf.layout_config(layout),
-    )
+    from rest_fidelity import task_scene  # benchmarks/ is on the path of a script run from it
+
+    ts = task_scene(rec, layout)
     seen: dict = {}
     real = reorient_methods.pickable_pile_grasps
 

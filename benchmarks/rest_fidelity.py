@@ -56,20 +56,26 @@ def _settle_in_task_world(ts, release: np.ndarray) -> np.ndarray:
     return ts.world.object_poses(d)[ts.target]
 
 
+def task_scene(rec: dict, layout: str):
+    """The task scene of an ``rb eval`` record, its pile simulated from the seed with the current pile config."""
+    from sim import pile as pile_lib
+    from sim import shelf, task
+
+    return task.build_task_scene(
+        task.Task(rec["pile_seed"], rec["face"], rec["target"]),
+        rec["gripper"],
+        pile=pile_lib.simulate_pile(rec["pile_seed"]),
+        shelf_config=shelf.layout_config(layout),
+    )
+
+
 def one(args: tuple[dict, str]) -> dict:
     """Reruns one record's task and settles its release in each of :data:`WORLDS`."""
     rec, layout = args
     from rb import pipeline
-    from sim import drops, shelf, task
-    from sim import pile as pile_lib
+    from sim import drops
 
-    p = pile_lib.simulate_pile(rec["pile_seed"])
-    ts = task.build_task_scene(
-        task.Task(rec["pile_seed"], rec["face"], rec["target"]),
-        rec["gripper"],
-        pile=p,
-        shelf_config=shelf.layout_config(layout),
-    )
+    ts = task_scene(rec, layout)
     seen: dict[str, np.ndarray] = {}
     real = drops.rest_agreement
 
