@@ -159,12 +159,26 @@ def _load_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
     from sim import task
 
     if pile_dir is not None:
-        return task.load_or_make_pile(pile_seed, Path(pile_dir))
+        return _same_pile_config(task.load_or_make_pile(pile_seed, Path(pile_dir)), pile_dir)
     path = _pile_path(Path(own_dir), pile_seed)
     if path.is_file():
-        return pile_lib.Pile.load(path)
+        return _same_pile_config(pile_lib.Pile.load(path), own_dir)
     p = pile_lib.simulate_pile(pile_seed)
     p.save(path)
+    return p
+
+
+def _same_pile_config(p, folder: str):
+    """The pile, if it was simulated with today's pile config (:func:`sim.pile.default_config`); else ConfigError."""
+    from sim import pile as pile_lib
+
+    now = pile_lib.config_dict(pile_lib.default_config())
+    differ = sorted(k for k in now.keys() | p.config.keys() if now.get(k) != p.config.get(k))
+    if differ:
+        raise ConfigError(
+            f"pile {p.seed} in {folder} was simulated with another pile config ({', '.join(differ)} differ); "
+            "remake the piles or use another --out"
+        )
     return p
 
 
@@ -531,12 +545,14 @@ def _settings(spec: EvalSpec) -> dict[str, Any]:
     """What the results depend on: the shared settings, and each method's own config block (its variant's, with the
     variant's overrides applied)."""
     from rb import reorient_methods
+    from sim import pile as pile_lib
 
     config = json.loads(spec.config.to_json())
     methods = config.pop("methods")
     return {
         "layout": spec.layout,
         "pile_dir": str(spec.pile_dir) if spec.pile_dir else None,
+        "pile_config": pile_lib.config_dict(pile_lib.default_config()),
         "config": config,
         "methods": {m: reorient_methods.method_settings(m, methods) for m in spec.methods},
     }
@@ -546,7 +562,8 @@ def _check_settings(spec: EvalSpec) -> None:
     """Writes ``settings.json`` on a first run; raises ConfigError if a resume's settings differ.
 
     A method not evaluated in the folder before adds its block, so a folder can gain methods; a method already
-    there must come with the same block, and the shared settings (layout, piles, pipeline) must match.
+    there must come with the same block, and the shared settings (layout, piles and their config, pipeline) must
+    match: a folder written before the pile config was recorded is refused (``pile_config`` differs).
     """
     path = spec.out / SETTINGS_FILE
     now = json.loads(json.dumps(_settings(spec)))

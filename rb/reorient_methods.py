@@ -18,8 +18,9 @@ regrasp with, in order) or None.
   exactly (:func:`pickable_pile_grasps`); the scorers rank the candidates with them; the top ones are planned in
   order, each with every pickable pile grasp, those of best predicted validity first, until one plans; with
   ``screen_regrasp`` a pose is planned only when a regrasp from its predicted rest passes the pickable label's test
-  (:func:`regrasp_screen`); the regrasp tries that goal grasp first, then the others in the order of their
-  predicted pickability at that pose. Its ablations are :data:`VARIANTS`.
+  (:func:`regrasp_screen`), and with ``screen_fallback`` the ``top_k`` best unscreened when none passes; the
+  regrasp tries the goal grasp that passed first, then the others in the order of their predicted pickability at
+  that pose. Its ablations are :data:`VARIANTS`.
 """
 
 from __future__ import annotations
@@ -281,13 +282,15 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
                 passed[k] = fit
                 if len(passed) == int(c.top_k):
                     break
-        if not passed:
+        if not passed and not c.screen_fallback:
             return NoReorientation(
                 "reorient_plan", f"none of the {len(sel.poses)} best poses passed the regrasp screen from its rest"
             )
-        rows = selection.trying_order(sel, list(passed), bool(c.use_length))
+        # None passed: the top_k by validity (the pool's first rows), unscreened, as without the screen.
+        candidates = list(passed) if passed else list(range(min(int(c.top_k), len(sel.poses))))
+        rows = selection.trying_order(sel, candidates, bool(c.use_length))
         sel = sel.take(rows)
-        first = [passed[r] for r in rows]
+        first = [passed.get(r) for r in rows]
     for k, R in enumerate(sel.poses):
         goal_order = [int(i) for i in sel.goal_order[k]]
         fit = first[k]
@@ -340,6 +343,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "reorientbot_no_length": ("reorientbot", {"use_length": False}),
     "reorientbot_no_pickable": ("reorientbot", {"use_pickable": False}),
     "reorientbot_no_screen": ("reorientbot", {"screen_regrasp": False}),
+    "reorientbot_no_fallback": ("reorientbot", {"screen_fallback": False}),
 }
 
 

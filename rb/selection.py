@@ -54,6 +54,9 @@ def default_config() -> ConfigDict:
     c.screen_regrasp = True
     c.screen_goal_grasps = 8
     c.screen_pool = 96
+    # When no pose of the pool passes the screen: plan the top_k best by validity unscreened (the paper's rule)
+    # rather than give up; the screen's 8 goal grasps and predicted rest are not the regrasp's 20 and real rest.
+    c.screen_fallback = True
     c.scorers = ""  # folder holding pickable_<gripper>/ and reorientable_<gripper>/; empty: assets/scorers
     return c
 

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from rb import cli, evaluation, pipeline
@@ -149,7 +150,8 @@ def test_settings_of_the_first_format_are_upgraded(tmp_path):
     from dataclasses import replace
 
     spec = _spec(tmp_path)
-    old = {"layout": "original", "pile_dir": None, "config": json.loads(spec.config.to_json())}
+    old = {"layout": "original", "pile_dir": None, "pile_config": evaluation._settings(spec)["pile_config"]}
+    old["config"] = json.loads(spec.config.to_json())
     old["config"]["methods"]["reorientbot"]["top_k"] = 3  # never run in this folder: not binding
     (tmp_path / "settings.json").write_text(json.dumps(old))
     (tmp_path / "results.jsonl").write_text(json.dumps({"method": "heuristic"}) + "\n")
@@ -187,3 +189,25 @@ def test_report_only_writes_the_report_of_every_record_and_runs_nothing(tmp_path
     assert json.loads((out / "i_shape.json").read_text())["methods"]["heuristic"]["overall"] == 100.0
     assert "1 tasks (every record of the folder)" in (out / "report.md").read_text()
     assert (out / "results.jsonl").read_text().count("\n") == 2  # nothing was run
+
+
+def test_piles_of_another_pile_config_are_refused(tmp_path):
+    from dataclasses import replace
+
+    from sim import pile as pile_lib
+
+    spec = _spec(tmp_path)
+    evaluation._check_settings(spec)
+    saved = json.loads((tmp_path / "settings.json").read_text())
+    assert saved["pile_config"]["keep_box"] == pile_lib.default_config().keep_box
+    # A folder whose settings predate the pile config's record is refused: its piles' config is not known.
+    del saved["pile_config"]
+    (tmp_path / "settings.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="pile_config differ"):
+        evaluation._check_settings(replace(spec, methods=("heuristic",)))
+    # A cached pile simulated with another config (here: without the containment rule) is refused by name.
+    fresh = evaluation._load_pile(1000, None, str(tmp_path / "fresh"))  # simulated with today's config, saved
+    assert np.allclose(evaluation._load_pile(1000, None, str(tmp_path / "fresh")).poses, fresh.poses, atol=1e-9)
+    replace(fresh, config={**fresh.config, "keep_box": 0.0}).save(evaluation._pile_path(tmp_path / "old", 1000))
+    with pytest.raises(ConfigError, match=r"pile 1000 in .* another pile config \(keep_box differ\)"):
+        evaluation._load_pile(1000, None, str(tmp_path / "old"))

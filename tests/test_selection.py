@@ -165,3 +165,46 @@ def test_bench_selection_times_the_real_selection():
     (row,) = r["per_task"]
     assert row["task"] == "0:front" and row["candidates"] > 1000 and row["scoring_s"] > 0
     assert r["scoring_s_median"] == pytest.approx(row["scoring_s"], abs=1e-4)
+
+
+@pytest.mark.parametrize("fallback", [True, False])
+def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch, fallback):
+    from dataclasses import fields
+    from types import SimpleNamespace
+
+    from rb import reorient_methods as rm
+
+    pool = 12  # the screen's pool, in validity order; lengths decreasing so the length order reverses it
+    sel = selection.Selection(
+        poses=np.tile(np.arange(pool, dtype=float)[:, None], (1, 7)),
+        pick_order=np.zeros((pool, 1), dtype=int),
+        goal_order=np.zeros((pool, 1), dtype=int),
+        pickable=np.ones(pool),
+        validity=np.linspace(1.0, 0.5, pool),
+        length=np.linspace(3.0, 1.0, pool),
+        all_poses=np.zeros((pool, 7)),
+        all_pickable=np.ones(pool),
+        scoring_time=0.0,
+    )
+    screened, planned = [], []
+    monkeypatch.setattr(rm, "pickable_pile_grasps", lambda ctx, T, picks: [0])
+    monkeypatch.setattr(selection, "select", lambda *a, **k: sel)
+    monkeypatch.setattr(rm, "regrasp_screen", lambda ctx, job, R, gi: screened.append(R[0]))
+    monkeypatch.setattr(rm.primitives, "plan_transport", lambda ctx, T, R, *a, **k: planned.append(R[0]))
+    c = rm.default_config()
+    c.reorientbot.screen_fallback = fallback
+    job = rm.ReorientJob(
+        **{f.name: None for f in fields(rm.ReorientJob)}
+        | {
+            "config": c,
+            "pick_grasps": lambda n: [0],
+            "ts": SimpleNamespace(gripper="i_shape", target_class="x"),
+            "primitives_config": rm.primitives.default_config(),
+        }
+    )
+    out = rm.plan_reorientbot(None, job)
+    assert screened == list(range(pool))  # the whole pool was screened, and none passed
+    if fallback:  # the paper's rule: the top_k by validity, planned by predicted length
+        assert out is None and planned == list(range(c.reorientbot.top_k))[::-1]
+    else:
+        assert isinstance(out, rm.NoReorientation) and out.stage == "reorient_plan" and planned == []
