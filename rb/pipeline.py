@@ -35,9 +35,8 @@ from ml_collections import ConfigDict
 from plan import execute as execute_lib
 from plan import grasps as grasps_lib
 from plan import metric, primitives
-from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
+from plan.collision import PlanningScene, pile_heightmap
 from plan.ik import IKSolver
-from plan.planner import MotionPlanner
 from rb import reorient_methods
 from rb.errors import ConfigError, RenderError, unknown
 from rb.geometry import pose_inv, pose_mul
@@ -309,18 +308,9 @@ def _context(
         pile_objects=tuple((ts.world.object_classes[i], poses[i]) for i in others) if geometry else (),
         shelf_config=ts.shelf_config,
     )
-    checker = CollisionChecker(ps)
     prim = _scene_primitives(run.config)
-    ctx = primitives.MotionContext(
-        checker=checker,
-        ik=IKSolver(ts.gripper),
-        planner=MotionPlanner(checker),
-        rng=rng,
-        config=prim if ik_restarts is None else _with_restarts(prim, ik_restarts),
-        target_class=ts.target_class,
-        put_cache={} if put_cache is None else put_cache,
-    )
-    return ctx, hm
+    config = prim if ik_restarts is None else _with_restarts(prim, ik_restarts)
+    return primitives.MotionContext.for_scene(ps, rng, config, put_cache=put_cache), hm
 
 
 def _with_restarts(primitives_config: ConfigDict, ik_restarts: int) -> ConfigDict:
@@ -402,8 +392,8 @@ def _execute_transport(
     run.move(f"{stage}/transfer", transfer)
     run.move(f"{stage}/insert", put.insert)
     run.released[stage] = run.target_pose()
-    run.suction.release(run.d)
-    run.move(f"{stage}/retreat", put.insert[::-1])
+    with run.suction.letting_go(run.d):  # the cup's contacts are off until the gripper has retreated
+        run.move(f"{stage}/retreat", put.insert[::-1])
     return ""
 
 

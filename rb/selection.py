@@ -192,11 +192,9 @@ def select(
     best = V.argmax(axis=1)
     v_best = V[np.arange(n), best]
     top = np.argsort(-v_best, kind="stable")[: int(c.screen_pool if c.screen_regrasp else c.top_k)]
-    if c.use_length and not c.screen_regrasp:
-        top = top[np.argsort(L[top, best[top]], kind="stable")]
     scoring = time.perf_counter() - t0
     rows = keep[top]
-    return Selection(
+    sel = Selection(
         poses=cands.poses[rows],
         pick_order=psel[np.argsort(-V[top], axis=1, kind="stable")],
         goal_order=gsel[np.argsort(-P[rows], axis=1, kind="stable")],
@@ -207,6 +205,8 @@ def select(
         all_pickable=mean_p,
         scoring_time=scoring,
     )
+    # Unscreened, the top_k are planned in the paper's order; screened, the method orders what passes.
+    return sel if c.screen_regrasp else sel.take(trying_order(sel, range(len(top)), bool(c.use_length)))
 
 
 def trying_order(sel: Selection, rows: Sequence[int], use_length: bool) -> list[int]:

@@ -3,7 +3,17 @@
 The world builder (:func:`sim.scene.add_objects`) gives every object instance an inactive weld equality between
 ``gripper/base`` and the object's body. :meth:`Suction.grasp` activates the weld of the object in contact with
 the cup (if any) with the relative pose it has at that instant; :meth:`Suction.release` deactivates it.
+
+Letting go (:meth:`Suction.letting_go`) also takes the cup's own contacts out until the gripper has moved away.
+A real cup is a soft bellows that stops pulling when the vacuum goes; the simulated one is a rigid cylinder that the
+weld held pressed a fraction of a millimetre into the object. Left in, the cup's stored contact force and friction
+push and hold the object as it starts to topple, so a release that is meant to tip the object over (a reorientation)
+came to rest on another face than the same release without the cup (see docs/BENCHMARKS.md, labels vs execution).
+The rest of the gripper keeps its contacts.
 """
+
+import contextlib
+from collections.abc import Iterator
 
 import mujoco
 import numpy as np
@@ -72,3 +82,16 @@ class Suction:
             d.eq_active[self.world.weld_ids[idx]] = 0
         self.held = None
         return idx
+
+    @contextlib.contextmanager
+    def letting_go(self, d: mujoco.MjData) -> Iterator[int | None]:
+        """Releases (yields what :meth:`release` returns) with the cup's contacts off until the block ends: move the
+        gripper away inside it."""
+        m = self.world.model
+        g = self.cup_geom
+        saved = int(m.geom_contype[g]), int(m.geom_conaffinity[g])
+        m.geom_contype[g] = m.geom_conaffinity[g] = 0
+        try:
+            yield self.release(d)
+        finally:
+            m.geom_contype[g], m.geom_conaffinity[g] = saved

@@ -138,6 +138,20 @@ def test_held_object_follows_a_fast_move_and_falls_when_released(gripper):
     assert z0 - d.xpos[w.object_bodies[0], 2] > 0.02, "the released object must fall"
 
 
+def test_letting_go_takes_the_cup_out_of_contact_until_the_gripper_has_moved_away():
+    w, m, d, _ = _grasp_world("i_shape", gap=-0.0005)  # 0.5 mm into the cup: in contact
+    s = suction.Suction(w)
+    assert s.grasp(m, d) == 0
+    saved = m.geom_contype[s.cup_geom], m.geom_conaffinity[s.cup_geom]
+    with s.letting_go(d) as idx:
+        assert idx == 0 and s.held is None and not d.eq_active[w.weld_ids].any()
+        mujoco.mj_forward(m, d)
+        assert not any(s.cup_geom in (c.geom1, c.geom2) for c in d.contact[: d.ncon])  # 0.5 mm deep, untouched
+    assert (m.geom_contype[s.cup_geom], m.geom_conaffinity[s.cup_geom]) == saved
+    mujoco.mj_forward(m, d)
+    assert s.touching(d) == 0  # contacts back
+
+
 def test_suction_without_contact_holds_nothing():
     w, m, d, _ = _grasp_world("i_shape", gap=0.01)  # 1 cm below the cup
     s = suction.Suction(w)
