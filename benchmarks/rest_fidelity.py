@@ -20,9 +20,10 @@ Usage: ``python benchmarks/rest_fidelity.py --eval docs/eval --gripper i_shape -
 
 ``--offline`` reruns nothing: records written since 2026-12-17 carry the planned, released and rested poses
 (``rest_*_pose``), and every reorientation of the folder (all run seeds; ``--n`` ignored) is settled again in the drop
-worlds from them (``task_world`` needs a rerun and is left out). Each world is scored from the planned release (what
-a label simulates) and from the pose at release. ``--jitter N`` also settles each planned release N times moved by
-1 mm and turned by 1 deg: how many labels' drops are stable, and how often the stable ones match execution.
+worlds from them (``task_world`` only with ``--task-world``: it rebuilds each task's scene). Each world is scored from
+the planned release (what a label simulates) and from the pose at release. ``--jitter N`` also settles each planned
+release N times moved by 1 mm and turned by 1 deg: how many labels' drops are stable, and how often the stable ones
+match execution.
 """
 
 import argparse
@@ -148,6 +149,40 @@ def offline(recs: list[dict], workers: int) -> dict:
     return out
 
 
+def _task_world_rest(args: tuple[dict, str]) -> dict:
+    """Settles one record's planned and released poses in its task's world (arm at home, no cup)."""
+    from sim import drops
+
+    rec, layout = args
+    ts = task_scene(rec, layout)
+    actual = np.asarray(rec["rest_actual_pose"], dtype=float)
+    face = int(drops.resting_face(actual[None])[0])
+    out = {"label": bool(rec["rest_same_face"])}
+    for start in ("planned", "released"):
+        rest = _settle_in_task_world(ts, np.asarray(rec[f"rest_{start}_pose"], dtype=float))
+        out[start] = int(drops.resting_face(rest[None])[0]) == face
+        out[f"{start}_error"] = float(np.linalg.norm(rest[:2] - actual[:2]))
+    return out
+
+
+def offline_task_world(recs: list[dict], layout: str, workers: int) -> dict:
+    """Same-face rates (%) of the records' reorientations settled again in their own task's world (pile, shelf,
+    row; the arm parked at home, no cup), from the planned release and from the pose at release; and of those the
+    labels' drop got wrong, how many the task world gets right (if few: the cup, not the world, moved them)."""
+    recs = [r for r in recs if r.get("rest_released_pose") is not None]
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        rows = list(pool.map(_task_world_rest, [(r, layout) for r in recs], chunksize=4))
+    wrong = [r for r in rows if not r["label"]]
+    out: dict = {"n": len(rows), "labels_same_face_pct": round(100.0 * float(np.mean([r["label"] for r in rows])), 1)}
+    for start in ("planned", "released"):
+        out[f"from_{start}"] = {
+            "same_face_pct": round(100.0 * float(np.mean([r[start] for r in rows])), 1),
+            "median_position_error_m": round(float(np.median([r[f"{start}_error"] for r in rows])), 4),
+            "right_where_the_label_is_wrong": [sum(r[start] for r in wrong), len(wrong)],
+        }
+    return out
+
+
 def jitter_stability(recs: list[dict], n: int = 4, shift: float = 0.001, turn_deg: float = 1.0, seed: int = 0) -> dict:
     """Whether the labels' drop of each recorded planned release is stable: the same face after ``n`` releases moved
     by ``shift`` (m, per axis, normal) and turned by ``turn_deg`` (normal, random axes); and how often the stable and
@@ -195,6 +230,7 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     ap.add_argument("--offline", action="store_true", help="settle the recorded poses again; rerun no task")
     ap.add_argument("--jitter", type=int, default=0, help="with --offline: also N perturbed releases per record")
+    ap.add_argument("--task-world", action="store_true", help="with --offline: also settle in each task's world")
     args = ap.parse_args()
     from rb.evaluation import read_results
 
@@ -208,6 +244,9 @@ def main() -> None:
         summary = {"gripper": args.gripper, "method": args.method, **offline(mine, args.workers)}
         if args.jitter:
             summary["jitter"] = jitter_stability(mine, args.jitter)
+        if args.task_world:
+            layout = json.loads((folder / "settings.json").read_text())["layout"]
+            summary["task_world"] = offline_task_world(mine, layout, args.workers)
         print(json.dumps(summary, indent=1))
         if args.json:
             Path(args.json).write_text(json.dumps(summary, indent=1))
