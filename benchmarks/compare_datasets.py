@@ -15,7 +15,7 @@ import json
 
 import numpy as np
 
-from rb.dataset import LABEL_FIELDS, SPLITS, read_manifest, shard_paths
+from rbcore.dataset import LABEL_FIELDS, SPLITS, read_manifest, shard_paths
 
 
 def load_units(root: str) -> dict[str, dict[str, np.ndarray]]:

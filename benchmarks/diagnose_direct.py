@@ -32,7 +32,7 @@ def _funnel(args: tuple[int, str, str, str | None]) -> list[tuple[str, str, str]
     """(task, target class, furthest stage) for the three faces of one task seed."""
     from plan import primitives
     from rb import evaluation, pipeline
-    from rb.geometry import pose_mul
+    from rbcore.geometry import pose_mul
     from sim import shelf, task
     from sim.robot import HOME_Q
 

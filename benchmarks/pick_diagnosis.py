@@ -165,7 +165,7 @@ def pick_funnel(
     """:func:`plan.primitives._plan_pick` (free yaw) check by check, with the primitives' own functions; returns the
     first failing stage and its details. ``ignore_pile_*``: the pile left out of the approach's end / all of it."""
     from plan import primitives as P
-    from rb.geometry import pose_inv, pose_mul
+    from rbcore.geometry import pose_inv, pose_mul
 
     c = ctx.config
     out: dict = {}
@@ -239,7 +239,7 @@ def pick_funnel(
 def _geometry(T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, pregrasp: float, min_outward: float) -> dict:
     """Where a grasp is: TCP and pre-grasp distances from the base / shoulder, normal tilt, outward cosine."""
     from plan import primitives as P
-    from rb.geometry import pose_mul, rotate
+    from rbcore.geometry import pose_mul, rotate
 
     T = pose_mul(T_world_obj, T_obj_tcp)
     pre = P.translate_local(T, np.array([0.0, 0.0, -pregrasp]))
@@ -333,7 +333,7 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
 
     from plan import primitives
     from rb import pipeline, reorient_methods
-    from rb.geometry import pose_mul
+    from rbcore.geometry import pose_mul
     from sim import pile as pile_lib
     from sim.robot import HOME_Q
 

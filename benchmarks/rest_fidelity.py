@@ -187,7 +187,7 @@ def jitter_stability(recs: list[dict], n: int = 4, shift: float = 0.001, turn_de
     """Whether the labels' drop of each recorded planned release is stable: the same face after ``n`` releases moved
     by ``shift`` (m, per axis, normal) and turned by ``turn_deg`` (normal, random axes); and how often the stable and
     the unstable ones match the executed rest."""
-    from rb.geometry import axis_angle_to_quat, quat_mul
+    from rbcore.geometry import axis_angle_to_quat, quat_mul
     from sim import drops
 
     recs = [r for r in recs if r.get("rest_planned_pose") is not None]

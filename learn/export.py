@@ -12,8 +12,8 @@ from flax import serialization
 from learn.models import ModelSpec
 from learn.scorer import FORMAT, FORMAT_VERSION, META_FILE, WEIGHTS_FILE, check_params
 from learn.train import checkpoint_dir
-from rb.errors import ModelError
-from rb.version import code_version
+from rbcore.errors import ModelError
+from rbcore.version import code_version
 
 
 def export(checkpoint: str | Path, out: str | Path) -> Path:

@@ -30,7 +30,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from rb.errors import ModelError, unknown
+from rbcore.errors import ModelError, unknown
 
 HEADS: dict[str, tuple[str, ...]] = {
     "pickable": ("pickable",),

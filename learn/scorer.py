@@ -25,8 +25,8 @@ import numpy as np
 from flax import serialization, traverse_util
 
 from learn.models import HEADS, ModelSpec, Outputs, ScorerNet, apply, param_shapes
-from rb.errors import ModelError, unknown
-from rb.paths import assets_dir
+from rbcore.errors import ModelError, unknown
+from rbcore.paths import assets_dir
 
 FORMAT = "reorientbot-scorer"
 FORMAT_VERSION = 1

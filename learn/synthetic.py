@@ -1,4 +1,4 @@
-"""A small separable synthetic problem in the dataset format of :mod:`rb.dataset`, for tests and benchmarks.
+"""A small separable synthetic problem in the dataset format of :mod:`rbcore.dataset`, for tests and benchmarks.
 
 numpy only. Labels are simple functions of the inputs, so a working model and training loop must learn them:
 
@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rb.dataset import HEIGHTMAP_SHAPE, DatasetWriter, schema
-from rb.geometry import random_quat
+from rbcore.dataset import HEIGHTMAP_SHAPE, DatasetWriter, schema
+from rbcore.geometry import random_quat
 
 CLASSES: tuple[str, ...] = ("box_a", "box_b", "bottle")
 Z_THRESHOLD = 0.2

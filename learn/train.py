@@ -31,9 +31,9 @@ from flax import struct
 from ml_collections import ConfigDict
 
 from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
-from rb.dataset import Batch, ShardDataset, read_manifest
-from rb.errors import ConfigError, ModelError, unknown
-from rb.version import code_version
+from rbcore.dataset import Batch, ShardDataset, read_manifest
+from rbcore.errors import ConfigError, ModelError, unknown
+from rbcore.version import code_version
 
 _SPEC_FROM_CONFIG = tuple(f.name for f in dataclasses.fields(ModelSpec) if f.name not in ("kind", "num_classes"))
 
@@ -43,7 +43,7 @@ def default_config() -> ConfigDict:
 
     Fields:
       kind: ``pickable`` or ``reorientable`` (must match the dataset).
-      data_dir: Dataset folder (see :mod:`rb.dataset`).
+      data_dir: Dataset folder (see :mod:`rbcore.dataset`).
       seed: Seed of parameter initialisation and data order.
       batch_size: Training batch size.
       eval_batch_size: Validation batch size.

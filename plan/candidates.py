@@ -14,8 +14,8 @@ import numpy as np
 from ml_collections import ConfigDict
 
 from plan import reorient
-from rb.errors import ConfigError, unknown
-from rb.geometry import euler_xyz_to_quat, quat_to_mat, random_quat
+from rbcore.errors import ConfigError, unknown
+from rbcore.geometry import euler_xyz_to_quat, quat_to_mat, random_quat
 from sim import objects
 
 MODES = ("euler", "uniform")

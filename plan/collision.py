@@ -46,9 +46,9 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import SceneError
-from rb.geometry import pose_mul
-from rb.paths import panda_dir
+from rbcore.errors import SceneError
+from rbcore.geometry import pose_mul
+from rbcore.paths import panda_dir
 from sim import objects as object_registry
 from sim import raycast, scene, shelf
 from sim.robot import DEFAULT_GRIPPER, GRIPPERS, JOINT_LIMITS, N_JOINTS, gripper, joint_qpos_adr, robot_spec

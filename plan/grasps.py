@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.geometry import pose_inv, quat_from_two_vectors, rotate, transform_points
+from rbcore.geometry import pose_inv, quat_from_two_vectors, rotate, transform_points
 from sim import raycast
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])

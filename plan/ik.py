@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.geometry import quat_to_mat
+from rbcore.geometry import quat_to_mat
 from sim.robot import DEFAULT_GRIPPER, JOINT_LIMITS, N_JOINTS, joint_dof_adr, joint_qpos_adr, robot_spec
 
 TCP_SITE = "gripper/tcp"

@@ -29,7 +29,7 @@ from plan.ik import IKSolver
 
 if TYPE_CHECKING:
     from plan.primitives import MotionContext
-from rb.geometry import pose_mul, rotate
+from rbcore.geometry import pose_mul, rotate
 
 _AWAY = (10.0, 0.0, -5.0, 1.0, 0.0, 0.0, 0.0)  # where the target waits until a pose is labelled
 

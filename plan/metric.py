@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from rb.geometry import transform_points
+from rbcore.geometry import transform_points
 
 MAX_THRESHOLD = 0.1  # m
 N_THRESHOLDS = 50

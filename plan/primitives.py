@@ -41,7 +41,7 @@ from plan.collision import CollisionChecker, PlanningScene
 from plan.grasps import GraspSet
 from plan.ik import IKResult, IKSolver
 from plan.planner import MotionPlanner, PlanResult
-from rb.geometry import axis_angle_to_quat, pose_inv, pose_mul, rotate
+from rbcore.geometry import axis_angle_to_quat, pose_inv, pose_mul, rotate
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 

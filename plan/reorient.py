@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
+from rbcore.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
 from sim import raycast
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])

@@ -1,12 +1,6 @@
 """reorientbot: learned object reorientation for specific-posed placement.
 
-Pose convention (project-wide): ``pose: (7,) [x, y, z, qw, qx, qy, qz]`` -- position in metres followed by a
-unit quaternion in MuJoCo's (w, x, y, z) order. Names say which frame maps to which: ``T_world_obj`` is the
-pose of the object frame expressed in the world frame. Homogeneous matrices are (4, 4).
+This package is the application, the top floor: the command line, the pipeline, data generation, evaluation and
+benchmarks, built on :mod:`sim`, :mod:`plan` and :mod:`learn`. Conventions, errors and the dataset format live in
+the foundation :mod:`rbcore`.
 """
-
-from rb.errors import RbError
-
-__version__ = "0.1.0"
-
-__all__ = ["RbError", "__version__"]

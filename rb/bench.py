@@ -201,7 +201,7 @@ def bench_candidates(
 
     from plan import candidates as cand_lib
     from plan.collision import pile_heightmap
-    from rb.errors import ConfigError
+    from rbcore.errors import ConfigError
     from sim import drops, settle_engines, task
 
     if n_piles < 1 or check < 1 or mjx_batch < 0:
@@ -368,7 +368,7 @@ def scorer_latency(scorer, repeats: int = 5, seed: int = 0) -> dict:
     """
     import numpy as np
 
-    from rb.geometry import random_quat
+    from rbcore.geometry import random_quat
 
     rng = np.random.default_rng(seed)
     heightmap = rng.uniform(0, 0.1, (128, 128)).astype(np.float32)
@@ -411,7 +411,7 @@ def bench_scorer(config, batch: int, repeats: int = 5) -> dict:
 
     from learn import export, synthetic, train
     from learn.scorer import Scorer
-    from rb.dataset import ShardDataset
+    from rbcore.dataset import ShardDataset
 
     out: dict[str, object] = {"device": str(jax.devices()[0]), "model": config.model.to_dict()}
     with tempfile.TemporaryDirectory() as tmp:
@@ -461,7 +461,7 @@ def bench_selection(n: int, gripper: str, cores: int | None, repeats: int = 3) -
         pool to them, so ``cores=1`` times one core.
       repeats: Timed calls per task.
     """
-    from rb.errors import ConfigError
+    from rbcore.errors import ConfigError
 
     if cores is not None:
         if "jax" in sys.modules:

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rb.config import apply_overrides, load_config, split_overrides
-from rb.errors import RbError
+from rbcore.errors import RbError
 
 
 def _assets_build(args: argparse.Namespace) -> int:
@@ -171,7 +171,7 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
 
 
 def _dataset(args: argparse.Namespace) -> int:
-    from rb import dataset
+    from rbcore import dataset
 
     print(json.dumps(dataset.stats(args.path), indent=1))
     return 0

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from ml_collections import ConfigDict
 
-from rb.errors import ConfigError
-from rb.paths import REPO_ROOT
+from rbcore.errors import ConfigError
+from rbcore.paths import REPO_ROOT
 
 CONFIG_DIR = REPO_ROOT / "configs"
 

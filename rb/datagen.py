@@ -7,7 +7,7 @@ reorientation candidates of the target's class are built against the pile height
 names (:mod:`sim.settle_engines`: MuJoCo C in the workers by default, MJX batched on a GPU), and each settled pose
 is labelled for ``grasps_per_candidate`` random goal grasps by :class:`plan.labels.PickableLabeller`. A drop that
 did not settle or left the table is labelled not pickable. Each unit is seeded from ``(config.seed, pile seed,
-slot, face)`` and written whole (:class:`rb.dataset.DatasetWriter`), so a killed run resumes where it stopped.
+slot, face)`` and written whole (:class:`rbcore.dataset.DatasetWriter`), so a killed run resumes where it stopped.
 """
 
 import os
@@ -22,8 +22,8 @@ import numpy as np
 from ml_collections import ConfigDict
 from tqdm import tqdm
 
-from rb.dataset import DatasetWriter
-from rb.errors import ConfigError, unknown
+from rbcore.dataset import DatasetWriter
+from rbcore.errors import ConfigError, unknown
 from sim import objects, settle_engines, shelf
 
 SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
@@ -273,7 +273,7 @@ def pickable_unit(
 
 
 def _empty(kind: str) -> dict[str, np.ndarray]:
-    from rb.dataset import schema
+    from rbcore.dataset import schema
 
     return {k: np.zeros((0, *s), dtype=t) for k, (t, s) in schema(kind).items()}
 

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from rb.errors import ConfigError, RbError, unknown
+from rbcore.errors import ConfigError, RbError, unknown
 
 DIRECT = "direct"
 """The ``method`` of a direct pick-and-place filter record."""

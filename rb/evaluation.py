@@ -39,8 +39,8 @@ from typing import Any
 from ml_collections import ConfigDict
 from tqdm import tqdm
 
-from rb.errors import ConfigError, RbError, SceneError, unknown
 from rb.eval_report import DIRECT
+from rbcore.errors import ConfigError, RbError, SceneError, unknown
 from sim.pile_dataset import EVAL_SEED_START
 
 N_TASK_SEEDS = 200

@@ -38,8 +38,8 @@ from plan import metric, primitives
 from plan.collision import PlanningScene, pile_heightmap
 from plan.ik import IKSolver
 from rb import reorient_methods
-from rb.errors import ConfigError, RenderError, unknown
-from rb.geometry import pose_inv, pose_mul
+from rbcore.errors import ConfigError, RenderError, unknown
+from rbcore.geometry import pose_inv, pose_mul
 from sim import drops, raycast, render, shelf
 from sim import objects as object_registry
 from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr

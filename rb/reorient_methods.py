@@ -35,8 +35,8 @@ from ml_collections import ConfigDict
 
 from plan import grasps as grasps_lib
 from plan import primitives, reorient
-from rb.errors import ConfigError, unknown
-from rb.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
+from rbcore.errors import ConfigError, unknown
+from rbcore.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
 from sim import objects as object_registry
 from sim.robot import HOME_Q
 from sim.task import TaskScene

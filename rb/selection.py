@@ -36,7 +36,7 @@ from ml_collections import ConfigDict
 
 from plan import candidates as cand_lib
 from plan.grasps import GraspSet
-from rb.errors import ModelError
+from rbcore.errors import ModelError
 
 
 def default_config() -> ConfigDict:

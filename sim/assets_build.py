@@ -30,10 +30,10 @@ import mujoco
 import numpy as np
 import trimesh
 
-from rb.errors import AssetError, unknown
-from rb.geometry import quat_mul as _quat_mul
-from rb.geometry import quat_to_mat as _quat_to_mat
-from rb.paths import objects_dir
+from rbcore.errors import AssetError, unknown
+from rbcore.geometry import quat_mul as _quat_mul
+from rbcore.geometry import quat_to_mat as _quat_to_mat
+from rbcore.paths import objects_dir
 from sim.objects import (
     META_NAME,
     MJCF_NAME,
@@ -319,7 +319,7 @@ def build_ycb(
     Args:
       names: Class ids to build; None builds all of :data:`sim.objects.YCB_CLASSES` (the six targets and
         the 036_wood_block distractor).
-      out_root: Objects folder; defaults to :func:`rb.paths.objects_dir` (honours ``$RB_ASSETS``).
+      out_root: Objects folder; defaults to :func:`rbcore.paths.objects_dir` (honours ``$RB_ASSETS``).
       params: Pipeline parameters.
       force: Replace existing classes.
       log: Receives progress lines.
@@ -385,7 +385,7 @@ def register_mesh(
       path: The mesh file; recorded in ``meta.json`` by file name and sha256.
       name: New class id (letters, digits, underscores).
       mass: Mass in kg (> 0).
-      out_root: Objects folder; defaults to :func:`rb.paths.objects_dir` (honours ``$RB_ASSETS``).
+      out_root: Objects folder; defaults to :func:`rbcore.paths.objects_dir` (honours ``$RB_ASSETS``).
       force: Replace an existing class of that name.
       params: Pipeline parameters.
       rgba: (4,) colour of the visual geom.

@@ -15,8 +15,8 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import ConfigError, unknown
-from rb.paths import objects_dir
+from rbcore.errors import ConfigError, unknown
+from rbcore.paths import objects_dir
 from sim import objects, scene
 from sim.settle import SettleParams, WindowSettle
 
@@ -297,7 +297,7 @@ def random_drop_poses(
 ) -> np.ndarray:
     """Drop poses (n, 7): uniform SO(3) orientations, lowest hull vertex ``clearance`` above the table, uniform xy
     in ``area`` ((x_lo, x_hi), (y_lo, y_hi)); the default area is the original work's reorientation area."""
-    from rb.geometry import quat_to_mat, random_quat
+    from rbcore.geometry import quat_to_mat, random_quat
 
     verts = objects.load(class_name).hull_vertices()
     q = random_quat(rng, n)
@@ -309,7 +309,7 @@ def random_drop_poses(
 
 def resting_face(poses: np.ndarray) -> np.ndarray:
     """Which object axis points up, (N,) int in 0..5 for +x, -x, +y, -y, +z, -z (the face it rests on is opposite)."""
-    from rb.geometry import quat_to_mat
+    from rbcore.geometry import quat_to_mat
 
     up = quat_to_mat(np.asarray(poses)[:, 3:])[:, 2, :]  # world z expressed in each object frame
     axis = np.argmax(np.abs(up), axis=1)
@@ -360,7 +360,7 @@ def rest_agreement(
       actual: (7,) pose it came to rest at.
       released: (7,) its pose when the cup let go, if known.
     """
-    from rb.geometry import quat_angle, quat_to_mat
+    from rbcore.geometry import quat_angle, quat_to_mat
 
     starts = np.asarray(planned, dtype=float)[None]
     if released is not None:

@@ -16,8 +16,8 @@ from typing import Any, NamedTuple
 import mujoco
 import numpy as np
 
-from rb.errors import AssetError, unknown
-from rb.paths import objects_dir
+from rbcore.errors import AssetError, unknown
+from rbcore.paths import objects_dir
 
 
 class YcbSpec(NamedTuple):
@@ -154,7 +154,7 @@ def registered(root: Path | None = None) -> tuple[str, ...]:
     """Names of all class folders (those holding a ``meta.json``) under ``root``, sorted.
 
     Args:
-      root: Objects folder; defaults to :func:`rb.paths.objects_dir` (honours ``$RB_ASSETS``).
+      root: Objects folder; defaults to :func:`rbcore.paths.objects_dir` (honours ``$RB_ASSETS``).
     """
     root = objects_dir() if root is None else Path(root)
     if not root.is_dir():
@@ -171,7 +171,7 @@ def load(name: str, root: Path | None = None) -> ObjectClass:
 
     Args:
       name: Class id, e.g. ``"035_power_drill"``.
-      root: Objects folder; defaults to :func:`rb.paths.objects_dir` (honours ``$RB_ASSETS``).
+      root: Objects folder; defaults to :func:`rbcore.paths.objects_dir` (honours ``$RB_ASSETS``).
 
     Raises:
       AssetError: ``name`` is not registered (the message lists the known names), or its folder is broken.

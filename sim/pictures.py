@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rb.errors import RenderError
+from rbcore.errors import RenderError
 from sim import raycast, render
 from sim.task import TaskScene
 

@@ -22,9 +22,9 @@ import numpy as np
 from ml_collections import ConfigDict
 from tqdm import tqdm
 
-from rb.errors import SceneError
-from rb.geometry import random_quat
-from rb.version import code_version
+from rbcore.errors import SceneError
+from rbcore.geometry import random_quat
+from rbcore.version import code_version
 from sim import objects as object_registry
 from sim import scene
 from sim.settle import SettleParams, WindowSettle
@@ -200,7 +200,7 @@ def on_table(poses: np.ndarray, c: ConfigDict) -> np.ndarray:
 def in_keep_box(classes: Sequence[str], poses: np.ndarray, c: ConfigDict) -> np.ndarray:
     """Which objects' collision hulls lie inside the ``keep_box`` square around the bin centre, (n,) bool (all
     True when the box is off)."""
-    from rb.geometry import rotate
+    from rbcore.geometry import rotate
 
     half = float(c.get("keep_box", 0.0))
     if half <= 0:

@@ -11,8 +11,8 @@ from pathlib import Path
 
 from ml_collections import ConfigDict
 
-from rb.errors import SceneError
-from rb.version import code_version
+from rbcore.errors import SceneError
+from rbcore.version import code_version
 from sim import pile as pile_lib
 
 EVAL_SEED_START = 1000

@@ -17,7 +17,7 @@ import numpy as np
 from ml_collections import ConfigDict
 from mujoco import mjx
 
-from rb.version import code_version
+from rbcore.version import code_version
 from sim import pile as pile_lib
 from sim.settle import SettleParams
 

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import ConfigError
-from rb.geometry import axis_angle_to_quat, quat_mul, quat_to_mat
+from rbcore.errors import ConfigError
+from rbcore.geometry import axis_angle_to_quat, quat_mul, quat_to_mat
 from sim import drops
 from sim.settle import SettleParams
 

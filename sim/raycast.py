@@ -11,8 +11,8 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import ConfigError
-from rb.geometry import axis_angle_to_quat, mat_to_quat, quat_mul, quat_normalize
+from rbcore.errors import ConfigError
+from rbcore.geometry import axis_angle_to_quat, mat_to_quat, quat_mul, quat_normalize
 
 VISIBLE_GROUPS = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
 # The heightmap is orthographic; rays start from one far point so one mj_multiRay call serves all pixels.

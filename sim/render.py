@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 from PIL import Image
 
-from rb.errors import RenderError
+from rbcore.errors import RenderError
 
 INSTALL_HINT = (
     "install an OpenGL backend, e.g. `apt-get install libegl1 libgl1` (EGL, then MUJOCO_GL=egl) or "

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from rb.errors import AssetError, unknown
-from rb.paths import panda_dir
+from rbcore.errors import AssetError, unknown
+from rbcore.paths import panda_dir
 
 N_JOINTS = 7
 HOME_Q = np.array([0.0, -np.pi / 4, 0.0, -np.pi / 2, 0.0, np.pi / 4, np.pi / 4])

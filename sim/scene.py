@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import SceneError, unknown
+from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import robot as robot_lib
 from sim.robot import STATIC_BITS

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rb.geometry import quat_angle
+from rbcore.geometry import quat_angle
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, ClassVar, NamedTuple, Protocol
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import ConfigError, unknown
+from rbcore.errors import ConfigError, unknown
 from sim import drops, planar
 from sim.settle import SettleParams
 

@@ -18,7 +18,7 @@ import numpy as np
 from ml_collections import ConfigDict
 from mujoco import mjx
 
-from rb.errors import ConfigError
+from rbcore.errors import ConfigError
 from sim import drops
 from sim.settle import SettleParams
 

@@ -26,8 +26,8 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import SceneError, unknown
-from rb.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
+from rbcore.errors import SceneError, unknown
+from rbcore.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
 from sim import objects as object_registry
 from sim.robot import STATIC_BITS
 

@@ -18,7 +18,7 @@ from collections.abc import Iterator
 import mujoco
 import numpy as np
 
-from rb.geometry import pose_inv, pose_mul
+from rbcore.geometry import pose_inv, pose_mul
 from sim.scene import World
 
 # A contact counts as touching the cup within this distance (m).

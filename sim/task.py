@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from rb.errors import SceneError, unknown
+from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import pile as pile_lib
 from sim import raycast, scene, shelf

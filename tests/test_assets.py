@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from rb.errors import AssetError
-from rb.geometry import quat_to_mat, random_quat
+from rbcore.errors import AssetError
+from rbcore.geometry import quat_to_mat, random_quat
 from sim import assets_build, objects, scene
 from sim.assets_build import BuildParams, register_mesh
 from sim.settle import SettleParams, WindowSettle

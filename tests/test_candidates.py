@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from plan import candidates, reorient
-from rb.errors import ConfigError
-from rb.geometry import quat_angle, quat_to_mat
+from rbcore.errors import ConfigError
+from rbcore.geometry import quat_angle, quat_to_mat
 from sim import objects, raycast
 
 CLASS = "003_cracker_box"

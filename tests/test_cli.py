@@ -31,7 +31,7 @@ def test_show_renders_one_view_with_the_l_gripper(tmp_path):
 
 
 def test_show_without_opengl_says_how_to_install(tmp_path, monkeypatch, capsys):
-    from rb.errors import RenderError
+    from rbcore.errors import RenderError
     from sim import render
 
     def no_gl(*args, **kwargs):

@@ -18,7 +18,7 @@ from plan.collision import (
 )
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner
-from rb.geometry import quat_from_two_vectors
+from rbcore.geometry import quat_from_two_vectors
 from sim import scene
 from sim.robot import HOME_Q, JOINT_LIMITS
 

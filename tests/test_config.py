@@ -3,7 +3,7 @@
 import pytest
 
 from rb.config import apply_overrides, load_config, split_overrides
-from rb.errors import ConfigError
+from rbcore.errors import ConfigError
 
 
 def test_load_by_path_or_name():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from rb import datagen
-from rb.dataset import ShardDataset, read_manifest
-from rb.errors import ConfigError
+from rbcore.dataset import ShardDataset, read_manifest
+from rbcore.errors import ConfigError
 
 
 @pytest.fixture(scope="module")

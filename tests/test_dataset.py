@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from learn import synthetic
-from rb import dataset
-from rb.errors import DatasetError
+from rbcore import dataset
+from rbcore.errors import DatasetError
 
 SEEDS = {"train": [1, 2, 3, 4, 5], "val": [10, 11], "test": [20]}
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rb import cli, evaluation, pipeline
-from rb.errors import ConfigError, RbError
+from rbcore.errors import ConfigError, RbError
 
 
 def test_task_ranges():

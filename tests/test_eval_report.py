@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rb import eval_report as er
-from rb.errors import ConfigError, RbError
+from rbcore.errors import ConfigError, RbError
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from rb import geometry as g
+from rbcore import geometry as g
 
 
 def test_pose_mat_round_trip_and_inverse():

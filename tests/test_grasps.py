@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from plan import grasps
-from rb.geometry import pose_mul, rotate, transform_points
 from rb.pipeline import default_config, goal_grasps
+from rbcore.geometry import pose_mul, rotate, transform_points
 from sim import shelf
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from plan.ik import IKSolver
-from rb.geometry import axis_angle_to_quat, quat_angle, quat_mul, quat_to_mat, rotate
+from rbcore.geometry import axis_angle_to_quat, quat_angle, quat_mul, quat_to_mat, rotate
 from sim import scene
 from sim.robot import HOME_Q, JOINT_LIMITS
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from plan.labels import PickableLabeller
-from rb.geometry import pose_mul, quat_from_two_vectors
+from rbcore.geometry import pose_mul, quat_from_two_vectors
 from sim import objects, raycast
 from sim.robot import HOME_Q
 

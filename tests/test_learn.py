@@ -16,8 +16,8 @@ from learn import export, synthetic, train
 from learn.models import ModelSpec, ScorerNet
 from learn.scorer import Scorer, Scores
 from rb import cli
-from rb.dataset import ShardDataset
-from rb.errors import ConfigError, ModelError
+from rbcore.dataset import ShardDataset
+from rbcore.errors import ConfigError, ModelError
 
 TINY_MODEL = {"channels": (4, 4, 4, 4, 4, 4), "mlp_features": (32, 32)}
 
@@ -292,7 +292,7 @@ def test_shipped_default_scorers_load_and_score(kind, gripper):
 
 def test_world_frame_grasp_features_match_numpy_and_old_specs_default_to_off():
     from learn import models
-    from rb.geometry import random_quat, rotate
+    from rbcore.geometry import random_quat, rotate
 
     rng = np.random.default_rng(0)
     spec = ModelSpec(kind="reorientable", num_classes=3, grasp_world=True, **TINY_MODEL)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from plan.metric import MAX_THRESHOLD, N_THRESHOLDS, SUCCESS_AUC, adds_distance, distance_auc, evaluate_placement
-from rb.geometry import axis_angle_to_quat
+from rbcore.geometry import axis_angle_to_quat
 from sim import objects
 
 GOAL = np.array([0.1, 0.5, 0.7, 1.0, 0.0, 0.0, 0.0])

@@ -9,8 +9,8 @@ from plan import grasps as grasps_lib
 from plan import primitives
 from plan.metric import SUCCESS_AUC
 from rb import cli, pipeline, reorient_methods
-from rb.errors import ConfigError
-from rb.geometry import axis_angle_to_quat, quat_from_two_vectors, rotate
+from rbcore.errors import ConfigError
+from rbcore.geometry import axis_angle_to_quat, quat_from_two_vectors, rotate
 from sim import pile, task
 from sim.robot import JOINT_LIMITS, joint_qpos_adr
 from sim.suction import Suction
@@ -147,7 +147,7 @@ def test_free_yaw_pick_keeps_the_grasp_point_and_axis_and_fixes_the_put(direct_t
     from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
     from plan.ik import IKSolver
     from plan.planner import MotionPlanner
-    from rb.geometry import pose_inv, rotate
+    from rbcore.geometry import pose_inv, rotate
     from sim.robot import HOME_Q
 
     ts = direct_task

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from plan import candidates as cand_lib
-from rb.errors import ConfigError
-from rb.geometry import axis_angle_to_quat, quat_angle, quat_mul, random_quat
+from rbcore.errors import ConfigError
+from rbcore.geometry import axis_angle_to_quat, quat_angle, quat_mul, random_quat
 from sim import drops, planar
 from sim.settle import SettleParams
 

@@ -6,7 +6,7 @@ import pytest
 from plan.collision import Box, CollisionChecker, PlanningScene
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner, PlanStatus, _segment_free, default_config, path_length
-from rb.geometry import quat_from_two_vectors
+from rbcore.geometry import quat_from_two_vectors
 from sim.robot import HOME_Q, JOINT_LIMITS
 
 DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from rb.errors import ConfigError
+from rbcore.errors import ConfigError
 from sim import raycast, scene
 
 
@@ -65,7 +65,7 @@ def test_depth_camera_geometry(box_world):
     np.testing.assert_allclose(img.normals[h // 2, w // 2], [0.0, 0.0, 1.0], atol=1e-6)
     np.testing.assert_allclose(img.points[h // 2, w // 2, 2], 0.04, atol=1e-3)
     # Depth back-projects to the hit points through K and the camera pose.
-    from rb.geometry import transform_points
+    from rbcore.geometry import transform_points
 
     v, u = 30, 200
     ray = np.array([(u - img.K[0, 2]) / img.K[0, 0], (v - img.K[1, 2]) / img.K[1, 1], 1.0]) * img.depth[v, u]
@@ -84,7 +84,7 @@ def test_depth_camera_mask_labels_instances(task_scene):
 
 
 def test_estimated_pose_noise_has_the_requested_spread():
-    from rb.geometry import quat_angle
+    from rbcore.geometry import quat_angle
 
     truth = np.array([0.5, 0.0, 0.05, 1.0, 0.0, 0.0, 0.0])
     rng = np.random.default_rng(0)

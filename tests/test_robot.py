@@ -4,8 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from rb.errors import AssetError
-from rb.geometry import pose_inv, pose_mul
+from rbcore.errors import AssetError
+from rbcore.geometry import pose_inv, pose_mul
 from sim import robot, scene, suction
 
 FK_TOL = 1e-6

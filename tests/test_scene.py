@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from rb.errors import SceneError
+from rbcore.errors import SceneError
 from sim import objects, pile, pile_dataset, shelf, task
 
 
@@ -80,7 +80,7 @@ def _slots(g):
 @pytest.mark.parametrize("layout", sorted(shelf.LAYOUTS))
 @pytest.mark.parametrize("face", shelf.FACES)
 def test_shelf_goal_fits_the_level_and_faces_the_opening(face, layout):
-    from rb.geometry import rotate
+    from rbcore.geometry import rotate
 
     c = shelf.layout_config(layout)
     x0, x1, y0, y1 = shelf._inner(c)
@@ -109,7 +109,7 @@ def test_shelf_goal_fits_the_level_and_faces_the_opening(face, layout):
 
 @pytest.mark.parametrize("face", shelf.FACES)
 def test_original_row_stands_at_the_back_with_a_random_goal_slot_in_front(face):
-    from rb.geometry import rotate
+    from rbcore.geometry import rotate
 
     c = shelf.default_config()
     assert c.layout == "original" and c.center == (0.0, 0.7)
@@ -134,7 +134,7 @@ def test_original_row_stands_at_the_back_with_a_random_goal_slot_in_front(face):
 
 @pytest.mark.parametrize("face", shelf.FACES)
 def test_compact_row_fills_from_the_plus_x_wall_and_leaves_the_goal_slot_open(face):
-    from rb.geometry import rotate
+    from rbcore.geometry import rotate
 
     c = shelf.layout_config("compact")
     x_lo, x_hi = c.center[0] - c.width / 2 + c.board, c.center[0] + c.width / 2 - c.board

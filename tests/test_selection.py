@@ -6,7 +6,7 @@ import pytest
 from plan import candidates as cand_lib
 from plan.collision import pile_heightmap
 from rb import pipeline, selection
-from rb.geometry import quat_angle
+from rbcore.geometry import quat_angle
 from sim import raycast, task
 
 
@@ -84,7 +84,7 @@ def test_reorientbot_reorients_and_places(tmp_path):
 
 def test_scorers_of_another_gripper_are_refused(tmp_path):
     from learn.scorer import default_dir
-    from rb.errors import ModelError
+    from rbcore.errors import ModelError
 
     (tmp_path / "pickable_l_shape").symlink_to(default_dir("pickable", "i_shape"))
     with pytest.raises(ModelError, match="trained for the 'i_shape' gripper, not 'l_shape'"):
@@ -141,7 +141,7 @@ def test_ablation_variants_run_their_base_method_with_overrides(monkeypatch):
 
 def test_scorers_of_another_kind_are_refused(tmp_path):
     from learn.scorer import default_dir
-    from rb.errors import ModelError
+    from rbcore.errors import ModelError
 
     (tmp_path / "pickable_i_shape").symlink_to(default_dir("reorientable", "i_shape"))
     with pytest.raises(ModelError, match="holds a 'reorientable' scorer, not 'pickable'"):

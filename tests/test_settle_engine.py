@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from rb.errors import ConfigError
+from rbcore.errors import ConfigError
 from sim import drops
 from sim.settle import SettleParams
 
@@ -91,7 +91,7 @@ def test_bad_drop_poses_are_rejected():
 
 
 def test_resting_face_names_the_up_axis():
-    from rb.geometry import axis_angle_to_quat
+    from rbcore.geometry import axis_angle_to_quat
 
     up_z = np.array([[0, 0, 0, 1.0, 0, 0, 0]])
     flipped = np.concatenate([[0, 0, 0], axis_angle_to_quat(np.array([1.0, 0, 0]), np.pi)])[None]
@@ -140,7 +140,7 @@ def test_large_cpu_batches_are_refused_with_advice():
 def test_hull_collision_is_the_pieces_against_a_plane():
     """The drops' one-hull body has the pieces' mass, inertia and contact properties, and under any rotation its
     lowest point (where a plane touches it) is the pieces' lowest point; a bad ``collision`` names the choices."""
-    from rb.geometry import quat_to_mat, random_quat
+    from rbcore.geometry import quat_to_mat, random_quat
     from sim import objects
 
     name = "035_power_drill"  # 16 pieces
@@ -211,7 +211,7 @@ def test_tail_stages_give_the_same_results_as_one_batch(engine):
 
 
 def test_rest_agreement_compares_a_release_with_where_it_came_to_rest():
-    from rb.geometry import axis_angle_to_quat, quat_mul
+    from rbcore.geometry import axis_angle_to_quat, quat_mul
 
     released = _drop_poses(1, 7)[0]
     rested = drops.settle_c(CLASS, released[None]).poses[0]

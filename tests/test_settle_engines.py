@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from ml_collections import ConfigDict
 
-from rb.errors import ConfigError
+from rbcore.errors import ConfigError
 from sim import drops, planar, settle_engines
 from sim.settle import SettleParams
 

@@ -3,8 +3,8 @@
 import functools
 import subprocess
 
-from rb import __version__
-from rb.paths import REPO_ROOT
+from rbcore import __version__
+from rbcore.paths import REPO_ROOT
 
 
 @functools.cache

@@ -1,6 +1,6 @@
 """Rigid-body geometry in numpy, shared by every package (``plan/`` included, so no JAX here).
 
-Conventions (see :mod:`rb`): ``pose: (7,) [x, y, z, qw, qx, qy, qz]``; quaternions are unit, (w, x, y, z);
+Conventions (see :mod:`rbcore`): ``pose: (7,) [x, y, z, qw, qx, qy, qz]``; quaternions are unit, (w, x, y, z);
 ``T_a_b`` is the pose (or (4, 4) matrix) of frame ``b`` expressed in frame ``a``. Functions accept a leading
 batch dimension where noted.
 """

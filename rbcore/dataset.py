@@ -12,7 +12,7 @@ A dataset folder::
                                      written before ``unit_rows`` lack it)
 
 Heightmaps are heights above the table in metres; row 0 is the +y edge, column 0 the -x edge; 4 mm pixels centred
-on the pile at (x, y) = (0.5, 0). Poses follow :mod:`rb.geometry` (``(7,) [x, y, z, qw, qx, qy, qz]``, world frame);
+on the pile at (x, y) = (0.5, 0). Poses follow :mod:`rbcore.geometry` (``(7,) [x, y, z, qw, qx, qy, qz]``, world frame);
 grasp points and suction axes are in the object frame. Splits are disjoint by pile seed.
 
 Per-sample fields (:func:`schema`):
@@ -47,8 +47,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from rb.errors import DatasetError, unknown
-from rb.version import code_version
+from rbcore.errors import DatasetError, unknown
+from rbcore.version import code_version
 
 FORMAT_VERSION = 1
 KINDS: tuple[str, ...] = ("pickable", "reorientable")
