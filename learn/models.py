@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from rbcore.errors import ModelError, unknown
+from rbcore.world import PILE_CENTER_XY
 
 HEADS: dict[str, tuple[str, ...]] = {
     "pickable": ("pickable",),
@@ -59,7 +60,7 @@ class ModelSpec:
     num_classes: int
     channels: tuple[int, ...] = (16, 32, 64, 64, 128, 128)
     mlp_features: tuple[int, ...] = (256, 256)
-    position_center: tuple[float, float, float] = (0.5, 0.0, 0.1)
+    position_center: tuple[float, float, float] = (*PILE_CENTER_XY, 0.1)
     position_scale: float = 0.3
     grasp_point_scale: float = 0.1
     height_scale: float = 0.3

@@ -27,6 +27,7 @@ from flax import serialization, traverse_util
 from learn.models import HEADS, ModelSpec, Outputs, ScorerNet, apply, param_shapes
 from rbcore.errors import ModelError, unknown
 from rbcore.paths import assets_dir
+from rbcore.world import HEIGHTMAP_SHAPE
 
 FORMAT = "reorientbot-scorer"
 FORMAT_VERSION = 1
@@ -195,8 +196,8 @@ class Scorer:
     def encode_scene(self, heightmap: np.ndarray) -> jax.Array:
         """Scene embedding (F0,) of a (128, 128) heightmap (m); the ConvNet pass, once per scene."""
         hm = np.asarray(heightmap, np.float32)
-        if hm.shape != (128, 128):
-            raise ModelError(f"heightmap must be (128, 128), got {hm.shape}")
+        if hm.shape != HEIGHTMAP_SHAPE:
+            raise ModelError(f"heightmap must be {HEIGHTMAP_SHAPE}, got {hm.shape}")
         encode, _ = _fns(self.spec)
         return encode(self.params, jnp.asarray(hm))
 

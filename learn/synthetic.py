@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rbcore.dataset import HEIGHTMAP_SHAPE, DatasetWriter, schema
+from rbcore.dataset import DatasetWriter, schema
 from rbcore.geometry import random_quat
+from rbcore.world import HEIGHTMAP_SHAPE
 
 CLASSES: tuple[str, ...] = ("box_a", "box_b", "bottle")
 Z_THRESHOLD = 0.2

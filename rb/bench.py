@@ -369,10 +369,11 @@ def scorer_latency(scorer, repeats: int = 5, seed: int = 0) -> dict:
     import numpy as np
 
     from rbcore.geometry import random_quat
+    from rbcore.world import HEIGHTMAP_SHAPE, PILE_CENTER_XY
 
     rng = np.random.default_rng(seed)
-    heightmap = rng.uniform(0, 0.1, (128, 128)).astype(np.float32)
-    init = np.array([0.5, 0.0, 0.05, 1, 0, 0, 0], np.float32)
+    heightmap = rng.uniform(0, 0.1, HEIGHTMAP_SHAPE).astype(np.float32)
+    init = np.array([*PILE_CENTER_XY, 0.05, 1, 0, 0, 0], np.float32)
     n, _ = _LATENCY_SIZES[scorer.kind]
     pos = rng.uniform([0.3, -0.2, 0.05], [0.7, 0.2, 0.35], (n, 3))
     cand = np.concatenate([pos, random_quat(rng, n)], -1).astype(np.float32)

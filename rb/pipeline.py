@@ -40,6 +40,7 @@ from plan.ik import IKSolver
 from rb import reorient_methods
 from rbcore.errors import ConfigError, RenderError, unknown
 from rbcore.geometry import pose_inv, pose_mul
+from rbcore.world import PILE_CENTER_XY
 from sim import drops, raycast, render, shelf
 from sim import objects as object_registry
 from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
@@ -60,7 +61,7 @@ def default_config() -> ConfigDict:
     c = ConfigDict()
     c.scene = "geometry"  # see SCENES and the module docstring
     c.start = "camera"  # "camera": TCP at camera_tcp pointing down (the original's start); "home": HOME_Q
-    c.camera_tcp = (0.5, 0.0, 0.6)  # m, above the pile centre
+    c.camera_tcp = (*PILE_CENTER_XY, 0.6)  # m, above the pile centre
     c.grasps = grasps_lib.default_config()
     c.grasps.width = 160
     c.grasps.height = 120

@@ -11,9 +11,10 @@ A dataset folder::
                                      order, and ``unit_rows``: each unit's sample count (compressed; folders
                                      written before ``unit_rows`` lack it)
 
-Heightmaps are heights above the table in metres; row 0 is the +y edge, column 0 the -x edge; 4 mm pixels centred
-on the pile at (x, y) = (0.5, 0). Poses follow :mod:`rbcore.geometry` (``(7,) [x, y, z, qw, qx, qy, qz]``, world frame);
-grasp points and suction axes are in the object frame. Splits are disjoint by pile seed.
+Heightmaps are heights above the table in metres on the grid of :mod:`rbcore.world` (``HEIGHTMAP_*``: row 0 is
+the +y edge, column 0 the -x edge, centred on the pile). Poses follow :mod:`rbcore.geometry` (``(7,) [x, y, z, qw,
+qx, qy, qz]``, world frame); grasp points and suction axes are in the object frame. Splits are disjoint by pile
+seed.
 
 Per-sample fields (:func:`schema`):
 
@@ -49,13 +50,11 @@ import numpy as np
 
 from rbcore.errors import DatasetError, unknown
 from rbcore.version import code_version
+from rbcore.world import HEIGHTMAP_SHAPE
 
 FORMAT_VERSION = 1
 KINDS: tuple[str, ...] = ("pickable", "reorientable")
 SPLITS: tuple[str, ...] = ("train", "val", "test")
-HEIGHTMAP_SHAPE: tuple[int, int] = (128, 128)
-HEIGHTMAP_PIXEL_M = 0.004
-HEIGHTMAP_CENTER_XY: tuple[float, float] = (0.5, 0.0)
 
 INPUT_FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
     "pile_seed": ("int64", ()),

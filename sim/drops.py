@@ -17,6 +17,7 @@ from ml_collections import ConfigDict
 
 from rbcore.errors import ConfigError, unknown
 from rbcore.paths import objects_dir
+from rbcore.world import PILE_CENTER_XY
 from sim import objects, scene
 from sim.settle import SettleParams, WindowSettle
 
@@ -106,7 +107,7 @@ def drop_world(class_name: str, config: ConfigDict | None = None) -> scene.World
     """Table and one free object (no visual mesh; one hull or its pieces, ``collision``), with the drops' physics."""
     c = config or default_config()
     spec = scene.new_world_spec(c, gripper=None)
-    slots = [scene.ObjectSlot(class_name, np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]))]
+    slots = [scene.ObjectSlot(class_name, np.array([*PILE_CENTER_XY, 0.5, 1.0, 0.0, 0.0, 0.0]))]
     scene.add_objects(spec, slots, gripper=None, visuals=False)
     collision = c.get("collision", "pieces")
     if collision not in COLLISIONS:

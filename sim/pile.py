@@ -25,6 +25,7 @@ from tqdm import tqdm
 from rbcore.errors import SceneError
 from rbcore.geometry import random_quat
 from rbcore.version import code_version
+from rbcore.world import PILE_CENTER_XY
 from sim import objects as object_registry
 from sim import scene
 from sim.settle import SettleParams, WindowSettle
@@ -37,7 +38,7 @@ def default_config() -> ConfigDict:
     c = ConfigDict()
     c.n_objects = 8
     c.classes = tuple(object_registry.TARGET_CLASSES) + tuple(object_registry.DISTRACTOR_CLASSES)
-    c.bin_center = (0.5, 0.0)
+    c.bin_center = PILE_CENTER_XY
     c.bin_size = 0.4
     c.bin_height = 0.4
     c.drop_height = 0.5
@@ -49,7 +50,7 @@ def default_config() -> ConfigDict:
     c.min_z = -0.02
     # The original's containment rule: an object whose collision hull does not lie inside the square of this
     # half-size (m) around the bin centre once the pile has settled is removed, and the rest settled again (its
-    # environment drops objects whose bounding box leaves (0.5, 0) +- 0.25 m). Piles are simulated without the
+    # environment drops objects whose bounding box leaves the pile centre +- 0.25 m). Piles are simulated without the
     # robot: without the rule, objects that slid away can come to rest where the robot's base stands (14 of the
     # 200 evaluation piles), and no arm configuration is then collision-free. 0: off (objects that slid away from
     # the pile stay, up to the table's edge).

@@ -13,6 +13,7 @@ from ml_collections import ConfigDict
 
 from rbcore.errors import ConfigError
 from rbcore.geometry import axis_angle_to_quat, mat_to_quat, quat_mul, quat_normalize
+from rbcore.world import HEIGHTMAP_CENTER_XY, HEIGHTMAP_RESOLUTION, HEIGHTMAP_SIZE, PILE_CENTER_XY
 
 VISIBLE_GROUPS = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
 # The heightmap is orthographic; rays start from one far point so one mj_multiRay call serves all pixels.
@@ -21,11 +22,11 @@ _FAR = 1000.0
 
 
 def heightmap_config() -> ConfigDict:
-    """The pile heightmap: 128 x 128 px at 4 mm centred on the pile."""
+    """The pile heightmap: the grid of :mod:`rbcore.world` (128 x 128 px at 4 mm centred on the pile)."""
     c = ConfigDict()
-    c.center = (0.5, 0.0)
-    c.size = 128
-    c.resolution = 0.004
+    c.center = HEIGHTMAP_CENTER_XY
+    c.size = HEIGHTMAP_SIZE
+    c.resolution = HEIGHTMAP_RESOLUTION
     c.noise_std = 0.0
     return c
 
@@ -37,7 +38,7 @@ def camera_config() -> ConfigDict:
     c.height = 240
     c.fovy_deg = 42.5
     c.position = (0.5, -0.55, 0.8)
-    c.target = (0.5, 0.0, 0.05)
+    c.target = (*PILE_CENTER_XY, 0.05)
     c.up = (0.0, 0.0, 1.0)
     c.depth_noise_std = 0.0
     return c

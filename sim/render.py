@@ -14,6 +14,7 @@ import numpy as np
 from PIL import Image
 
 from rbcore.errors import RenderError
+from rbcore.world import PILE_CENTER_XY
 
 INSTALL_HINT = (
     "install an OpenGL backend, e.g. `apt-get install libegl1 libgl1` (EGL, then MUJOCO_GL=egl) or "
@@ -23,7 +24,7 @@ INSTALL_HINT = (
 # Named free-camera views: lookat (3,), distance, azimuth (deg), elevation (deg).
 VIEWS: dict[str, tuple[tuple[float, float, float], float, float, float]] = {
     "overview": ((0.3, 0.15, 0.3), 2.4, 130.0, -30.0),
-    "pile": ((0.5, 0.0, 0.05), 0.9, -90.0, -55.0),
+    "pile": ((*PILE_CENTER_XY, 0.05), 0.9, -90.0, -55.0),
     "shelf": ((0.2, 0.55, 0.72), 1.3, 145.0, -15.0),
 }
 
