@@ -138,13 +138,7 @@ def _show(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import bench
 
-    result = bench.run(args.what, args, overrides)
-    text = json.dumps(result, indent=1)
-    print(text)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
-    return 0
+    return bench.main(args.what, args.options, overrides, list_only=args.list)
 
 
 def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
@@ -348,50 +342,19 @@ def build_parser() -> argparse.ArgumentParser:
     ep.add_argument("--out", required=True, help="output folder (scorer.json + weights.msgpack)")
     ep.set_defaults(func=_export)
 
-    bench = sub.add_parser("bench", help="benchmarks (results go to docs/BENCHMARKS.md)")
-    bench.add_argument(
-        "what",
-        choices=[
-            "piles",
-            "piles-mjx",
-            "piles-mjx-steps",
-            "settle",
-            "candidates",
-            "heightmap",
-            "assets",
-            "scorer",
-            "selection",
-        ],
+    from rb.bench import listing
+
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (results go to docs/BENCHMARKS.md)",
+        usage="rb bench NAME [options] [--config.FIELD=VALUE ...] | rb bench --list",
+        description="Runs one benchmark and prints its result as JSON; `rb bench NAME --help` lists its options.",
+        epilog=listing(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    bench.add_argument(
-        "--n",
-        type=int,
-        default=32,
-        help="piles (piles, candidates), steps (piles-mjx-steps), drops (settle) or repetitions (heightmap)",
-    )
-    bench.add_argument(
-        "--workers", type=int, default=None, help="processes for `piles`, `settle`, `candidates` (default: all cores)"
-    )
-    bench.add_argument("--batch", type=int, default=64, help="batch size for `piles-mjx` and `settle`")
-    bench.add_argument(
-        "--classes", nargs="+", default=None, help="object classes for `settle`, `candidates` (default: targets)"
-    )
-    bench.add_argument("--piles", default=None, help="`candidates`: pile folder (default: simulate each pile)")
-    bench.add_argument("--check", type=int, default=200, help="`candidates`: candidates per pile simulated directly")
-    bench.add_argument(
-        "--mjx-batch", type=int, default=0, help="`candidates`: also settle every candidate with MJX in this many slots"
-    )
-    bench.add_argument(
-        "--scorers", nargs="+", default=None, help="`scorer`: time these exported scorer folders instead (no training)"
-    )
-    bench.add_argument(
-        "--config", default=None, help="config file (default: configs/piles.py; configs/pickable.py for `scorer`)"
-    )
-    bench.add_argument("--gripper", default="i_shape", help="`selection`: gripper whose scorers are timed")
-    bench.add_argument(
-        "--cores", type=int, default=None, help="`selection`: pin to this many CPU cores before JAX starts (e.g. 1)"
-    )
-    bench.add_argument("--json", default=None, help="also write the result to this file")
+    bench.add_argument("what", nargs="?", metavar="NAME", help="the benchmark")
+    bench.add_argument("--list", action="store_true", help="list the benchmarks and analysis scripts")
+    bench.add_argument("options", nargs=argparse.REMAINDER, help="the benchmark's options")
     bench.set_defaults(func=_bench, takes_overrides=True)
     return p
 

@@ -95,7 +95,18 @@ def test_assets_list_and_build_skips_existing(capsys):
 
 
 @pytest.mark.parametrize(
-    "argv", [[], ["assets"], ["assets", "build"], ["generate", "piles"], ["demo"], ["show"], ["run"], ["bench"]]
+    "argv",
+    [
+        [],
+        ["assets"],
+        ["assets", "build"],
+        ["generate", "piles"],
+        ["demo"],
+        ["show"],
+        ["run"],
+        ["bench"],
+        ["bench", "plan"],
+    ],
 )
 def test_every_command_has_help(argv, capsys):
     with pytest.raises(SystemExit) as e:

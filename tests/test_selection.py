@@ -158,9 +158,9 @@ def test_a_missing_scorer_folder_says_how_to_make_it(tmp_path, capsys):
 
 
 def test_bench_selection_times_the_real_selection():
-    from rb import bench
+    from rb.bench.scoring import bench_selection
 
-    r = bench.bench_selection(1, "i_shape", None, repeats=1)
+    r = bench_selection(1, "i_shape", None, repeats=1)
     assert r["tasks"] == 1 and r["n_goal_grasps"] == selection.default_config().n_goal_grasps
     (row,) = r["per_task"]
     assert row["task"] == "0:front" and row["candidates"] > 1000 and row["scoring_s"] > 0

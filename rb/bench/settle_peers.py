@@ -4,25 +4,19 @@ PyBullet (the engine of the original work) is a benchmark peer only, never a dep
 it by hand first (``pip install pybullet==3.2.7``). Each class is dropped ``--n`` times from the same poses
 (:func:`sim.drops.random_drop_poses`, seed 0). PyBullet runs the original protocol (480 steps of 1/240 s, i.e.
 a fixed 2 s) and, for a like-for-like comparison, the window settle test; MuJoCo C runs the window test
-(:func:`sim.drops.settle_c`). Resting faces are compared between the engines. Prints one JSON object.
-
-Usage: ``python benchmarks/bench_settle_peers.py [--n 200] [--classes 003_cracker_box ...]``
+(:func:`sim.drops.settle_c`). Resting faces are compared between the engines.
 """
 
-import argparse
-import json
-import platform
 import time
-
-import numpy as np
-import trimesh
-
-from sim import drops, objects
-from sim.settle import SettleParams, WindowSettle
 
 
 def _pybullet_body(p, class_name: str) -> tuple[int, int]:
     """A PyBullet multibody of the class's convex hulls (one fixed link per extra hull); returns (body, n_hulls)."""
+    import numpy as np
+    import trimesh
+
+    from sim import objects
+
     o = objects.load(class_name)
     hulls = [np.asarray(trimesh.load_mesh(str(h)).vertices) for h in o.hull_paths]
     shapes = [p.createCollisionShape(p.GEOM_MESH, vertices=h.tolist()) for h in hulls]
@@ -48,13 +42,18 @@ def _pybullet_body(p, class_name: str) -> tuple[int, int]:
     return body, len(shapes)
 
 
-def _wxyz(q_xyzw) -> np.ndarray:
+def _wxyz(q_xyzw):
+    import numpy as np
+
     return np.array([q_xyzw[3], q_xyzw[0], q_xyzw[1], q_xyzw[2]])
 
 
-def bench_pybullet(class_name: str, poses: np.ndarray, window_test: bool) -> tuple[float, np.ndarray]:
-    """(settles/s, final poses (n, 7)) with PyBullet in DIRECT mode on one core."""
+def bench_pybullet(class_name: str, poses, window_test: bool) -> tuple:
+    """(settles/s, final poses (n, 7)) with PyBullet in DIRECT mode on one core (``poses``: (n, 7) drops)."""
+    import numpy as np
     import pybullet as p
+
+    from sim.settle import SettleParams, WindowSettle
 
     cid = p.connect(p.DIRECT)
     try:
@@ -90,18 +89,23 @@ def bench_pybullet(class_name: str, poses: np.ndarray, window_test: bool) -> tup
         p.disconnect(cid)
 
 
-def main() -> None:
-    """Runs the comparison and prints JSON."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=200)
-    ap.add_argument("--classes", nargs="+", default=list(objects.TARGET_CLASSES))
-    args = ap.parse_args()
-    result: dict = {"date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), "n": args.n, "per_class": {}}
-    for name in args.classes:
-        poses = drops.random_drop_poses(name, args.n, np.random.default_rng(0))
+def bench_settle_peers(n: int, classes: list[str] | None) -> dict:
+    """Per class (None: the target classes): ``n`` drops settled by MuJoCo C and PyBullet, settles/s and agreement."""
+    import numpy as np
+
+    from rbcore.errors import ConfigError
+    from sim import drops, objects
+
+    try:
+        import pybullet  # noqa: F401
+    except ImportError:
+        raise ConfigError("settle-peers needs PyBullet, a benchmark peer only: pip install pybullet==3.2.7") from None
+    result: dict = {"n": n, "per_class": {}}
+    for name in classes or objects.TARGET_CLASSES:
+        poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
         t = time.perf_counter()
         ref = drops.settle_c(name, poses)
-        c_rate = args.n / (time.perf_counter() - t)
+        c_rate = n / (time.perf_counter() - t)
         pb_rate, pb_poses = bench_pybullet(name, poses, window_test=False)
         pbw_rate, _ = bench_pybullet(name, poses, window_test=True)
         row = {
@@ -115,8 +119,4 @@ def main() -> None:
         }
         result["per_class"][name] = row
         print(name, row, flush=True)
-    print(json.dumps(result, indent=1))
-
-
-if __name__ == "__main__":
-    main()
+    return result

@@ -1,37 +1,30 @@
-"""Pipeline benchmark on evaluation piles: success rates, planning time per arm motion and per task, checks/s.
+"""The pipeline end to end on evaluation piles: success rates, planning time per arm motion and per task, checks/s.
 
-Run ``python benchmarks/bench_pipeline.py [--n 50] [--first-seed 1000] [--face cycle|front|right|left]
-[--gripper i_shape] [--seed 0] [--piles DIR] [--config.FIELD=VALUE ...]``; prints one JSON object. Overrides
-are fields of :func:`rb.pipeline.default_config` (e.g. ``--config.primitives.ik_restarts=4``). Piles are
-simulated per seed unless a pile folder is given. One process, one thread (planning is single-core).
+Piles are simulated per seed unless a pile folder is given. One process, one thread: planning is single-core.
 """
 
-import argparse
-import json
-import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
-from rb import pipeline
-from rb.config import apply_overrides, split_overrides
-from sim import shelf, task
-from sim.robot import JOINT_LIMITS
-
 
 def _percentiles(values: list[float]) -> dict:
+    import numpy as np
+
     if not values:
         return {"n": 0}
     a = np.asarray(values)
     return {"n": len(values), "median": float(np.median(a)), "p90": float(np.percentile(a, 90)), "max": float(a.max())}
 
 
-def checks_per_second(ts: task.TaskScene, n: int = 5000, seed: int = 0) -> float:
-    """Collision checks/s at uniform random configurations in a task's planning scene."""
+def checks_per_second(ts, n: int = 5000, seed: int = 0) -> float:
+    """Collision checks/s at uniform random configurations in the planning scene of ``ts`` (a
+    :class:`sim.task.TaskScene`)."""
+    import numpy as np
+
+    from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
+    from sim.robot import JOINT_LIMITS
+
     d = ts.new_data()
     ps = PlanningScene(
         gripper=ts.gripper,
@@ -48,40 +41,42 @@ def checks_per_second(ts: task.TaskScene, n: int = 5000, seed: int = 0) -> float
     return n / (time.perf_counter() - t0)
 
 
-def main() -> None:
-    """Runs the benchmark and prints JSON."""
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--n", type=int, default=50)
-    p.add_argument("--first-seed", type=int, default=1000)
-    p.add_argument("--face", default="cycle", choices=["cycle", *shelf.FACES])
-    p.add_argument("--gripper", default="i_shape")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--piles", default=None)
-    p.add_argument("--per-task", action="store_true", help="also list every task's result")
-    rest, overrides = split_overrides(sys.argv[1:])
-    a = p.parse_args(rest)
-    config = apply_overrides(pipeline.default_config(), overrides)
+def bench_pipeline(
+    n: int,
+    first_seed: int,
+    face: str,
+    gripper: str,
+    seed: int,
+    pile_dir: str | None,
+    per_task: bool,
+    config,
+    overrides: list[str],
+) -> dict:
+    """Runs the pipeline with the heuristic baseline (``config``: :func:`rb.pipeline.default_config` with
+    ``overrides``) on the tasks of seeds ``first_seed`` .. ``first_seed + n - 1`` with goal ``face`` ("cycle": the
+    faces in turn); the first five tasks' scenes also time collision checks."""
+    from rb import pipeline
+    from rbcore.errors import ConfigError, unknown
+    from sim import shelf, task
+
+    if face != "cycle" and face not in shelf.FACES:
+        raise ConfigError(unknown("goal face", face, ("cycle", *shelf.FACES)))
     results: list[pipeline.TaskResult] = []
     cps: list[float] = []
     t_start = time.perf_counter()
-    for k in range(a.n):
-        face = shelf.FACES[k % len(shelf.FACES)] if a.face == "cycle" else a.face
-        t = task.Task(a.first_seed + k, face)
-        ts = task.build_task_scene(t, a.gripper, pile_dir=Path(a.piles) if a.piles else None)
+    for k in range(n):
+        t = task.Task(first_seed + k, shelf.FACES[k % len(shelf.FACES)] if face == "cycle" else face)
+        ts = task.build_task_scene(t, gripper, pile_dir=Path(pile_dir) if pile_dir else None)
         if k < 5:
             cps.append(checks_per_second(ts))
-        results.append(pipeline.run_task(ts, seed=a.seed, config=config))
-    n = len(results)
+        results.append(pipeline.run_task(ts, seed=seed, config=config))
     direct = [r for r in results if r.direct]
     needs = [r for r in results if not r.direct]
     motions = [t for r in results for t in r.arm_motion_times]
     out = {
-        "benchmark": "pipeline (heuristic baseline)",
-        "date": time.strftime("%Y-%m-%d"),
-        "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version()},
-        "gripper": a.gripper,
+        "gripper": gripper,
         "overrides": overrides,
-        "tasks": f"seeds {a.first_seed}..{a.first_seed + a.n - 1}, face {a.face}",
+        "tasks": f"seeds {first_seed}..{first_seed + n - 1}, face {face}",
         "n_tasks": n,
         "wall_s": round(time.perf_counter() - t_start, 1),
         "collision_checks_per_s": round(statistics.median(cps), 1),
@@ -107,7 +102,7 @@ def main() -> None:
             key = "placed off the goal" if "ADD-S" in r.failure else r.failure.split(" (")[0]
             counts[key] = counts.get(key, 0) + 1
     out["failures"] = counts
-    if a.per_task:
+    if per_task:
         out["per_task"] = [
             {
                 "task": r.task,
@@ -123,8 +118,4 @@ def main() -> None:
             }
             for r in results
         ]
-    print(json.dumps(out, indent=1))
-
-
-if __name__ == "__main__":
-    main()
+    return out

@@ -9,24 +9,16 @@ and each variant's resting faces are compared with those (the labels' physics). 
 With ``--step-cost K``, it instead times K MJX steps of ``--batch`` drops in contact with the table (after 100 steps
 of falling): env-steps/s per variant, without the settle test or refills.
 
-Usage::
-
-  python benchmarks/bench_settle_sweep.py --n 40960 --batch 16384 --classes 003_cracker_box \\
-      --variant it8:iterations=8,ls_iterations=8 --variant dt5:timestep=0.005,iterations=8,ls_iterations=8
+Variants are ``--variant name:key=value,...`` (repeatable; ``default:`` for the default physics), e.g. ``rb bench
+settle-sweep --classes 003_cracker_box --variant it8:iterations=8,ls_iterations=8``.
 """
 
-import argparse
 import functools
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
-
-import numpy as np
 
 from rb.config import apply_overrides
-from sim import drops, settle_mjx
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -35,12 +27,15 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     return name, [item for item in body.split(",") if item]
 
 
-def step_cost(name: str, config, batch: int, steps: int) -> float:
+def env_steps_per_s(name: str, config, batch: int, steps: int) -> float:
     """MJX env-steps/s of ``batch`` drops of ``name`` stepped ``steps`` times in contact (after 100 falling steps)."""
     import jax
     import jax.numpy as jnp
     import mujoco
+    import numpy as np
     from mujoco import mjx
+
+    from sim import drops
 
     world = drops.drop_world(name, config)
     m = world.model
@@ -56,53 +51,56 @@ def step_cost(name: str, config, batch: int, steps: int) -> float:
     return batch * steps / (time.perf_counter() - t)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=40960)
-    ap.add_argument("--batch", type=int, default=16384)
-    ap.add_argument("--classes", nargs="+", default=["003_cracker_box"])
-    ap.add_argument("--variant", action="append", default=[], help="name:key=value,... (repeatable)")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--json", default=None, help="also write all results to this file")
-    ap.add_argument("--reference", default="", help="key=value,... overrides of the MuJoCo C reference physics")
-    ap.add_argument("--step-cost", type=int, default=0, help="time this many steps per variant instead of settling")
-    ap.add_argument("--tail-shrink", type=int, default=None, help="SettleEngine tail_shrink (1: no tail stages)")
-    ap.add_argument("--min-tail-batch", type=int, default=512, help="SettleEngine min_tail_batch")
-    args = ap.parse_args()
-    import jax
+def bench_settle_sweep(
+    n: int,
+    batch: int,
+    classes: list[str],
+    variant: list[str],
+    workers: int | None,
+    reference: str,
+    step_cost: int,
+    tail_shrink: int | None,
+    min_tail_batch: int,
+) -> dict:
+    """Per class and variant: MJX settles/s and resting-face agreement with the MuJoCo C reference (``n`` drops,
+    ``batch`` slots; the engine's ``tail_shrink`` and ``min_tail_batch``); with ``step_cost`` > 0, env-steps/s of
+    that many steps per variant instead (:func:`env_steps_per_s`). ``workers``: the reference's processes (None: all
+    cores)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
 
-    variants = [parse_variant(v) for v in args.variant] or [("default", [])]
-    _, ref_overrides = parse_variant(f"reference:{args.reference}")
+    import jax
+    import numpy as np
+
+    from sim import drops, settle_mjx
+
+    workers = workers or os.cpu_count() or 1
+    variants = [parse_variant(v) for v in variant] or [("default", [])]
+    _, ref_overrides = parse_variant(f"reference:{reference}")
     ref_config = apply_overrides(drops.batched_config(), ref_overrides)
-    results = {
-        "device": str(jax.devices()[0]),
-        "n": args.n,
-        "batch": args.batch,
-        "reference": ref_overrides,
-        "runs": [],
-    }
-    if args.step_cost:
-        for name in args.classes:
+    results: dict = {"device": str(jax.devices()[0]), "n": n, "batch": batch, "reference": ref_overrides, "runs": []}
+    if step_cost:
+        for name in classes:
             for vname, overrides in variants:
-                rate = step_cost(name, apply_overrides(drops.batched_config(), overrides), args.batch, args.step_cost)
+                rate = env_steps_per_s(name, apply_overrides(drops.batched_config(), overrides), batch, step_cost)
                 row = {"class": name, "variant": vname, "overrides": overrides, "env_steps_per_s": round(rate, 1)}
                 results["runs"].append(row)
                 print(json.dumps(row), flush=True)
-        args.classes = []
-    for name in args.classes:
-        poses = drops.random_drop_poses(name, args.n, np.random.default_rng(0))
-        n_c = min(args.n, 200 * args.workers)
-        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            chunks = np.array_split(poses[:n_c], args.workers)
+        return results
+    for name in classes:
+        poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
+        n_c = min(n, 200 * workers)
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            chunks = np.array_split(poses[:n_c], workers)
             ref = list(pool.map(functools.partial(drops.settle_c, name, config=ref_config), chunks))
         faces_c = np.concatenate([drops.resting_face(r.poses) for r in ref])
         for vname, overrides in variants:
             config = apply_overrides(drops.batched_config(), overrides)
-            tail = {"min_tail_batch": args.min_tail_batch}
-            if args.tail_shrink is not None:
-                tail["tail_shrink"] = args.tail_shrink
-            engine = settle_mjx.SettleEngine(name, batch=args.batch, config=config, **tail)
-            compile_s = engine.compile(args.n)
+            tail: dict[str, int] = {"min_tail_batch": min_tail_batch}
+            if tail_shrink is not None:
+                tail["tail_shrink"] = tail_shrink
+            engine = settle_mjx.SettleEngine(name, batch=batch, config=config, **tail)  # type: ignore[arg-type]
+            compile_s = engine.compile(n)
             t = time.perf_counter()
             r = engine.settle(poses)
             seconds = time.perf_counter() - t
@@ -111,7 +109,7 @@ def main() -> None:
                 "variant": vname,
                 "overrides": overrides,
                 "compile_s": round(compile_s, 1),
-                "settles_per_s": round(args.n / seconds, 1),
+                "settles_per_s": round(n / seconds, 1),
                 "timeout_fraction": round(float(r.timed_out.mean()), 4),
                 "left_table_fraction": round(float(r.left_table.mean()), 4),
                 "mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
@@ -120,10 +118,4 @@ def main() -> None:
             }
             results["runs"].append(row)
             print(json.dumps(row), flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
-
-
-if __name__ == "__main__":
-    main()
+    return results

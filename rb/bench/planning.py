@@ -1,27 +1,28 @@
-"""Planning benchmarks on this CPU: IK solve rate and time, collision checks per second, RRT-Connect queries.
+"""Planning benchmarks on the CPU: IK solve rate and time, collision checks per second, RRT-Connect queries.
 
-Run ``python benchmarks/bench_plan.py [--n-ik 1000] [--n-checks 20000] [--n-queries 20]``;
-prints one JSON object.
+Planning is single-core and runs in every task and label; these time its three parts apart from any pipeline.
 """
 
-import argparse
-import json
-import platform
 import time
 
-import numpy as np
 
-from plan.collision import Box, CollisionChecker, PlanningScene
-from plan.ik import IKSolver
-from plan.planner import MotionPlanner
-from rbcore.geometry import quat_from_two_vectors
-from sim.robot import HOME_Q, JOINT_LIMITS
-
-DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
+def bench_plan(n_ik: int, n_checks: int, n_queries: int) -> dict:
+    """IK of both grippers (``n_ik`` poses per mode), ``n_checks`` collision checks and ``n_queries`` RRT-Connect
+    queries in a fixed scene (:func:`_scene`)."""
+    return {
+        "ik": {g: bench_ik(g, n_ik) for g in ("i_shape", "l_shape")},
+        "collision": bench_checks(n_checks),
+        "planning": bench_queries(n_queries),
+    }
 
 
 def bench_ik(gripper: str, n: int, seed: int = 0) -> dict:
     """Success rate and time per solve on poses from FK of uniform random configurations."""
+    import numpy as np
+
+    from plan.ik import IKSolver
+    from sim.robot import JOINT_LIMITS
+
     solver = IKSolver(gripper)
     rng = np.random.default_rng(seed)
     targets = [solver.fk(q) for q in rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 7))]
@@ -38,7 +39,12 @@ def bench_ik(gripper: str, n: int, seed: int = 0) -> dict:
     return out
 
 
-def _scene() -> PlanningScene:
+def _scene():
+    """A fixed planning scene: a wall and two raised blocks of height field standing in for a pile."""
+    import numpy as np
+
+    from plan.collision import Box, PlanningScene
+
     hm = np.zeros((128, 128), np.float32)
     hm[30:70, 40:90] = 0.12
     hm[80:100, 20:60] = 0.06
@@ -47,6 +53,11 @@ def _scene() -> PlanningScene:
 
 def bench_checks(n: int, seed: int = 0) -> dict:
     """Collision checks per second at uniform random configurations (shelf, pile height field, wall)."""
+    import numpy as np
+
+    from plan.collision import CollisionChecker
+    from sim.robot import JOINT_LIMITS
+
     cc = CollisionChecker(_scene())
     qs = np.random.default_rng(seed).uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 7))
     t0 = time.perf_counter()
@@ -57,16 +68,28 @@ def bench_checks(n: int, seed: int = 0) -> dict:
 
 def bench_queries(n: int, seed: int = 0) -> dict:
     """RRT-Connect queries between random collision-free cup-down configurations around the wall and pile."""
+    import numpy as np
+
+    from plan.collision import CollisionChecker
+    from plan.ik import IKSolver
+    from plan.planner import MotionPlanner
+    from rbcore.geometry import quat_from_two_vectors
+    from sim.robot import HOME_Q
+
+    down = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
     cc = CollisionChecker(_scene())
     ik = IKSolver("i_shape")
     planner = MotionPlanner(cc)
     rng = np.random.default_rng(seed)
-    times, lengths, checks, statuses = [], [], [], []
+    times: list[float] = []
+    lengths: list[float] = []
+    checks: list[int] = []
+    statuses: list[str] = []
     while len(times) < n:
         qs = []
         for _ in range(2):
             pos = rng.uniform([0.3, -0.35, 0.05], [0.7, 0.35, 0.4])
-            r = ik.solve(np.array([*pos, *DOWN]), q_init=HOME_Q, rng=rng, free_yaw=True, accept=cc.is_valid)
+            r = ik.solve(np.array([*pos, *down]), q_init=HOME_Q, rng=rng, free_yaw=True, accept=cc.is_valid)
             if r.converged:
                 qs.append(r.q)
         if len(qs) < 2:
@@ -86,26 +109,3 @@ def bench_queries(n: int, seed: int = 0) -> dict:
         "checks_median": float(np.median(checks)),
         "length_median_rad": float(np.median(lengths)) if lengths else None,
     }
-
-
-def main() -> None:
-    """Runs the benchmarks and prints JSON."""
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--n-ik", type=int, default=1000)
-    p.add_argument("--n-checks", type=int, default=20000)
-    p.add_argument("--n-queries", type=int, default=20)
-    a = p.parse_args()
-    out = {
-        "machine": {
-            "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version(),
-        },
-        "ik": {g: bench_ik(g, a.n_ik) for g in ("i_shape", "l_shape")},
-        "collision": bench_checks(a.n_checks),
-        "planning": bench_queries(a.n_queries),
-    }
-    print(json.dumps(out, indent=1))
-
-
-if __name__ == "__main__":
-    main()
