@@ -1,9 +1,9 @@
 """Pickable model (reorientation pose -> regrasp validity): the paper's setup, Adam lr 1e-3, batch 256.
 
-Against the shared defaults of :func:`learn.train.default_config`: a cosine-decayed learning rate. On the H100, on
-the default l_shape dataset, 20 cosine epochs reached a validation AUROC of 0.951 (best at epoch 10, flat to epoch
-14, then overfitting), against 0.945 for 10 constant-rate epochs on the earlier dataset; world-frame grasp inputs
-gave 0.950 (no gain). See docs/BENCHMARKS.md.
+Against the shared defaults of :func:`learn.train.default_config`: 20 epochs with a cosine-decayed learning rate,
+which scored better on validation than 10 constant-rate epochs (the best epoch is exported, as the run overfits
+after it); the world-frame grasp inputs that help the reorientable model do not help here, so they stay off. See
+docs/BENCHMARKS.md, "Pickable: a cosine schedule".
 """
 
 from ml_collections import ConfigDict

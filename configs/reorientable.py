@@ -1,9 +1,9 @@
 """Reorientable model (grasp, reorientation pose -> graspable/placable/reorientable + trajectory length).
 
 Against the shared defaults of :func:`learn.train.default_config`: 60 epochs with a cosine-decayed learning rate, and
-the world-frame grasp point and suction axis as extra inputs (``model.grasp_world``). On the H100, on the default
-l_shape dataset, each was worth more than the last: validation AUROC of the reorientable head 0.876 (20 epochs,
-constant rate), 0.913 (60 cosine), 0.926 (60 cosine + grasp_world); see docs/BENCHMARKS.md.
+the world-frame grasp point and suction axis as extra inputs (``model.grasp_world``). Each raised the validation
+AUROC of the reorientable head over the one before (the inputs mostly through the placable head: where the gripper
+goes in the world); see docs/BENCHMARKS.md, "Longer runs and world-frame grasp inputs".
 """
 
 from ml_collections import ConfigDict

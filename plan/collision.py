@@ -24,7 +24,7 @@ bodies are consecutive Panda links (joined by a joint: their conservative capsul
 design), if it is in contact in (almost) every sample (``always_fraction``), or if it never comes within
 ``near_distance`` in any sample. Pairs on one rigid body (link7, flange and gripper are one weld body) are
 never tested. The derivation is cached in ``assets/panda/self_collision_<gripper>.json`` (written by
-``python -m plan.collision``); without the file it runs at start-up (~0.7 s, deterministic).
+``python -m plan.collision``); without the file it runs at start-up (deterministic: the file only saves start-up time).
 
 MuJoCo never tests geoms of one weld body against each other, so the held object (a child body of the gripper)
 is not tested against the gripper and link7, to which it is rigidly fixed; it is tested against everything

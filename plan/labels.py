@@ -1,6 +1,6 @@
 """Labels of the learned scorers, computed with the planner's own tools (IK + collision checking, no JAX).
 
-Reorientable (FACTS "Reorientable labels"): for a grasp on the object in the pile and a reorientation candidate,
+Reorientable (the paper's Sec. IV-B): for a grasp on the object in the pile and a reorientation candidate,
 graspable / placable / reorientable and the trajectory length, with the primitives the pipeline executes.
 
 Pickable (the paper's Sec. IV-B): an object settled at pose T_world_obj is pickable for a set of goal-feasible
@@ -41,8 +41,9 @@ def default_config() -> ConfigDict:
     10 cm pre-grasp, 5 steps of 2 cm).
 
     The default is ``"regrasp"``: the whole regrasp transport to the goal screened (pick, lift, put on the shelf),
-    which agreed with planning it (``"regrasp_plan"``, RRTs included) on 99.3 % of 5,376 samples, where the
-    original's ``"approach"`` test calls a third more poses pickable than a regrasp can use (docs/BENCHMARKS.md)."""
+    which agrees with planning it (``"regrasp_plan"``, RRTs included) on almost every sample without its RRT queries,
+    where the original's ``"approach"`` test calls many poses pickable that a regrasp cannot use (docs/BENCHMARKS.md,
+    "The learned method on the task set", "Not done yet", new labels)."""
     c = ConfigDict()
     c.check = "regrasp"
     c.pregrasp = 0.10

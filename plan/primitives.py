@@ -67,7 +67,9 @@ def default_config() -> ConfigDict:
     c.cartesian_step = 0.02
     c.max_joint_step = 0.25  # rad per Cartesian step
     c.line_check_step = 0.01  # rad, check resolution along straight lines
-    c.ik_restarts = 4  # 3-8 gave the same pipeline success on 50 tasks; each failing IK costs every restart
+    # More restarts did not raise the pipeline's success (docs/BENCHMARKS.md, "The heuristic pipeline end to end");
+    # each failing IK costs every restart.
+    c.ik_restarts = 4
     c.min_outward_approach = -0.5  # cos; grasps approached more steeply towards the robot base are not tried
     c.extra_yaws = (np.pi / 2, -np.pi / 2, np.pi)
     c.rrt_time_limit = 1.0  # s per RRT-Connect query

@@ -1,6 +1,6 @@
 """Labelled data for the learned scorers, generated scene by scene in a process pool.
 
-Pickable (issue: data at scale, part 3): a work unit is (pile seed, target object, goal face). In its task scene,
+Pickable: a work unit is (pile seed, target object, goal face). In its task scene,
 the goal-feasible grasps are sampled on the target at its goal pose (visible from the shelf opening), the
 reorientation candidates of the target's class are built against the pile heightmap without the target
 (:mod:`plan.candidates`), ``candidates_per_unit`` of them are released and settled by the engine ``settle_engine``

@@ -19,8 +19,9 @@
 
 The model inputs are those of data generation (:mod:`rb.datagen`): the scene heightmap *with* the target, the
 target's class and initial pose, the candidate pose, and a grasp as its point and suction axis (the negated surface
-normal) in the object frame. Scoring costs grow with candidates x goal grasps: 8 goal grasps keep the whole
-selection near 0.35 s on one CPU core (``rb bench selection``).
+normal) in the object frame. Scoring costs grow with candidates x goal grasps, so fewer goal grasps than the
+paper's 32, spread over the surface, keep the selection within its latency budget on one CPU core (timings:
+docs/BENCHMARKS.md, "Results on the kept tasks (3 run seeds)", scoring time).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from rbcore.errors import ModelError
 def default_config() -> ConfigDict:
     """Sizes of the selection (the paper's)."""
     c = ConfigDict()
-    c.n_goal_grasps = 8  # the paper's 32 cost ~1.2 s on one CPU core, 8 spread ones ~0.35 s
+    c.n_goal_grasps = 8  # the paper's 32 cost several times as much scoring (docs/BENCHMARKS.md, scoring time)
     c.top_pickable = 1000
     c.use_pickable = True  # off: top_pickable candidates drawn at random (the ablation of the pickable filter)
     c.n_pick_grasps = 32

@@ -76,7 +76,7 @@ class BuildParams:
       max_extent: Largest accepted largest extent (m).
       friction: MJCF friction of the collision geoms (sliding, torsional, rolling). Contacts use condim 6:
         without rolling resistance, round objects (the pitcher, bottles) lying on their side keep rolling
-        for seconds; 3 mm of rolling resistance brings every random drop to rest within 4 s.
+        for seconds; 3 mm of rolling resistance brings random drops to rest (``tests/test_assets.py`` checks it).
     """
 
     threshold: float = 0.05

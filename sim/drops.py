@@ -26,9 +26,9 @@ def default_config() -> ConfigDict:
     """Drop physics of the labels: the world's (:func:`sim.scene.default_config`: box table, MuJoCo's 100 / 50
     solver caps), the object as one convex hull, and the leave-the-table rule.
 
-    This is the physics the executed robot's releases come to rest in. Re-settled in other drop worlds, 40 executed
-    I-shape reorientations rested on the labelled face for 95.0 % with this world, 95.0 % with the object's pieces
-    instead of the hull, and 87.5 % with :func:`batched_config` (``benchmarks/rest_fidelity.py``; docs/BENCHMARKS.md).
+    This is the physics the executed robot's releases come to rest in, so its labels predict the executed rest better
+    than :func:`batched_config`'s (docs/BENCHMARKS.md, "The learned method on the task set", labels against
+    execution).
     Leaving the table is judged by the footprint ``table_half_size`` around ``table_center``.
     """
     c = scene.default_config()
@@ -40,9 +40,9 @@ def default_config() -> ConfigDict:
     # Against a table the two are the same shape: a flat top only ever touches the extreme points of a body, and
     # those are the vertices of the union's hull (mass and inertia are the assets' explicit ones either way). MuJoCo
     # makes contact points per geom pair, so the contact model differs a little (resting faces agree with the
-    # pieces' for 91-100 % of drops per class). One hull means one collision pair instead of up to 16: MuJoCo C
-    # settles a drop ~1.3x faster, the batched engine pays every pair in every step. Objects resting on other
-    # objects need the pieces.
+    # pieces' for most drops). One hull means one collision pair instead of up to 16: MuJoCo C settles a drop faster,
+    # and the batched engine pays every pair in every step (figures: docs/BENCHMARKS.md, "Settle engines on the GPU
+    # machine", the collision shape). Objects resting on other objects need the pieces.
     c.collision = "hull"
     return c
 
@@ -53,11 +53,12 @@ def batched_config() -> ConfigDict:
 
     The table is a plane: MJX's box-mesh contacts let resting objects slide, its plane-mesh contacts agree with
     MuJoCo C; and a plane is unchanged by the moves and turns of planar groups. MJX runs a batch's solver loop until
-    its slowest slot converges, so every iteration allowed is paid in every step. With MuJoCo C and the pieces, 8 / 8
-    rested 98.7-99.7 % of 300 random drops per class on the same face as MuJoCo's 100 / 50; with one hull 4 / 8
-    agrees with 8 / 8 as closely (97.7-99.7 %, none timed out); 3 / 8, 4 / 6 and 4 / 4 do not (76-99 %, timeouts).
-    Releases near a tipping point are another matter: executed reorientations rest on the face this physics
-    predicts less often than :func:`default_config`'s (87.5 % against 95.0 % of 40; docs/BENCHMARKS.md).
+    its slowest slot converges, so every iteration allowed is paid in every step. 4 / 8 are the fewest iterations
+    that leave the resting faces of random drops (one hull, MuJoCo C) as MuJoCo's 100 / 50 give them, within the
+    noise of a perturbed release and without timeouts; 3 / 8, 4 / 6 and 4 / 4 do not (docs/BENCHMARKS.md, "Settle
+    engines on the GPU machine", solver iterations). Releases near a tipping point are another matter: executed
+    reorientations rest less often on the face this physics predicts than on the one :func:`default_config`'s does
+    (docs/BENCHMARKS.md, "The learned method on the task set", labels against execution).
     """
     c = default_config()
     c.table_type = "plane"

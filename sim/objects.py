@@ -36,7 +36,7 @@ class YcbSpec(NamedTuple):
     upright_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
 
-# The single table of YCB classes used by the project (masses: FACTS.md; wood block: YCB data, 0.729 kg).
+# The single table of YCB classes used by the project (masses in kg, public YCB data; wood block 0.729 kg).
 YCB_CLASSES: dict[str, YcbSpec] = {
     "003_cracker_box": YcbSpec(0.411, True, (0.80, 0.20, 0.15, 1.0)),
     "004_sugar_box": YcbSpec(0.514, True, (0.95, 0.85, 0.35, 1.0)),

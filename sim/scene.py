@@ -24,7 +24,7 @@ def default_config() -> ConfigDict:
     c.timestep = 0.002
     c.integrator = "implicitfast"
     # Elliptic friction cones with impratio 10: with pyramidal cones, objects leaning on each other in a pile keep
-    # creeping (~3 mm/s) and a third of the piles never pass the window settle test.
+    # creeping and many piles never pass the window settle test (docs/BENCHMARKS.md, "Pile generation").
     c.cone = "elliptic"
     c.impratio = 10.0
     c.friction = 0.7

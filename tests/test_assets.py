@@ -18,8 +18,8 @@ from sim.settle import SettleParams, WindowSettle
 
 REPO_OBJECTS = Path(__file__).resolve().parents[1] / "assets" / "objects"
 
-# Oriented boxes (m) of the six target classes, from FACTS.md.
-FACTS_BOXES = {
+# Oriented boxes (m) of the six target classes: the YCB objects' reference extents the assets must match.
+REFERENCE_BOXES = {
     "003_cracker_box": (0.214, 0.164, 0.072),
     "004_sugar_box": (0.176, 0.092, 0.045),
     "006_mustard_bottle": (0.191, 0.096, 0.058),
@@ -112,10 +112,10 @@ def test_registered_class_is_valid(name: str):
     assert obj.longest_extent == obj.extents[0]
 
 
-@pytest.mark.parametrize("name", sorted(FACTS_BOXES))
-def test_extents_match_facts(name: str):
+@pytest.mark.parametrize("name", sorted(REFERENCE_BOXES))
+def test_extents_match_reference_boxes(name: str):
     obj = objects.load(name, REPO_OBJECTS)
-    expected = np.sort(FACTS_BOXES[name])[::-1]
+    expected = np.sort(REFERENCE_BOXES[name])[::-1]
     np.testing.assert_allclose(obj.extents, expected, rtol=EXTENT_RTOL)
 
 
@@ -310,7 +310,7 @@ def test_hull_union_mass_props_match_a_box():
     np.testing.assert_allclose(props.inertia, box.moment_inertia / box.volume, rtol=0.05, atol=1e-7)
 
 
-def test_default_params_respect_the_facts_bounds():
+def test_default_params_respect_the_hull_bounds():
     params = BuildParams()
     assert params.max_convex_hull <= 16 and params.max_hull_vertices <= 64 and params.seed == 0
 
