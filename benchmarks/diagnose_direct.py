@@ -22,13 +22,17 @@ from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sim.robot import GripperSpec
 
 STAGES = ("none", "axis", "ik", "free_of_robot_table_shelf", "free_of_pile")
 
 
-def _funnel(args: tuple[int, str, str, str | None]) -> list[tuple[str, str, str]]:
+def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str, str, str]]:
     """(task, target class, furthest stage) for the three faces of one task seed."""
     from plan import primitives
     from rb import evaluation, pipeline
@@ -85,10 +89,11 @@ def _funnel(args: tuple[int, str, str, str | None]) -> list[tuple[str, str, str]
 def main() -> None:
     """Runs the funnel and prints (and optionally writes) JSON."""
     from rb import evaluation
+    from sim.robot import DEFAULT_GRIPPER, GRIPPERS, gripper
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default="0:200")
-    p.add_argument("--gripper", default="i_shape")
+    p.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
     p.add_argument("--piles", default=None, help="a pile folder (default: simulate into --work)")
     p.add_argument("--work", default="/tmp/diagnose_direct", help="where simulated piles are kept")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -96,7 +101,7 @@ def main() -> None:
     a = p.parse_args()
     seeds = evaluation.parse_task_range(a.tasks)
     t0 = time.perf_counter()
-    jobs = [(s, a.gripper, a.work, a.piles) for s in seeds]
+    jobs = [(s, gripper(a.gripper), a.work, a.piles) for s in seeds]
     with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:
         rows = [row for rows in pool.map(_funnel, jobs) for row in rows]
     counts = Counter(stage for _, _, stage in rows)

@@ -433,7 +433,7 @@ def survey_one(args: tuple[int, int]) -> tuple[int, int, list[float], bool, bool
     keep = pile_lib.default_config()
     keep.keep_box = 0.25
     T = p.poses[target]
-    ps = PlanningScene(gripper="i_shape", pile_objects=tuple(zip(p.classes, p.poses, strict=True)))
+    ps = PlanningScene(pile_objects=tuple(zip(p.classes, p.poses, strict=True)))
     blocked = bool(base_contacts(CollisionChecker(ps), list(p.classes)))
     inside = bool(pile_lib.in_keep_box([p.classes[target]], T[None], keep)[0])
     return seed, target, np.round(T[:3], 3).tolist(), inside, blocked
@@ -483,9 +483,11 @@ def _coarse(stage: str) -> str:
 
 
 def main() -> None:
+    from sim.robot import DEFAULT_GRIPPER
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eval", default="docs/eval", help="an rb eval folder (results.jsonl, settings.json)")
-    ap.add_argument("--grippers", default="i_shape", help="comma-separated")
+    ap.add_argument("--grippers", default=DEFAULT_GRIPPER, help="comma-separated")
     ap.add_argument("--method", default="reorientbot")
     ap.add_argument("--seed", type=int, default=0, help="run seed of the records rerun")
     ap.add_argument("--n", type=int, default=30, help="reorient_pick records per gripper (the first ones)")

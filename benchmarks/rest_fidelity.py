@@ -220,9 +220,11 @@ def jitter_stability(recs: list[dict], n: int = 4, shift: float = 0.001, turn_de
 
 
 def main() -> None:
+    from sim.robot import DEFAULT_GRIPPER, GRIPPERS
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eval", required=True, help="an rb eval folder (results.jsonl, settings.json)")
-    ap.add_argument("--gripper", default="i_shape")
+    ap.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
     ap.add_argument("--method", default="reorientbot")
     ap.add_argument("--seed", type=int, default=0, help="run seed of the records rerun")
     ap.add_argument("--n", type=int, default=40, help="reoriented records rerun (the first ones)")

@@ -28,6 +28,7 @@ from learn.models import HEADS, ModelSpec, Outputs, ScorerNet, apply, param_shap
 from rbcore.errors import ModelError, unknown
 from rbcore.paths import assets_dir
 from rbcore.world import HEIGHTMAP_SHAPE
+from sim.grippers import DEFAULT_GRIPPER, GripperSpec, as_gripper
 
 FORMAT = "reorientbot-scorer"
 FORMAT_VERSION = 1
@@ -58,9 +59,9 @@ class Scores(NamedTuple):
     length: np.ndarray | None = None
 
 
-def default_dir(kind: str, gripper: str) -> Path:
+def default_dir(kind: str, gripper: GripperSpec) -> Path:
     """Where shipped weights of a kind and gripper live: ``assets/scorers/<kind>_<gripper>/``."""
-    return assets_dir() / "scorers" / f"{kind}_{gripper}"
+    return assets_dir() / "scorers" / f"{kind}_{gripper.name}"
 
 
 def check_params(spec: ModelSpec, params: Any, source: str) -> None:
@@ -113,7 +114,9 @@ class Scorer:
         self.params = jax.device_put(jax.tree.map(jnp.asarray, params))
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, kind: str | None = None, gripper: str | None = None) -> "Scorer":
+    def load(
+        cls, path: str | Path | None = None, *, kind: str | None = None, gripper: GripperSpec | str | None = None
+    ) -> "Scorer":
         """Loads an exported scorer folder.
 
         Args:
@@ -121,25 +124,25 @@ class Scorer:
             ``gripper`` under ``assets/scorers/``.
           kind: Expected kind (``pickable`` / ``reorientable``); a folder of another kind is an error. Required
             when ``path`` is None.
-          gripper: Gripper of the default weights (default: the project's default gripper); with ``path``, if
-            given, checked against the folder's.
+          gripper: Gripper (a spec or a registry name) of the default weights (default: the project's default
+            gripper); with ``path``, if given, checked against the folder's.
 
         Raises:
+          AssetError: An unknown gripper name.
           ModelError: Missing, corrupt or mismatched files.
         """
         if kind is not None and kind not in HEADS:
             raise ModelError(unknown("scorer kind", kind, HEADS))
+        g = None if gripper is None else as_gripper(gripper)
         if path is None:
             if kind is None:
                 raise ModelError(f"Scorer.load() without a path needs kind= ({', '.join(HEADS)})")
-            if gripper is None:
-                from sim.robot import DEFAULT_GRIPPER
-
-                gripper = DEFAULT_GRIPPER
-            folder = default_dir(kind, gripper)
+            if g is None:
+                g = as_gripper(DEFAULT_GRIPPER)
+            folder = default_dir(kind, g)
             if not (folder / META_FILE).is_file():
                 raise ModelError(
-                    f"default {kind} scorer weights for the {gripper} gripper are not shipped yet (looked in "
+                    f"default {kind} scorer weights for the {g.name} gripper are not shipped yet (looked in "
                     f"{folder}); train them with `rb train --config configs/{kind}.py --workdir W`, export with "
                     f"`rb export W --out {folder}`, or pass a folder to Scorer.load()"
                 )
@@ -166,8 +169,8 @@ class Scorer:
             raise ModelError(f"{meta_path}: kind {meta['kind']!r} but the model spec is {spec.kind!r}")
         if kind is not None and spec.kind != kind:
             raise ModelError(f"{folder} holds a {spec.kind!r} scorer, not {kind!r}")
-        if gripper is not None and meta["gripper"] != gripper:
-            raise ModelError(f"{folder} was trained for the {meta['gripper']!r} gripper, not {gripper!r}")
+        if g is not None and meta["gripper"] != g.name:
+            raise ModelError(f"{folder} was trained for the {meta['gripper']!r} gripper, not {g.name!r}")
         weights_path = folder / meta["weights"]
         if not weights_path.is_file():
             raise ModelError(f"weights file missing: {weights_path}")

@@ -15,6 +15,7 @@ import numpy as np
 from rbcore.dataset import DatasetWriter, schema
 from rbcore.geometry import random_quat
 from rbcore.world import HEIGHTMAP_SHAPE
+from sim.grippers import DEFAULT_GRIPPER
 
 CLASSES: tuple[str, ...] = ("box_a", "box_b", "bottle")
 Z_THRESHOLD = 0.2
@@ -65,7 +66,7 @@ def write_synthetic(
         "samples_per_unit": samples_per_unit,
         "targets_per_pile": targets_per_pile,
     }
-    with DatasetWriter(out_dir, kind, config, "i_shape", CLASSES, shard_size, seeds) as writer:
+    with DatasetWriter(out_dir, kind, config, DEFAULT_GRIPPER, CLASSES, shard_size, seeds) as writer:
         for split, split_seeds in seeds.items():
             for seed in split_seeds:
                 hm_rng = np.random.default_rng([seed, 1 << 20])

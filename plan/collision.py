@@ -51,7 +51,7 @@ from rbcore.geometry import pose_mul
 from rbcore.paths import panda_dir
 from sim import objects as object_registry
 from sim import raycast, scene, shelf
-from sim.robot import DEFAULT_GRIPPER, GRIPPERS, JOINT_LIMITS, N_JOINTS, gripper, joint_qpos_adr, robot_spec
+from sim.robot import DEFAULT_GRIPPER, GRIPPERS, JOINT_LIMITS, N_JOINTS, GripperSpec, joint_qpos_adr, robot_spec
 
 ROBOT_PLAN_BITS = (1, 2)
 ENV_PLAN_BITS = (2, 5)
@@ -65,9 +65,9 @@ _HELD_PREFIX = "held/"
 _EMPTY_PILE_HEIGHT = 1e-4  # a height field needs a positive elevation range
 
 
-def self_collision_path(gripper_name: str) -> Path:
+def self_collision_path(gripper: GripperSpec) -> Path:
     """The cached self-collision derivation of a gripper: ``assets/panda/self_collision_<gripper>.json``."""
-    return panda_dir() / f"self_collision_{gripper(gripper_name).name}.json"
+    return panda_dir() / f"self_collision_{gripper.name}.json"
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ def _robot_geom(name: str) -> bool:
 
 
 def derive_self_collision(
-    gripper_name: str = DEFAULT_GRIPPER,
+    gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER],
     n_samples: int = 20_000,
     seed: int = 0,
     near_distance: float = 0.02,
@@ -141,13 +141,13 @@ def derive_self_collision(
     """Classifies the robot's geom pairs by sampling uniform random configurations (see the module docstring).
 
     Args:
-      gripper_name: Gripper variant.
+      gripper: Gripper variant.
       n_samples: Number of configurations.
       seed: Seed of the ``np.random.Generator`` drawing them.
       near_distance: A pair that never comes closer than this (m) is excluded as "never".
       always_fraction: A pair in contact in at least this fraction of samples is excluded as "always".
     """
-    spec = robot_spec(gripper_name)
+    spec = robot_spec(gripper)
     for g in spec.geoms:
         if g.contype or g.conaffinity:
             g.contype, g.conaffinity = 1, 1
@@ -195,7 +195,7 @@ def derive_self_collision(
             kept.append(pair)
             frac.append(float(hit[a, b]) / n_samples)
     return SelfCollision(
-        gripper=gripper(gripper_name).name,
+        gripper=gripper.name,
         kept=tuple(kept),
         adjacent=tuple(adjacent),
         always=tuple(always),
@@ -209,20 +209,20 @@ def derive_self_collision(
 
 
 @functools.lru_cache(maxsize=8)
-def self_collision(gripper_name: str = DEFAULT_GRIPPER) -> SelfCollision:
+def self_collision(gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]) -> SelfCollision:
     """The self-collision pairs of a gripper: from the cached JSON if present, else derived now (cached)."""
-    path = self_collision_path(gripper_name)
+    path = self_collision_path(gripper)
     if path.is_file():
         return SelfCollision.from_json(json.loads(path.read_text()))
-    return derive_self_collision(gripper_name)
+    return derive_self_collision(gripper)
 
 
-def write_self_collision_files(grippers: Sequence[str] = tuple(GRIPPERS)) -> list[Path]:
+def write_self_collision_files(grippers: Sequence[GripperSpec] = tuple(GRIPPERS.values())) -> list[Path]:
     """Derives and writes ``assets/panda/self_collision_<gripper>.json`` per gripper; returns the paths."""
     paths = []
-    for name in grippers:
-        path = self_collision_path(name)
-        path.write_text(json.dumps(derive_self_collision(name).to_json(), indent=1) + "\n")
+    for g in grippers:
+        path = self_collision_path(g)
+        path.write_text(json.dumps(derive_self_collision(g).to_json(), indent=1) + "\n")
         paths.append(path)
     self_collision.cache_clear()
     return paths
@@ -260,7 +260,7 @@ class PlanningScene:
       table_config: World layout (:func:`sim.scene.default_config` if None).
     """
 
-    gripper: str = DEFAULT_GRIPPER
+    gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]
     heightmap: np.ndarray | None = None
     heightmap_config: ConfigDict | None = None
     dilate_px: int = 1

@@ -23,7 +23,16 @@ import numpy as np
 from ml_collections import ConfigDict
 
 from rbcore.geometry import quat_to_mat
-from sim.robot import DEFAULT_GRIPPER, JOINT_LIMITS, N_JOINTS, joint_dof_adr, joint_qpos_adr, robot_spec
+from sim.robot import (
+    DEFAULT_GRIPPER,
+    GRIPPERS,
+    JOINT_LIMITS,
+    N_JOINTS,
+    GripperSpec,
+    joint_dof_adr,
+    joint_qpos_adr,
+    robot_spec,
+)
 
 TCP_SITE = "gripper/tcp"
 
@@ -87,7 +96,7 @@ class IKSolver:
 
     def __init__(
         self,
-        gripper: str = DEFAULT_GRIPPER,
+        gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER],
         model: mujoco.MjModel | None = None,
         config: ConfigDict | None = None,
     ):

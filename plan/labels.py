@@ -26,6 +26,7 @@ from ml_collections import ConfigDict
 
 from plan.collision import CollisionChecker, PlanningScene
 from plan.ik import IKSolver
+from sim.robot import GripperSpec
 
 if TYPE_CHECKING:
     from plan.primitives import MotionContext
@@ -84,7 +85,7 @@ class PickableLabeller:
 
     def __init__(
         self,
-        gripper: str,
+        gripper: GripperSpec,
         target_class: str,
         heightmap: np.ndarray,
         config: ConfigDict | None = None,

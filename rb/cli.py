@@ -7,9 +7,13 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rb.config import apply_overrides, load_config, split_overrides
 from rbcore.errors import RbError
+
+if TYPE_CHECKING:
+    from sim.robot import GripperSpec
 
 
 def _assets_build(args: argparse.Namespace) -> int:
@@ -66,14 +70,21 @@ def _generate_labels(args: argparse.Namespace, overrides: list[str]) -> int:
     return 0
 
 
-def _task_scene(args: argparse.Namespace):
+def _gripper(args: argparse.Namespace) -> "GripperSpec":
+    """The :class:`sim.robot.GripperSpec` of ``--gripper``: the name is resolved here, once, and the spec passed on."""
+    from sim import robot
+
+    return robot.gripper(args.gripper)
+
+
+def _task_scene(args: argparse.Namespace, gripper: "GripperSpec"):
     from sim import task
 
     pile_dir = Path(args.piles) if args.piles else None
-    return task.build_task_scene(task.Task.parse(args.task), args.gripper, pile_dir=pile_dir)
+    return task.build_task_scene(task.Task.parse(args.task), gripper, pile_dir=pile_dir)
 
 
-def _pipeline_config(args: argparse.Namespace):
+def _pipeline_config(args: argparse.Namespace, gripper: "GripperSpec"):
     """The pipeline config of ``rb run`` / ``rb demo``; the scorers of a learned method are loaded (and checked)
     before any work."""
     from rb import pipeline, reorient_methods, selection
@@ -82,7 +93,7 @@ def _pipeline_config(args: argparse.Namespace):
     if args.scorers:
         config.methods.reorientbot.scorers = args.scorers
     if reorient_methods.base_method(args.method) == "reorientbot":
-        selection.load_scorers(args.gripper, str(config.methods.reorientbot.scorers))
+        selection.load_scorers(gripper, str(config.methods.reorientbot.scorers))
     return config
 
 
@@ -102,8 +113,9 @@ def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config) -> int
 def _demo(args: argparse.Namespace) -> int:
     from sim import pictures
 
-    config = None if args.no_pipeline else _pipeline_config(args)
-    ts = _task_scene(args)
+    gripper = _gripper(args)
+    config = None if args.no_pipeline else _pipeline_config(args, gripper)
+    ts = _task_scene(args, gripper)
     print(pictures.summary(ts))
     written, problems = pictures.write_task_pictures(ts, Path(args.out))
     for p in written:
@@ -116,15 +128,16 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    config = _pipeline_config(args)
-    ts = _task_scene(args)
+    gripper = _gripper(args)
+    config = _pipeline_config(args, gripper)
+    ts = _task_scene(args, gripper)
     return _run_pipeline(ts, args, None if args.no_pictures else Path(args.out), config)
 
 
 def _show(args: argparse.Namespace) -> int:
     from sim import pictures
 
-    ts = _task_scene(args)
+    ts = _task_scene(args, _gripper(args))
     written, problems = pictures.write_task_pictures(ts, Path(args.out), views=args.views)
     for p in written:
         print(f"wrote {p}")
@@ -143,6 +156,7 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
 
 def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import evaluation, pipeline
+    from sim import robot
 
     if args.report_only:
         print(f"wrote {evaluation.report_folder(Path(args.out))}")
@@ -150,7 +164,7 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
     config = apply_overrides(pipeline.default_config(), overrides)
     spec = evaluation.EvalSpec(
         out=Path(args.out),
-        grippers=tuple(args.gripper),
+        grippers=tuple(robot.gripper(g) for g in args.gripper),  # an unknown name: the registry's error
         methods=() if args.direct_only else tuple(m for m in args.methods.split(",") if m),
         tasks=evaluation.parse_task_range(args.tasks),
         seeds=tuple(range(args.seed, args.seed + args.repeats)) if args.repeats >= 1 else (),
@@ -304,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Overrides: --config.FIELD=VALUE (rb.pipeline.default_config fields, e.g. "
         "--config.scene=heightmap). Resumable: rerun the same command after an interruption.",
     )
-    evp.add_argument("--gripper", nargs="+", default=[DEFAULT_GRIPPER], help="i_shape and/or l_shape")
+    evp.add_argument("--gripper", nargs="+", default=[DEFAULT_GRIPPER], help=" and/or ".join(sorted(GRIPPERS)))
     evp.add_argument("--methods", default="heuristic", help="comma-separated reorientation methods")
     evp.add_argument("--tasks", default="0:200", help="task seeds A:B (default 0:200; 3 faces each)")
     evp.add_argument("--seed", type=int, default=0, help="first run seed (default 0)")

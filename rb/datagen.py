@@ -25,6 +25,7 @@ from tqdm import tqdm
 from rbcore.dataset import DatasetWriter
 from rbcore.errors import ConfigError, unknown
 from sim import objects, settle_engines, shelf
+from sim.robot import DEFAULT_GRIPPER, GripperSpec, gripper
 
 SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
 
@@ -35,7 +36,7 @@ def default_pickable_config() -> ConfigDict:
 
     c = ConfigDict()
     c.seed = 0
-    c.gripper = "i_shape"
+    c.gripper = DEFAULT_GRIPPER  # a registry name, resolved once by generate()
     c.piles = ""  # a folder from `rb generate piles`; empty: simulate each pile from its seed
     c.train_seeds = (0, 900)  # [start, stop) pile seeds per split, disjoint
     c.val_seeds = (900, 1000)
@@ -134,6 +135,7 @@ class PickablePrep:
     """A pickable unit between its two phases: the released candidates to settle and what labelling them needs."""
 
     unit: Unit
+    gripper: GripperSpec
     rng: np.random.Generator  # the unit's generator, advanced past the candidate choice
     class_name: str
     init_pose: np.ndarray  # (7,) the target in the pile
@@ -147,8 +149,9 @@ class PickablePrep:
     row: tuple[tuple[str, np.ndarray], ...]  # the shelf row's objects (class, pose)
 
 
-def pickable_prepare(unit: Unit, c: ConfigDict) -> tuple[PickablePrep | None, np.ndarray | None, dict]:
-    """Phase 1 of a pickable unit (in a worker): (prep, or None if nothing to release; pile heightmap; stats)."""
+def pickable_prepare(unit: Unit, c: ConfigDict, g: GripperSpec) -> tuple[PickablePrep | None, np.ndarray | None, dict]:
+    """Phase 1 of a pickable unit (in a worker) with gripper ``g``: (prep, or None if nothing to release; pile
+    heightmap; stats)."""
     from plan import candidates as cand_lib
     from plan.collision import pile_heightmap
     from rb import pipeline
@@ -160,7 +163,7 @@ def pickable_prepare(unit: Unit, c: ConfigDict) -> tuple[PickablePrep | None, np
     target = unit_target(unit, pile, c)
     if target is None:
         return None, None, stats
-    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), c.gripper, pile=pile)
+    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), g, pile=pile)
     d = ts.new_data()
     cls = ts.target_class
     scene_hm = raycast.heightmap(ts.world.model, d)
@@ -176,6 +179,7 @@ def pickable_prepare(unit: Unit, c: ConfigDict) -> tuple[PickablePrep | None, np
     pick = rng.choice(len(cands), size=min(c.candidates_per_unit, len(cands)), replace=False)
     prep = PickablePrep(
         unit=unit,
+        gripper=g,
         rng=rng,
         class_name=cls,
         init_pose=np.asarray(ts.pile.poses[ts.target], float),
@@ -203,7 +207,7 @@ def pickable_label(prep: PickablePrep, settled, c: ConfigDict) -> dict[str, np.n
         raise ConfigError(unknown("pickable check", check, labels.PICKABLE_CHECKS))
     if check == "approach":
         labeller = labels.PickableLabeller(
-            c.gripper, prep.class_name, prep.heightmap, c.labels, shelf_config=prep.shelf_config
+            prep.gripper, prep.class_name, prep.heightmap, c.labels, shelf_config=prep.shelf_config
         )
     else:  # its own generator for IK and RRT, so that both regrasp checks draw the same grasps
         u = prep.unit
@@ -247,7 +251,7 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
     from plan.collision import PlanningScene
 
     scene = PlanningScene(
-        gripper=c.gripper,
+        gripper=prep.gripper,
         heightmap=prep.heightmap,
         target_class=prep.class_name,
         T_world_target=prep.init_pose,
@@ -260,11 +264,11 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
 
 
 def pickable_unit(
-    unit: Unit, c: ConfigDict, engine: settle_engines.Engine | None = None
+    unit: Unit, c: ConfigDict, g: GripperSpec, engine: settle_engines.Engine | None = None
 ) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
-    """Samples, the pile heightmap (None for a unit without a target) and stats of one unit, its drops settled in
-    this process by ``engine`` (default: the config's, :func:`settle_engine`)."""
-    prep, scene_hm, stats = pickable_prepare(unit, c)
+    """Samples, the pile heightmap (None for a unit without a target) and stats of one unit with gripper ``g``, its
+    drops settled in this process by ``engine`` (default: the config's, :func:`settle_engine`)."""
+    prep, scene_hm, stats = pickable_prepare(unit, c, g)
     if prep is None:
         return _empty("pickable"), scene_hm, stats
     settled = (settle_engine(c) if engine is None else engine).settle(prep.class_name, prep.released)
@@ -278,8 +282,11 @@ def _empty(kind: str) -> dict[str, np.ndarray]:
     return {k: np.zeros((0, *s), dtype=t) for k, (t, s) in schema(kind).items()}
 
 
-def reorientable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
-    """Samples, the pile heightmap (None without a target) and stats of one reorientable unit (in a worker)."""
+def reorientable_unit(
+    unit: Unit, c: ConfigDict, g: GripperSpec
+) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
+    """Samples, the pile heightmap (None without a target) and stats of one reorientable unit with gripper ``g`` (in
+    a worker)."""
     from plan import candidates as cand_lib
     from plan import primitives
     from plan.collision import PlanningScene, pile_heightmap
@@ -294,7 +301,7 @@ def reorientable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray],
     target = unit_target(unit, pile, c)
     if target is None:
         return _empty("reorientable"), None, stats
-    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), c.gripper, pile=pile)
+    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), g, pile=pile)
     d = ts.new_data()
     cls = ts.target_class
     T_init = ts.pile.poses[ts.target]
@@ -306,7 +313,7 @@ def reorientable_unit(unit: Unit, c: ConfigDict) -> tuple[dict[str, np.ndarray],
     if len(grasps) == 0 or len(cands) == 0:
         return _empty("reorientable"), scene_hm, stats
     scene = PlanningScene(
-        gripper=c.gripper,
+        gripper=g,
         heightmap=hm,
         target_class=cls,
         T_world_target=T_init,
@@ -342,14 +349,14 @@ KINDS = tuple(_UNIT_FUNCTIONS)
 
 
 def _work(
-    args: tuple[str, Unit, str, settle_engines.Engine | None],
+    args: tuple[str, Unit, str, GripperSpec, settle_engines.Engine | None],
 ) -> tuple[Unit, dict[str, np.ndarray], np.ndarray | None, dict, float]:
     import json
 
-    kind, unit, cj, engine = args
+    kind, unit, cj, g, engine = args
     t = time.perf_counter()
     c = ConfigDict(json.loads(cj))
-    samples, hm, stats = pickable_unit(unit, c, engine) if engine is not None else _UNIT_FUNCTIONS[kind](unit, c)
+    samples, hm, stats = pickable_unit(unit, c, g, engine) if engine is not None else _UNIT_FUNCTIONS[kind](unit, c, g)
     return unit, samples, hm, stats, time.perf_counter() - t
 
 
@@ -386,11 +393,11 @@ def settle_engine(c: ConfigDict) -> settle_engines.Engine:
         raise ConfigError(f"{where}: {e}") from e
 
 
-def _prepare_work(args: tuple[Unit, str]):
+def _prepare_work(args: tuple[Unit, str, GripperSpec]):
     import json
 
-    unit, cj = args
-    return pickable_prepare(unit, ConfigDict(json.loads(cj)))
+    unit, cj, g = args
+    return pickable_prepare(unit, ConfigDict(json.loads(cj)), g)
 
 
 def _label_work(args) -> dict[str, np.ndarray]:
@@ -401,7 +408,12 @@ def _label_work(args) -> dict[str, np.ndarray]:
 
 
 def _pickable_rounds(
-    pool: ProcessPoolExecutor, todo: list[Unit], c: ConfigDict, cj: str, engine: settle_engines.Engine
+    pool: ProcessPoolExecutor,
+    todo: list[Unit],
+    c: ConfigDict,
+    cj: str,
+    g: GripperSpec,
+    engine: settle_engines.Engine,
 ) -> Iterator[tuple[Unit, dict[str, np.ndarray], np.ndarray | None]]:
     """Pickable units in rounds of ``mjx_units_per_round`` for a batched engine (MJX on the default JAX device):
     scenes and candidates in the pool, every round's drops settled by class in this process, labels in the pool.
@@ -413,7 +425,7 @@ def _pickable_rounds(
     rounds = [todo[start : start + step] for start in range(0, len(todo), step)]
 
     def prepare(chunk: list[Unit]) -> list[Future]:
-        return [pool.submit(_prepare_work, (u, cj)) for u in chunk]
+        return [pool.submit(_prepare_work, (u, cj, g)) for u in chunk]
 
     def finish(chunk: list[Unit], preps: list, labels: dict[int, Future]):
         for i, unit in enumerate(chunk):
@@ -445,16 +457,15 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     """Generates (or resumes) a dataset of ``kind``; returns a summary (samples, positive rate per label, rate).
 
     Raises:
-      ConfigError: unknown kind, gripper or overlapping splits; DatasetError: ``out`` holds another run's data.
+      ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper; DatasetError: ``out`` holds
+        another run's data.
     """
-    from sim.robot import gripper as check_gripper
-
     if kind not in _UNIT_FUNCTIONS:
         raise ConfigError(unknown("dataset kind", kind, KINDS))
-    check_gripper(c.gripper)
+    g = gripper(c.gripper)  # resolved once; the workers get the spec
     engine = settle_engine(c) if kind == "pickable" else None  # chosen once, before any work
     seeds = splits(c)
-    writer = DatasetWriter(out, kind, identity(c), c.gripper, objects.TARGET_CLASSES, c.shard_size, seeds)
+    writer = DatasetWriter(out, kind, identity(c), g.name, objects.TARGET_CLASSES, c.shard_size, seeds)
     todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
     workers = workers or os.cpu_count() or 1
     cj = c.to_json()
@@ -464,9 +475,9 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
     with writer, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
         if engine is not None and engine.batched:
-            results = _pickable_rounds(pool, todo, c, cj, engine)
+            results = _pickable_rounds(pool, todo, c, cj, g, engine)
         else:
-            work = [(kind, u, cj, engine) for u in todo]
+            work = [(kind, u, cj, g, engine) for u in todo]
             results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, work, chunksize=1))
         for unit, samples, hm in results:
             writer.write_unit(unit.unit_id, unit.split, samples, {} if hm is None else {unit.pile_seed: hm})

@@ -42,6 +42,7 @@ from tqdm import tqdm
 from rb.eval_report import DIRECT
 from rbcore.errors import ConfigError, RbError, SceneError, unknown
 from sim.pile_dataset import EVAL_SEED_START
+from sim.robot import GripperSpec
 
 N_TASK_SEEDS = 200
 FIRST_EVAL_PILE = EVAL_SEED_START  # task seed s uses evaluation pile FIRST_EVAL_PILE + s
@@ -99,7 +100,7 @@ class EvalSpec:
 
     Attributes:
       out: Output folder.
-      grippers: Gripper names.
+      grippers: The grippers (resolved where the names come in: ``rb eval --gripper``).
       methods: Reorientation method names (none: the direct filter alone).
       tasks: Task seeds.
       seeds: Run seeds of the methods.
@@ -110,7 +111,7 @@ class EvalSpec:
     """
 
     out: Path
-    grippers: tuple[str, ...]
+    grippers: tuple[GripperSpec, ...]
     methods: tuple[str, ...]
     tasks: range
     seeds: tuple[int, ...]
@@ -124,11 +125,7 @@ def validate(spec: EvalSpec) -> None:
     """One-line errors for bad input, before any work is done."""
     from rb import pipeline, reorient_methods
     from sim import shelf
-    from sim.robot import GRIPPERS
 
-    for g in spec.grippers:
-        if g not in GRIPPERS:
-            raise ConfigError(unknown("gripper", g, sorted(GRIPPERS)))
     for m in spec.methods:
         if m not in reorient_methods.METHODS:
             raise ConfigError(unknown("method", m, reorient_methods.METHODS))
@@ -242,13 +239,13 @@ class Unit:
     """One unit of work: a task with a gripper, a method (``direct``: the filter) and a run seed."""
 
     task: EvalTask
-    gripper: str
+    gripper: GripperSpec
     method: str
     run_seed: int
 
     @property
     def key(self) -> tuple[str, str, str, int]:
-        return (self.task.name, self.gripper, self.method, self.run_seed)
+        return (self.task.name, self.gripper.name, self.method, self.run_seed)
 
 
 def _unit_fields(unit: Unit) -> dict[str, Any]:
@@ -261,7 +258,7 @@ def _unit_fields(unit: Unit) -> dict[str, Any]:
         "pile_seed": t.pile_seed,
         "target": t.target,
         "target_class": t.target_class,
-        "gripper": unit.gripper,
+        "gripper": unit.gripper.name,
         "method": unit.method,
         "run_seed": unit.run_seed,
     }
@@ -482,14 +479,14 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
     mine: list[Unit] = []
     for g in spec.grippers:
         direct = [Unit(t, g, DIRECT, DIRECT_SEED) for t in tasks]
-        n_run += _run_units(spec, direct, done, f"{g} direct", progress)
+        n_run += _run_units(spec, direct, done, f"{g.name} direct", progress)
         keep = [u.task for u in direct if not done[u.key]["direct_planned"]]
-        kept[g] = len(keep)
+        kept[g.name] = len(keep)
         mine += direct
         for m in spec.methods:
             units = [Unit(t, g, m, s) for s in spec.seeds for t in keep]
             if units:
-                n_run += _run_units(spec, units, done, f"{g} {m}", progress)
+                n_run += _run_units(spec, units, done, f"{g.name} {m}", progress)
                 mine += units
     wall = time.perf_counter() - t0
     run = {

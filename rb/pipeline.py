@@ -43,7 +43,7 @@ from rbcore.geometry import pose_inv, pose_mul
 from rbcore.world import PILE_CENTER_XY
 from sim import drops, raycast, render, shelf
 from sim import objects as object_registry
-from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
+from sim.robot import HOME_Q, JOINT_LIMITS, GripperSpec, joint_qpos_adr
 from sim.settle import SettleParams, WindowSettle
 from sim.suction import Suction
 from sim.task import TaskScene
@@ -97,7 +97,7 @@ def _scene_primitives(c: ConfigDict) -> ConfigDict:
     return p
 
 
-def start_configuration(gripper: str, config: ConfigDict | None = None) -> np.ndarray:
+def start_configuration(gripper: GripperSpec, config: ConfigDict | None = None) -> np.ndarray:
     """The arm's start (7,): HOME_Q, or the TCP at ``camera_tcp`` with HOME_Q's orientation (deterministic IK)."""
     c = config or default_config()
     validate_config(c)
@@ -108,7 +108,7 @@ def start_configuration(gripper: str, config: ConfigDict | None = None) -> np.nd
     T[:3] = np.asarray(c.camera_tcp, dtype=float)
     r = ik.solve(T, q_init=HOME_Q, max_restarts=0)
     if not r.converged:
-        raise ConfigError(f"camera_tcp {tuple(c.camera_tcp)} is out of the {gripper} arm's reach")
+        raise ConfigError(f"camera_tcp {tuple(c.camera_tcp)} is out of the {gripper.name} arm's reach")
     return r.q
 
 
@@ -551,7 +551,7 @@ def run_task(
     carry = [mo for mo in run.motions if mo.name in CARRY_MOTIONS]
     return TaskResult(
         task=str(ts.task),
-        gripper=ts.gripper,
+        gripper=ts.gripper.name,
         method=method,
         target_class=ts.target_class,
         direct=direct,

@@ -38,6 +38,7 @@ from ml_collections import ConfigDict
 from plan import candidates as cand_lib
 from plan.grasps import GraspSet
 from rbcore.errors import ModelError
+from sim.robot import GripperSpec
 
 
 def default_config() -> ConfigDict:
@@ -103,7 +104,7 @@ class Selection:
 
 
 @functools.lru_cache(maxsize=8)
-def load_scorers(gripper: str, folder: str = ""):
+def load_scorers(gripper: GripperSpec, folder: str = ""):
     """(pickable, reorientable) :class:`learn.scorer.Scorer` of a gripper, from ``folder`` or the shipped defaults.
 
     Raises ModelError naming the kind and gripper of a folder that holds another (see ``Scorer.load``), and, for a
@@ -116,18 +117,18 @@ def load_scorers(gripper: str, folder: str = ""):
     root = Path(folder)
     out = []
     for kind in ("pickable", "reorientable"):
-        path = root / f"{kind}_{gripper}"
+        path = root / f"{kind}_{gripper.name}"
         if not (path / META_FILE).is_file():
             raise ModelError(
-                f"no {kind} scorer for the {gripper} gripper in {root} (looked for {path / META_FILE}); make it with "
-                f"`rb train --config configs/{kind}.py --workdir W` and `rb export W --out {path}`"
+                f"no {kind} scorer for the {gripper.name} gripper in {root} (looked for {path / META_FILE}); make it "
+                f"with `rb train --config configs/{kind}.py --workdir W` and `rb export W --out {path}`"
             )
         out.append(Scorer.load(path, kind=kind, gripper=gripper))
     return tuple(out)
 
 
 def select(
-    gripper: str,
+    gripper: GripperSpec,
     class_name: str,
     scene_heightmap: np.ndarray,
     pile_heightmap: np.ndarray,

@@ -11,7 +11,7 @@ from sim.task import TaskScene
 
 def summary(ts: TaskScene) -> str:
     """A human-readable summary: the pile's objects, the target and the goal."""
-    lines = [f"task {ts.task} with gripper {ts.gripper}: pile seed {ts.pile.seed}, {len(ts.pile.classes)} objects"]
+    lines = [f"task {ts.task} with gripper {ts.gripper.name}: pile seed {ts.pile.seed}, {len(ts.pile.classes)} objects"]
     if ts.pile.discarded:
         lines.append(f"  ({len(ts.pile.discarded)} left the table and were discarded: {', '.join(ts.pile.discarded)})")
     for i, (c, p) in enumerate(zip(ts.pile.classes, ts.pile.poses, strict=True)):

@@ -5,13 +5,17 @@ vendor's kinematic model, used as the reference the MJCF is tested against and b
 forward kinematics without a MuJoCo model.
 """
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
-from rbcore.errors import AssetError, unknown
 from rbcore.paths import panda_dir
+
+# The gripper registry, re-exported: ``robot.gripper(name)`` resolves a name, ``robot.GripperSpec`` is the type.
+from sim.grippers import DEFAULT_GRIPPER as DEFAULT_GRIPPER
+from sim.grippers import GRIPPERS as GRIPPERS
+from sim.grippers import GripperSpec as GripperSpec
+from sim.grippers import as_gripper as as_gripper
+from sim.grippers import gripper as gripper
 
 N_JOINTS = 7
 HOME_Q = np.array([0.0, -np.pi / 4, 0.0, -np.pi / 2, 0.0, np.pi / 4, np.pi / 4])
@@ -47,35 +51,6 @@ OBJECT_BITS = (2, 7)
 STATIC_BITS = (4, 3)
 
 
-@dataclass(frozen=True)
-class GripperSpec:
-    """A suction gripper variant.
-
-    Attributes:
-      name: Registry name ("i_shape" or "l_shape").
-      mjcf: File name under ``assets/panda/``.
-      description: One line for help texts.
-    """
-
-    name: str
-    mjcf: str
-    description: str
-
-
-GRIPPERS: dict[str, GripperSpec] = {
-    "i_shape": GripperSpec("i_shape", "gripper_i.xml", "straight suction gripper, cup on the flange axis"),
-    "l_shape": GripperSpec("l_shape", "gripper_l.xml", "offset suction gripper, cup 72 mm off the flange axis"),
-}
-DEFAULT_GRIPPER = "i_shape"
-
-
-def gripper(name: str) -> GripperSpec:
-    """Looks up a gripper by name; raises AssetError listing the valid names."""
-    if name not in GRIPPERS:
-        raise AssetError(unknown("gripper", name, GRIPPERS))
-    return GRIPPERS[name]
-
-
 def dh_transforms(q: np.ndarray) -> np.ndarray:
     """World-frame (4, 4) transforms of links 1..7 and the flange for joint angles q: (7,); returns (8, 4, 4)."""
     q = np.asarray(q, dtype=float)
@@ -104,13 +79,12 @@ def dh_flange(q: np.ndarray) -> np.ndarray:
     return dh_transforms(q)[-1]
 
 
-def robot_spec(gripper_name: str = DEFAULT_GRIPPER) -> mujoco.MjSpec:
-    """A world spec holding the Panda (prefix ``panda/``) with the named gripper (prefix ``gripper/``) on its flange.
+def robot_spec(g: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]) -> mujoco.MjSpec:
+    """A world spec holding the Panda (prefix ``panda/``) with gripper ``g`` (prefix ``gripper/``) on its flange.
 
     The robot base is at the world origin. Sites: ``panda/flange`` and ``gripper/tcp`` (z = suction axis);
     the suction surface geom is ``gripper/cup``; the gripper root body is ``gripper/base``.
     """
-    g = gripper(gripper_name)
     world = mujoco.MjSpec()
     world.modelname = f"panda_{g.name}"
     world.compiler.autolimits = True

@@ -15,7 +15,7 @@ from ml_collections import ConfigDict
 from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import robot as robot_lib
-from sim.robot import STATIC_BITS
+from sim.robot import STATIC_BITS, GripperSpec
 
 
 def default_config() -> ConfigDict:
@@ -60,7 +60,7 @@ class World:
       object_qpos_adr: qpos address of each instance's free joint, (n,).
       object_dof_adr: qvel address of each instance's free joint, (n,).
       object_geoms: Collision geom ids per instance.
-      gripper: Gripper name, or None for a world without the robot.
+      gripper: The gripper, or None for a world without the robot.
       weld_ids: Equality id of the suction weld per instance, (n,) (empty without the robot).
       static_geoms: Geom ids of the table, shelf and bin.
       bin_geoms: Geom ids of the bin walls (empty without a bin).
@@ -72,7 +72,7 @@ class World:
     object_qpos_adr: np.ndarray
     object_dof_adr: np.ndarray
     object_geoms: tuple[np.ndarray, ...]
-    gripper: str | None
+    gripper: GripperSpec | None
     weld_ids: np.ndarray
     static_geoms: np.ndarray
     bin_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
@@ -115,7 +115,7 @@ def _add_box(spec: mujoco.MjSpec, name: str, center, half, rgba, friction: float
     )
 
 
-def new_world_spec(config: ConfigDict | None = None, gripper: str | None = None) -> mujoco.MjSpec:
+def new_world_spec(config: ConfigDict | None = None, gripper: GripperSpec | None = None) -> mujoco.MjSpec:
     """An empty world spec with physics options, lights, the table and (if ``gripper``) the robot."""
     c = config or default_config()
     spec = robot_lib.robot_spec(gripper) if gripper is not None else mujoco.MjSpec()
@@ -177,7 +177,9 @@ def add_bin(spec: mujoco.MjSpec, center, size: float, height: float, friction: f
     return list(walls)
 
 
-def add_objects(spec: mujoco.MjSpec, slots: Sequence[ObjectSlot], gripper: str | None, visuals: bool = True) -> None:
+def add_objects(
+    spec: mujoco.MjSpec, slots: Sequence[ObjectSlot], gripper: GripperSpec | None, visuals: bool = True
+) -> None:
     """Attaches one free body per slot (prefix ``obj<i>/``) and, with a gripper, one inactive suction weld each.
 
     ``visuals=False`` leaves out the visual meshes (for physics-only models, e.g. on MJX, where every mesh costs).
@@ -208,7 +210,7 @@ def add_objects(spec: mujoco.MjSpec, slots: Sequence[ObjectSlot], gripper: str |
 
 
 def compile_world(
-    spec: mujoco.MjSpec, slots: Sequence[ObjectSlot], gripper: str | None, bin_names: Sequence[str] = ()
+    spec: mujoco.MjSpec, slots: Sequence[ObjectSlot], gripper: GripperSpec | None, bin_names: Sequence[str] = ()
 ) -> World:
     """Compiles a spec built by the functions above and resolves names to ids."""
     try:

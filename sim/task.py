@@ -18,6 +18,7 @@ from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import pile as pile_lib
 from sim import raycast, scene, shelf
+from sim.robot import GripperSpec, as_gripper
 
 MIN_VISIBILITY = 0.95
 
@@ -73,7 +74,7 @@ class TaskScene:
       goal: The shelf goal; the row objects are instances ``n_pile ..`` of the world.
       world: The compiled world (robot, table, shelf, pile, row).
       target: Instance index of the target object.
-      gripper: Gripper name.
+      gripper: The gripper.
       shelf_config: The shelf's config (None: :func:`sim.shelf.default_config`); planning models use it too.
     """
 
@@ -82,7 +83,7 @@ class TaskScene:
     goal: shelf.ShelfGoal
     world: scene.World
     target: int
-    gripper: str
+    gripper: GripperSpec
     shelf_config: ConfigDict | None = None
 
     @property
@@ -160,19 +161,23 @@ def choose_target(pile: pile_lib.Pile, task: Task, min_visibility: float = MIN_V
 
 def build_task_scene(
     task: Task,
-    gripper: str,
+    gripper: GripperSpec | str,
     pile: pile_lib.Pile | None = None,
     pile_dir: Path | None = None,
     shelf_config: ConfigDict | None = None,
 ) -> TaskScene:
-    """Builds the world of a task: robot with ``gripper``, table, pile, shelf, and the row of the target's class."""
+    """Builds the world of a task: robot with ``gripper``, table, pile, shelf, and the row of the target's class.
+
+    ``gripper`` is a spec or a registry name (resolved first: an unknown name fails before any pile is made).
+    """
+    g = as_gripper(gripper)
     p = pile if pile is not None else load_or_make_pile(task.pile_seed, pile_dir)
     target = choose_target(p, task)
     goal = shelf.shelf_goal(p.classes[target], task.face, shelf_config, np.random.default_rng([task.pile_seed, target]))
-    spec = scene.new_world_spec(gripper=gripper)
+    spec = scene.new_world_spec(gripper=g)
     shelf.add_shelf(spec, shelf_config)
     slots = [scene.ObjectSlot(c, pose) for c, pose in zip(p.classes, p.poses, strict=True)]
     slots += [scene.ObjectSlot(goal.class_name, pose) for pose in goal.row_poses]
-    scene.add_objects(spec, slots, gripper)
-    world = scene.compile_world(spec, slots, gripper)
-    return TaskScene(Task(task.pile_seed, task.face, target), p, goal, world, target, gripper, shelf_config)
+    scene.add_objects(spec, slots, g)
+    world = scene.compile_world(spec, slots, g)
+    return TaskScene(Task(task.pile_seed, task.face, target), p, goal, world, target, g, shelf_config)

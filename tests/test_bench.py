@@ -10,6 +10,7 @@ import pytest
 
 from rb import bench, cli
 from rbcore.paths import REPO_ROOT
+from sim.grippers import GRIPPERS
 
 OLD_NAMES = (
     "piles",
@@ -42,6 +43,10 @@ def test_options_map_onto_the_functions_parameters():
     kwargs, _ = bench.get("pipeline").arguments(["--per-task"], ["primitives.ik_restarts=4"])
     assert kwargs["per_task"] and kwargs["config"].primitives.ik_restarts == 4
     assert kwargs["overrides"] == ["primitives.ik_restarts=4"]
+    assert kwargs["gripper"] is GRIPPERS["i_shape"]  # the default name, resolved by the parser
+    kwargs, _ = bench.get("selection").arguments(["--gripper", "l_shape"], [])
+    assert kwargs["gripper"] is GRIPPERS["l_shape"]
+    assert "(default i_shape)" in bench.get("pipeline").parser().format_help()
     with pytest.raises(SystemExit):  # an option of another benchmark
         bench.get("heightmap").arguments(["--workers", "2"], [])
 
@@ -70,6 +75,7 @@ def test_rb_bench_runs_through_the_registry_and_keeps_its_json(tmp_path, capsys)
         (["bench", "heightmap", "--config.n_objects=2"], "`rb bench heightmap` takes no --config overrides"),
         (["bench", "piles", "--config.n_objectz=2"], "unknown config field 'n_objectz'"),
         (["bench", "pipeline", "--n", "1", "--face", "up"], "unknown goal face 'up'; known: cycle, front"),
+        (["bench", "pipeline", "--n", "1", "--gripper", "v"], "unknown gripper 'v'; known: i_shape, l_shape"),
     ],
 )
 def test_bad_benchmark_input_exits_2_with_one_line(argv, words, capsys):

@@ -20,7 +20,7 @@ from plan.ik import IKSolver
 from plan.planner import MotionPlanner
 from rbcore.geometry import quat_from_two_vectors
 from sim import scene
-from sim.robot import HOME_Q, JOINT_LIMITS
+from sim.robot import GRIPPERS, HOME_Q, JOINT_LIMITS
 
 DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
 FOLDED = np.array([0.0, -np.pi / 4, 0.0, -3.0, 0.0, 0.3, np.pi / 4])
@@ -29,7 +29,7 @@ WALL = Box("wall", (0.5, 0.0, 0.15), (0.2, 0.02, 0.15))
 
 @pytest.fixture(scope="module")
 def ik() -> IKSolver:
-    return IKSolver("i_shape")
+    return IKSolver(GRIPPERS["i_shape"])
 
 
 def _q_at(ik: IKSolver, pos, quat=DOWN, seed=0) -> np.ndarray:
@@ -40,7 +40,7 @@ def _q_at(ik: IKSolver, pos, quat=DOWN, seed=0) -> np.ndarray:
 
 @pytest.mark.parametrize("gripper", ["i_shape", "l_shape"])
 def test_home_is_free(gripper):
-    cc = CollisionChecker(PlanningScene(gripper=gripper))
+    cc = CollisionChecker(PlanningScene(gripper=GRIPPERS[gripper]))
     report = cc.check(HOME_Q)
     assert report.valid and report.pairs == () and cc.is_valid(HOME_Q)
 
@@ -170,19 +170,22 @@ def test_held_object(ik):
 
 @pytest.mark.parametrize("gripper", ["i_shape", "l_shape"])
 def test_self_collision_file_is_reproducible(gripper):
-    path = self_collision_path(gripper)
+    g = GRIPPERS[gripper]
+    path = self_collision_path(g)
+    assert path.name == f"self_collision_{gripper}.json"
     assert path.is_file(), f"missing {path}; run python -m plan.collision"
-    assert json.loads(path.read_text()) == derive_self_collision(gripper).to_json()
-    sc = self_collision(gripper)
+    assert json.loads(path.read_text()) == derive_self_collision(g).to_json()
+    sc = self_collision(g)
+    assert sc.gripper == gripper
     assert len(sc.kept) == len(sc.hit_fraction) > 10
     assert ("panda/link6_c0", "panda/link7_c0") in sc.adjacent
     assert all(0.0 <= f < sc.always_fraction for f in sc.hit_fraction)
 
 
 def test_never_pairs_stay_apart():
-    fresh = derive_self_collision("i_shape", n_samples=3000, seed=1, near_distance=0.0)
+    fresh = derive_self_collision(GRIPPERS["i_shape"], n_samples=3000, seed=1, near_distance=0.0)
     # Nothing the cached derivation calls "never" (within 2 cm) touches in fresh samples.
-    assert set(self_collision("i_shape").never) <= set(fresh.never)
+    assert set(self_collision(GRIPPERS["i_shape"]).never) <= set(fresh.never)
 
 
 def test_coarse_edge_check_implies_dense_free():

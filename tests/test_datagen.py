@@ -5,7 +5,8 @@ import pytest
 
 from rb import datagen
 from rbcore.dataset import ShardDataset, read_manifest
-from rbcore.errors import ConfigError
+from rbcore.errors import AssetError, ConfigError
+from sim import robot
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +71,14 @@ def test_reorientable_labels_are_consistent(tmp_path):
 def test_unknown_kind_is_rejected(tmp_path, tiny_config):
     with pytest.raises(ConfigError, match="known: pickable, reorientable"):
         datagen.generate(tmp_path, "placeable", tiny_config)
+
+
+def test_unknown_gripper_is_rejected_before_any_work(tmp_path, tiny_config):
+    c = tiny_config.copy_and_resolve_references()
+    c.gripper = "v_shape"
+    with pytest.raises(AssetError, match="unknown gripper 'v_shape'; known: i_shape, l_shape"):
+        datagen.generate(tmp_path / "g", "pickable", c, workers=1, progress=False)
+    assert not (tmp_path / "g").exists()
 
 
 def test_cli_generate_pickable_and_foreign_folder(tmp_path, capsys):
@@ -144,14 +153,15 @@ def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
     from sim import drops
 
     unit = next(u for u in datagen.units(tiny_config) if u.split == "val")
-    prep, _, _ = datagen.pickable_prepare(unit, tiny_config)
-    assert prep is not None
+    g = robot.gripper(tiny_config.gripper)
+    prep, _, _ = datagen.pickable_prepare(unit, tiny_config, g)
+    assert prep is not None and prep.gripper is g
     settled = drops.settle_c(prep.class_name, prep.released)
     out = {}
     for check in ("approach", "regrasp", "regrasp_plan"):
         c = tiny_config.copy_and_resolve_references()
         c.labels.check = check
-        again, _, _ = datagen.pickable_prepare(unit, c)  # the same draws for every check
+        again, _, _ = datagen.pickable_prepare(unit, c, g)  # the same draws for every check
         out[check] = datagen.pickable_label(again, settled, c)
     assert all(np.array_equal(out[k]["candidate_pose"], out["approach"]["candidate_pose"]) for k in out)
     a, b = out["regrasp"], out["regrasp_plan"]

@@ -6,7 +6,7 @@ import pytest
 
 from plan.execute import default_config, execute, joint_speed_limits, model_speed_limits, time_parametrize
 from sim import scene
-from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
+from sim.robot import HOME_Q, JOINT_LIMITS, gripper, joint_qpos_adr
 
 
 def _random_path(rng: np.random.Generator, k: int) -> np.ndarray:
@@ -54,8 +54,8 @@ def test_single_waypoint():
 
 @pytest.fixture(scope="module")
 def robot_world():
-    spec = scene.new_world_spec(gripper="i_shape")
-    return scene.compile_world(spec, [], "i_shape")
+    spec = scene.new_world_spec(gripper=gripper("i_shape"))
+    return scene.compile_world(spec, [], gripper("i_shape"))
 
 
 def test_tracking_on_sim(robot_world):

@@ -6,7 +6,9 @@ import pytest
 from plan.ik import IKSolver
 from rbcore.geometry import axis_angle_to_quat, quat_angle, quat_mul, quat_to_mat, rotate
 from sim import scene
-from sim.robot import HOME_Q, JOINT_LIMITS
+from sim.robot import HOME_Q, JOINT_LIMITS, gripper
+
+I_SHAPE = gripper("i_shape")
 
 POS_TOL = 1e-3
 ROT_TOL = np.deg2rad(1.0)
@@ -15,7 +17,7 @@ SUCCESS_BAR = 0.99
 
 @pytest.fixture(scope="module", params=["i_shape", "l_shape"])
 def solver(request) -> IKSolver:
-    return IKSolver(request.param)
+    return IKSolver(gripper(request.param))
 
 
 def _random_targets(solver: IKSolver, n: int, seed: int) -> np.ndarray:
@@ -66,7 +68,7 @@ def test_free_yaw_matches_axis_only(solver):
 
 
 def test_free_yaw_leaves_yaw_free():
-    solver = IKSolver("i_shape")
+    solver = IKSolver(I_SHAPE)
     T = solver.fk(HOME_Q)
     yawed = T.copy()
     yawed[3:] = quat_mul(T[3:], axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), 1.0))
@@ -78,7 +80,7 @@ def test_free_yaw_leaves_yaw_free():
 
 
 def test_joint_limits_respected():
-    solver = IKSolver("i_shape")
+    solver = IKSolver(I_SHAPE)
     rng = np.random.default_rng(2)
     targets = _random_targets(solver, 30, seed=9)
     far = np.array([2.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0])  # out of reach
@@ -93,7 +95,7 @@ def test_joint_limits_respected():
 
 
 def test_targets_near_the_limits():
-    solver = IKSolver("i_shape")
+    solver = IKSolver(I_SHAPE)
     rng = np.random.default_rng(3)
     lo, hi = JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1]
     qs = np.where(rng.random((40, 7)) < 0.5, lo + 0.01, hi - 0.01)
@@ -102,12 +104,12 @@ def test_targets_near_the_limits():
 
 
 def test_world_model_and_determinism():
-    spec = scene.new_world_spec(gripper="i_shape")
+    spec = scene.new_world_spec(gripper=I_SHAPE)
     slots = [scene.ObjectSlot("003_cracker_box", np.array([0.5, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0]))]
-    scene.add_objects(spec, slots, "i_shape")
-    world = scene.compile_world(spec, slots, "i_shape")
+    scene.add_objects(spec, slots, I_SHAPE)
+    world = scene.compile_world(spec, slots, I_SHAPE)
     world_solver = IKSolver(model=world.model)
-    kin_solver = IKSolver("i_shape")
+    kin_solver = IKSolver(I_SHAPE)
     T = kin_solver.fk(np.array([0.3, 0.2, -0.1, -2.0, 0.1, 2.0, 0.5]))
     a = world_solver.solve(T, rng=np.random.default_rng(5))
     b = world_solver.solve(T, rng=np.random.default_rng(5))
@@ -118,7 +120,7 @@ def test_world_model_and_determinism():
 
 
 def test_accept_callback_forces_restarts():
-    solver = IKSolver("i_shape")
+    solver = IKSolver(I_SHAPE)
     T = solver.fk(HOME_Q)
     calls = []
 
@@ -132,4 +134,4 @@ def test_accept_callback_forces_restarts():
 
 def test_needs_seed_or_rng():
     with pytest.raises(ValueError, match="rng"):
-        IKSolver("i_shape").solve(np.array([0.5, 0, 0.3, 1, 0, 0, 0.0]))
+        IKSolver(I_SHAPE).solve(np.array([0.5, 0, 0.3, 1, 0, 0, 0.0]))

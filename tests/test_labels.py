@@ -6,7 +6,7 @@ import pytest
 from plan.labels import PickableLabeller
 from rbcore.geometry import pose_mul, quat_from_two_vectors
 from sim import objects, raycast
-from sim.robot import HOME_Q
+from sim.robot import HOME_Q, gripper
 
 CLASS = "003_cracker_box"
 DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
@@ -22,7 +22,7 @@ def box():
 
 def test_top_grasp_is_pickable_and_the_path_ends_at_contact(box):
     o, top, bottom = box
-    lab = PickableLabeller("i_shape", CLASS, np.zeros((128, 128), np.float32))
+    lab = PickableLabeller(gripper("i_shape"), CLASS, np.zeros((128, 128), np.float32))
     T = np.array([0.5, -0.35, -o.aabb_min[2], 1.0, 0.0, 0.0, 0.0])
     r = lab.label(T, np.array([bottom, top]), np.random.default_rng(0), HOME_Q)
     assert r.pickable and r.grasp == 1, "the bottom grasp faces the table; the top one is free"
@@ -39,7 +39,7 @@ def test_a_tall_pile_over_the_approach_blocks_it(box):
     _, ys = raycast.heightmap_grid(raycast.heightmap_config())
     hm[(ys > -0.2) & (ys < 0.0), :] = 0.35  # a 35 cm band of pile across the map, over the object
     T = np.array([0.5, -0.1, -o.aabb_min[2], 1.0, 0.0, 0.0, 0.0])
-    free = PickableLabeller("i_shape", CLASS, np.zeros((128, 128), np.float32))
-    walled = PickableLabeller("i_shape", CLASS, hm)
+    free = PickableLabeller(gripper("i_shape"), CLASS, np.zeros((128, 128), np.float32))
+    walled = PickableLabeller(gripper("i_shape"), CLASS, hm)
     assert free.label(T, np.array([top]), np.random.default_rng(1), HOME_Q).pickable
     assert not walled.label(T, np.array([top]), np.random.default_rng(1), HOME_Q).pickable

@@ -17,7 +17,8 @@ from learn.models import ModelSpec, ScorerNet
 from learn.scorer import Scorer, Scores
 from rb import cli
 from rbcore.dataset import ShardDataset
-from rbcore.errors import ConfigError, ModelError
+from rbcore.errors import AssetError, ConfigError, ModelError
+from sim.robot import GRIPPERS
 
 TINY_MODEL = {"channels": (4, 4, 4, 4, 4, 4), "mlp_features": (32, 32)}
 
@@ -176,8 +177,13 @@ def test_bad_scorer_files_give_clear_errors(trained, tmp_path, monkeypatch):
         Scorer.load(tmp_path / "nothing")
     with pytest.raises(ModelError, match="holds a 'pickable' scorer, not 'reorientable'"):
         Scorer.load(d, kind="reorientable")
-    with pytest.raises(ModelError, match="trained for the 'i_shape' gripper"):
+    with pytest.raises(ModelError, match="trained for the 'i_shape' gripper, not 'l_shape'"):
         Scorer.load(d, gripper="l_shape")
+    with pytest.raises(ModelError, match="trained for the 'i_shape' gripper, not 'l_shape'"):
+        Scorer.load(d, gripper=GRIPPERS["l_shape"])
+    with pytest.raises(AssetError, match="unknown gripper 'v_shape'; known: i_shape, l_shape"):
+        Scorer.load(tmp_path / "nothing", gripper="v_shape")  # the name is resolved before any file is read
+    assert Scorer.load(d, gripper=GRIPPERS["i_shape"]).gripper == "i_shape"
     weights = (d / "weights.msgpack").read_bytes()
     (d / "weights.msgpack").write_bytes(weights[:-10])
     with pytest.raises(ModelError, match="corrupt"):
@@ -277,7 +283,7 @@ def test_shipped_default_scorers_load_and_score(kind, gripper):
     assert (scorer.kind, scorer.gripper, scorer.classes) == (kind, gripper, tuple(objects.TARGET_CLASSES))
     assert scorer.meta["val_metrics"][f"val/{kind}/auroc"] > 0.5
     for f in ("dataset.json", "best.json", "metrics.jsonl", "curves.png"):
-        assert (default_dir(kind, gripper) / f).is_file(), f
+        assert (default_dir(kind, GRIPPERS[gripper]) / f).is_file(), f
     rng = np.random.default_rng(0)
     q = rng.normal(size=(16, 4))
     cands = np.concatenate(

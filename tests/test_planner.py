@@ -7,7 +7,7 @@ from plan.collision import Box, CollisionChecker, PlanningScene
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner, PlanStatus, _segment_free, default_config, path_length
 from rbcore.geometry import quat_from_two_vectors
-from sim.robot import HOME_Q, JOINT_LIMITS
+from sim.robot import HOME_Q, JOINT_LIMITS, gripper
 
 DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
 WALL = Box("wall", (0.5, 0.0, 0.15), (0.2, 0.02, 0.15))
@@ -16,7 +16,7 @@ WALL = Box("wall", (0.5, 0.0, 0.15), (0.2, 0.02, 0.15))
 @pytest.fixture(scope="module")
 def setup():
     cc = CollisionChecker(PlanningScene(boxes=(WALL,)))
-    ik = IKSolver("i_shape")
+    ik = IKSolver(gripper("i_shape"))
     qs = []
     for y in (-0.2, 0.2):  # either side of the wall, cup down, 10 cm above the table
         r = ik.solve(
@@ -72,7 +72,7 @@ def test_start_in_collision(setup):
 
 def test_start_in_contact_is_allowed(setup):
     cc, planner, _, qb = setup
-    ik = IKSolver("i_shape")
+    ik = IKSolver(gripper("i_shape"))
     # Cup touching the table top: valid without margin, invalid with it; the query still plans.
     r = ik.solve(np.array([0.35, -0.25, 0.001, *DOWN]), q_init=HOME_Q, rng=np.random.default_rng(0), free_yaw=True)
     assert r.converged and cc.check(r.q, margin=0.0).valid and not cc.is_valid(r.q)

@@ -13,7 +13,7 @@ FK_TOL = 1e-6
 
 @pytest.fixture(scope="module", params=sorted(robot.GRIPPERS))
 def robot_model(request):
-    return request.param, robot.robot_spec(request.param).compile()
+    return request.param, robot.robot_spec(robot.gripper(request.param)).compile()
 
 
 def test_flange_matches_dh_at_home_and_random(robot_model):
@@ -56,8 +56,23 @@ def test_tcp_offsets(robot_model):
 
 
 def test_unknown_gripper_lists_the_valid_ones():
-    with pytest.raises(AssetError, match="i_shape, l_shape"):
+    with pytest.raises(AssetError, match="unknown gripper 'y_shape'; known: i_shape, l_shape"):
         robot.gripper("y_shape")
+    with pytest.raises(AssetError, match="unknown gripper 'y_shape'; known: i_shape, l_shape"):
+        robot.as_gripper("y_shape")
+
+
+def test_a_gripper_spec_passes_through_and_a_name_resolves_to_the_registrys():
+    from sim import grippers
+
+    spec = robot.gripper("l_shape")
+    assert robot.as_gripper(spec) is spec and robot.as_gripper("l_shape") is spec
+    assert (spec.name, spec.mjcf) == ("l_shape", "gripper_l.xml")
+    assert robot.GripperSpec is grippers.GripperSpec and robot.GRIPPERS is grippers.GRIPPERS
+    assert robot.DEFAULT_GRIPPER in robot.GRIPPERS
+    own = robot.GripperSpec("l_copy", spec.mjcf, "a spec made by hand, not in the registry")
+    assert robot.as_gripper(own) is own
+    assert robot.robot_spec(own).modelname == "panda_l_copy"
 
 
 def test_collision_bits_never_test_robot_robot_or_static_static():
@@ -76,18 +91,19 @@ def _grasp_world(gripper: str, gap: float):
     """A sugar box on the table right under the cup (cup pointing down), ``gap`` metres below the tip."""
     from sim import objects
 
+    g = robot.gripper(gripper)
     q0 = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.5, np.pi / 4])
-    m0 = robot.robot_spec(gripper).compile()
+    m0 = robot.robot_spec(g).compile()
     d0 = mujoco.MjData(m0)
     d0.qpos[:7] = q0
     mujoco.mj_kinematics(m0, d0)
     tcp = d0.site_xpos[m0.site("gripper/tcp").id].copy()
     top = objects.load("004_sugar_box").aabb_max[2]
     pose = np.array([tcp[0], tcp[1], tcp[2] - top - gap, 1.0, 0.0, 0.0, 0.0])
-    spec = scene.new_world_spec(gripper=gripper)
+    spec = scene.new_world_spec(gripper=g)
     slots = [scene.ObjectSlot("004_sugar_box", pose)]
-    scene.add_objects(spec, slots, gripper)
-    w = scene.compile_world(spec, slots, gripper)
+    scene.add_objects(spec, slots, g)
+    w = scene.compile_world(spec, slots, g)
     m = w.model
     d = mujoco.MjData(m)
     pos_ids, _ = robot.actuator_ids(m)

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from rbcore.errors import SceneError
-from sim import objects, pile, pile_dataset, shelf, task
+from rbcore.errors import AssetError, SceneError
+from sim import objects, pile, pile_dataset, robot, shelf, task
 
 
 def test_pile_is_reproducible_and_round_trips(small_pile, small_pile_config, tmp_path):
@@ -219,6 +219,20 @@ def test_task_scene_carries_a_custom_shelf(small_pile):
     back = ts.world.model.geom("shelf/back").pos
     assert back[0] == pytest.approx(0.3) and back[1] == pytest.approx(0.6 + c.depth / 2 - c.board / 2)
     assert abs(ts.goal.goal_pose[1] - 0.6) < c.depth / 2
+
+
+def test_task_scene_takes_a_gripper_spec_or_name_and_refuses_an_unknown_one_first(small_pile, monkeypatch):
+    spec = robot.gripper("l_shape")
+    ts = task.build_task_scene(task.Task(3, "front"), spec, pile=small_pile)
+    assert ts.gripper is spec and ts.world.gripper is spec
+    assert task.build_task_scene(task.Task(3, "front"), "l_shape", pile=small_pile).gripper is spec
+
+    def no_pile(*args, **kwargs):
+        raise AssertionError("a pile was made before the gripper was resolved")
+
+    monkeypatch.setattr(task, "load_or_make_pile", no_pile)
+    with pytest.raises(AssetError, match="unknown gripper 'v_shape'; known: i_shape, l_shape"):
+        task.build_task_scene(task.Task(3, "front"), "v_shape")
 
 
 def test_targets_are_drawn_among_visible_target_class_objects():

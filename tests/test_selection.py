@@ -8,6 +8,7 @@ from plan.collision import pile_heightmap
 from rb import pipeline, selection
 from rbcore.geometry import quat_angle
 from sim import raycast, task
+from sim.robot import GRIPPERS
 
 
 def test_distinct_rotations_of_the_euler_grid():
@@ -86,9 +87,9 @@ def test_scorers_of_another_gripper_are_refused(tmp_path):
     from learn.scorer import default_dir
     from rbcore.errors import ModelError
 
-    (tmp_path / "pickable_l_shape").symlink_to(default_dir("pickable", "i_shape"))
+    (tmp_path / "pickable_l_shape").symlink_to(default_dir("pickable", GRIPPERS["i_shape"]))
     with pytest.raises(ModelError, match="trained for the 'i_shape' gripper, not 'l_shape'"):
-        selection.load_scorers("l_shape", str(tmp_path))
+        selection.load_scorers(GRIPPERS["l_shape"], str(tmp_path))
 
 
 def test_only_the_pickable_pile_grasps_are_scored(scene):
@@ -143,9 +144,9 @@ def test_scorers_of_another_kind_are_refused(tmp_path):
     from learn.scorer import default_dir
     from rbcore.errors import ModelError
 
-    (tmp_path / "pickable_i_shape").symlink_to(default_dir("reorientable", "i_shape"))
+    (tmp_path / "pickable_i_shape").symlink_to(default_dir("reorientable", GRIPPERS["i_shape"]))
     with pytest.raises(ModelError, match="holds a 'reorientable' scorer, not 'pickable'"):
-        selection.load_scorers("i_shape", str(tmp_path))
+        selection.load_scorers(GRIPPERS["i_shape"], str(tmp_path))
 
 
 def test_a_missing_scorer_folder_says_how_to_make_it(tmp_path, capsys):
@@ -160,7 +161,8 @@ def test_a_missing_scorer_folder_says_how_to_make_it(tmp_path, capsys):
 def test_bench_selection_times_the_real_selection():
     from rb.bench.scoring import bench_selection
 
-    r = bench_selection(1, "i_shape", None, repeats=1)
+    r = bench_selection(1, GRIPPERS["i_shape"], None, repeats=1)
+    assert r["gripper"] == "i_shape"  # the name, in the JSON
     assert r["tasks"] == 1 and r["n_goal_grasps"] == selection.default_config().n_goal_grasps
     (row,) = r["per_task"]
     assert row["task"] == "0:front" and row["candidates"] > 1000 and row["scoring_s"] > 0
@@ -198,7 +200,7 @@ def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch
         | {
             "config": c,
             "pick_grasps": lambda n: [0],
-            "ts": SimpleNamespace(gripper="i_shape", target_class="x"),
+            "ts": SimpleNamespace(gripper=GRIPPERS["i_shape"], target_class="x"),
             "primitives_config": rm.primitives.default_config(),
         }
     )

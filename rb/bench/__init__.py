@@ -4,7 +4,8 @@
 :data:`SCRIPTS` lists the analysis tools that stay scripts under ``benchmarks/``. Each benchmark returns a JSON-ready
 dict, stamped with its name, the date and the machine. Figures are recorded in docs/BENCHMARKS.md with the card,
 command and date; nothing here asserts a timing. The family modules import JAX, MuJoCo and the project's floors
-inside their functions, so that listing the benchmarks (every ``rb`` start) stays cheap.
+inside their functions, so that listing the benchmarks (every ``rb`` start) stays cheap; the ``--gripper`` options
+read the gripper registry of :mod:`sim.grippers`, which imports neither.
 """
 
 import json
@@ -25,6 +26,7 @@ from rb.bench import (
 )
 from rb.bench.registry import Arg, Benchmark, Script, arg, stamp
 from rbcore.errors import ConfigError, unknown
+from sim.grippers import DEFAULT_GRIPPER, gripper
 
 __all__ = ["BENCHMARKS", "SCRIPTS", "Arg", "Benchmark", "Script", "get", "listing", "main", "run"]
 
@@ -32,6 +34,13 @@ _WORKERS = arg("--workers", "processes (default: all cores)", type=int, default=
 _BATCH = arg("--batch", "batch size", type=int, default=64)
 _CLASSES = arg("--classes", "object classes (default: the targets)", nargs="+", default=None)
 _PILES = "configs/piles.py"
+
+
+def _gripper(help: str) -> Arg:
+    """``--gripper``: a registry name, resolved by the parser (the benchmark gets the spec; an unknown name gets the
+    registry's error)."""
+    return arg("--gripper", help, default=DEFAULT_GRIPPER, type=gripper)
+
 
 BENCHMARKS: dict[str, Benchmark] = {
     b.name: b
@@ -130,7 +139,7 @@ BENCHMARKS: dict[str, Benchmark] = {
                 arg("--n", "tasks", type=int, default=50),
                 arg("--first-seed", "first task seed", type=int, default=1000),
                 arg("--face", "goal face, or cycle: the faces in turn", default="cycle"),
-                arg("--gripper", "gripper", default="i_shape"),
+                _gripper("gripper"),
                 arg("--seed", "run seed", type=int, default=0),
                 arg(
                     "--piles", "pile folder (default: simulate each pile)", default=None, dest="pile_dir", metavar="DIR"
@@ -161,7 +170,7 @@ BENCHMARKS: dict[str, Benchmark] = {
             scoring.bench_selection,
             (
                 arg("--n", "tasks", type=int, default=32),
-                arg("--gripper", "gripper whose scorers are timed", default="i_shape"),
+                _gripper("gripper whose scorers are timed"),
                 arg("--cores", "pin to this many CPU cores before JAX starts (e.g. 1)", type=int, default=None),
             ),
         ),

@@ -33,6 +33,7 @@ def bench_candidates(
     from plan.collision import pile_heightmap
     from rbcore.errors import ConfigError
     from sim import drops, objects, settle_engines, task
+    from sim.robot import DEFAULT_GRIPPER
 
     if n_piles < 1 or check < 1 or mjx_batch < 0:
         raise ConfigError(f"need --n >= 1 piles, --check >= 1, --mjx-batch >= 0; got {n_piles}, {check}, {mjx_batch}")
@@ -40,7 +41,9 @@ def bench_candidates(
     rng = np.random.default_rng(0)
     scenes = []
     for seed in range(n_piles):
-        ts = task.build_task_scene(task.Task(seed, "front"), "i_shape", pile_dir=Path(pile_dir) if pile_dir else None)
+        ts = task.build_task_scene(
+            task.Task(seed, "front"), DEFAULT_GRIPPER, pile_dir=Path(pile_dir) if pile_dir else None
+        )
         scenes.append((seed, pile_heightmap(ts.world, ts.new_data(), exclude=(ts.target,))))
     out: dict[str, dict] = {}
     for name in classes or objects.TARGET_CLASSES:

@@ -6,6 +6,10 @@ Piles are simulated per seed unless a pile folder is given. One process, one thr
 import statistics
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sim.grippers import GripperSpec
 
 
 def _percentiles(values: list[float]) -> dict:
@@ -45,7 +49,7 @@ def bench_pipeline(
     n: int,
     first_seed: int,
     face: str,
-    gripper: str,
+    gripper: "GripperSpec",
     seed: int,
     pile_dir: str | None,
     per_task: bool,
@@ -74,7 +78,7 @@ def bench_pipeline(
     needs = [r for r in results if not r.direct]
     motions = [t for r in results for t in r.arm_motion_times]
     out = {
-        "gripper": gripper,
+        "gripper": gripper.name,
         "overrides": overrides,
         "tasks": f"seeds {first_seed}..{first_seed + n - 1}, face {face}",
         "n_tasks": n,

@@ -7,8 +7,9 @@ import time
 def bench_heightmap(n: int) -> dict:
     """Ray-cast heightmap (128 x 128) and depth camera (320 x 240) times on the default task scene."""
     from sim import raycast, task
+    from sim.robot import DEFAULT_GRIPPER
 
-    ts = task.build_task_scene(task.Task(1000, "front"), "i_shape")
+    ts = task.build_task_scene(task.Task(1000, "front"), DEFAULT_GRIPPER)
     m = ts.world.model
     d = ts.new_data()
     times_h, times_d = [], []

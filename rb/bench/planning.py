@@ -4,19 +4,25 @@ Planning is single-core and runs in every task and label; these time its three p
 """
 
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sim.grippers import GripperSpec
 
 
 def bench_plan(n_ik: int, n_checks: int, n_queries: int) -> dict:
-    """IK of both grippers (``n_ik`` poses per mode), ``n_checks`` collision checks and ``n_queries`` RRT-Connect
+    """IK of every gripper (``n_ik`` poses per mode), ``n_checks`` collision checks and ``n_queries`` RRT-Connect
     queries in a fixed scene (:func:`_scene`)."""
+    from sim.robot import GRIPPERS
+
     return {
-        "ik": {g: bench_ik(g, n_ik) for g in ("i_shape", "l_shape")},
+        "ik": {name: bench_ik(g, n_ik) for name, g in GRIPPERS.items()},
         "collision": bench_checks(n_checks),
         "planning": bench_queries(n_queries),
     }
 
 
-def bench_ik(gripper: str, n: int, seed: int = 0) -> dict:
+def bench_ik(gripper: "GripperSpec", n: int, seed: int = 0) -> dict:
     """Success rate and time per solve on poses from FK of uniform random configurations."""
     import numpy as np
 
@@ -77,8 +83,9 @@ def bench_queries(n: int, seed: int = 0) -> dict:
     from sim.robot import HOME_Q
 
     down = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
-    cc = CollisionChecker(_scene())
-    ik = IKSolver("i_shape")
+    scene = _scene()
+    cc = CollisionChecker(scene)
+    ik = IKSolver(scene.gripper)
     planner = MotionPlanner(cc)
     rng = np.random.default_rng(seed)
     times: list[float] = []

@@ -10,8 +10,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rb.config import apply_overrides, load_config
+
+if TYPE_CHECKING:
+    from sim.grippers import GripperSpec
 
 
 def _time_ms(fn, repeats: int) -> float:
@@ -122,7 +126,7 @@ def bench_scorer_training(config, batch: int, repeats: int = 5) -> dict:
     return out
 
 
-def bench_selection(n: int, gripper: str, cores: int | None, repeats: int = 3) -> dict:
+def bench_selection(n: int, gripper: "GripperSpec", cores: int | None, repeats: int = 3) -> dict:
     """The learned selection's scoring time on real evaluation tasks, as the pipeline calls it.
 
     Tasks are those of ``rb eval`` (task seeds 0..n-1, faces in turn, evaluation piles simulated); each task's
@@ -184,7 +188,7 @@ def bench_selection(n: int, gripper: str, cores: int | None, repeats: int = 3) -
         scoring.append(float(np.median(times)))
         rows.append({"task": f"{k}:{t.face}", "candidates": len(first.all_poses), "scoring_s": float(np.median(times))})
     return {
-        "gripper": gripper,
+        "gripper": gripper.name,
         "cores": len(os.sched_getaffinity(0)),
         "n_goal_grasps": int(sc.n_goal_grasps),
         "top_pickable": int(sc.top_pickable),
