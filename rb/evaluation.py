@@ -490,7 +490,7 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
                 mine += units
     wall = time.perf_counter() - t0
     run = {
-        "command": " ".join(["rb", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("rb") else "rb eval",
+        "command": _command_line(),
         "date": time.strftime("%Y-%m-%d %H:%M"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {spec.workers} workers",
         "wall_s": round(wall, 1),
@@ -536,6 +536,14 @@ def report_folder(out: Path) -> Path:
     tasks = {r["task"] for r in records if r["method"] == DIRECT}
     meta = {"tasks": f"{len(tasks)} tasks (every record of the folder)", "run seeds": ", ".join(map(str, seeds))}
     return _write_report(Path(out), records, meta)
+
+
+def _command_line() -> str:
+    """The invocation, as ``rb ...``, whether it came through the ``rb`` script or ``python -m rb.cli``."""
+    entry = sys.argv[0].replace("\\", "/") if sys.argv else ""
+    if entry.endswith(("/rb", "rb/cli.py", "rb/__main__.py")) or entry == "rb":
+        return " ".join(["rb", *sys.argv[1:]])
+    return "rb eval"
 
 
 def _settings(spec: EvalSpec) -> dict[str, Any]:
