@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from sim.robot import GripperSpec
+    from sim.grippers import GripperSpec
 
 STAGES = ("none", "axis", "ik", "free_of_robot_table_shelf", "free_of_pile")
 
@@ -89,7 +89,7 @@ def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str,
 def main() -> None:
     """Runs the funnel and prints (and optionally writes) JSON."""
     from rb import evaluation
-    from sim.robot import DEFAULT_GRIPPER, GRIPPERS, gripper
+    from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, gripper
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default="0:200")

@@ -483,7 +483,7 @@ def _coarse(stage: str) -> str:
 
 
 def main() -> None:
-    from sim.robot import DEFAULT_GRIPPER
+    from sim.grippers import DEFAULT_GRIPPER
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eval", default="docs/eval", help="an rb eval folder (results.jsonl, settings.json)")

@@ -220,7 +220,7 @@ def jitter_stability(recs: list[dict], n: int = 4, shift: float = 0.001, turn_de
 
 
 def main() -> None:
-    from sim.robot import DEFAULT_GRIPPER, GRIPPERS
+    from sim.grippers import DEFAULT_GRIPPER, GRIPPERS
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eval", required=True, help="an rb eval folder (results.jsonl, settings.json)")

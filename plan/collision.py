@@ -51,7 +51,8 @@ from rbcore.geometry import pose_mul
 from rbcore.paths import panda_dir
 from sim import objects as object_registry
 from sim import raycast, scene, shelf
-from sim.robot import DEFAULT_GRIPPER, GRIPPERS, JOINT_LIMITS, N_JOINTS, GripperSpec, joint_qpos_adr, robot_spec
+from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
+from sim.robot import JOINT_LIMITS, N_JOINTS, joint_qpos_adr, robot_spec
 
 ROBOT_PLAN_BITS = (1, 2)
 ENV_PLAN_BITS = (2, 5)

@@ -23,16 +23,8 @@ import numpy as np
 from ml_collections import ConfigDict
 
 from rbcore.geometry import quat_to_mat
-from sim.robot import (
-    DEFAULT_GRIPPER,
-    GRIPPERS,
-    JOINT_LIMITS,
-    N_JOINTS,
-    GripperSpec,
-    joint_dof_adr,
-    joint_qpos_adr,
-    robot_spec,
-)
+from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
+from sim.robot import JOINT_LIMITS, N_JOINTS, joint_dof_adr, joint_qpos_adr, robot_spec
 
 TCP_SITE = "gripper/tcp"
 

@@ -26,7 +26,7 @@ from ml_collections import ConfigDict
 
 from plan.collision import CollisionChecker, PlanningScene
 from plan.ik import IKSolver
-from sim.robot import GripperSpec
+from sim.grippers import GripperSpec
 
 if TYPE_CHECKING:
     from plan.primitives import MotionContext

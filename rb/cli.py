@@ -13,7 +13,7 @@ from rb.config import apply_overrides, load_config, split_overrides
 from rbcore.errors import RbError
 
 if TYPE_CHECKING:
-    from sim.robot import GripperSpec
+    from sim.grippers import GripperSpec
 
 
 def _assets_build(args: argparse.Namespace) -> int:
@@ -71,10 +71,10 @@ def _generate_labels(args: argparse.Namespace, overrides: list[str]) -> int:
 
 
 def _gripper(args: argparse.Namespace) -> "GripperSpec":
-    """The :class:`sim.robot.GripperSpec` of ``--gripper``: the name is resolved here, once, and the spec passed on."""
-    from sim import robot
+    """The :class:`sim.grippers.GripperSpec` of ``--gripper``: the name is resolved here, once, and passed on."""
+    from sim import grippers
 
-    return robot.gripper(args.gripper)
+    return grippers.gripper(args.gripper)
 
 
 def _task_scene(args: argparse.Namespace, gripper: "GripperSpec"):
@@ -156,7 +156,7 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
 
 def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import evaluation, pipeline
-    from sim import robot
+    from sim import grippers
 
     if args.report_only:
         print(f"wrote {evaluation.report_folder(Path(args.out))}")
@@ -164,7 +164,7 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
     config = apply_overrides(pipeline.default_config(), overrides)
     spec = evaluation.EvalSpec(
         out=Path(args.out),
-        grippers=tuple(robot.gripper(g) for g in args.gripper),  # an unknown name: the registry's error
+        grippers=tuple(grippers.gripper(g) for g in args.gripper),  # an unknown name: the registry's error
         methods=() if args.direct_only else tuple(m for m in args.methods.split(",") if m),
         tasks=evaluation.parse_task_range(args.tasks),
         seeds=tuple(range(args.seed, args.seed + args.repeats)) if args.repeats >= 1 else (),
@@ -234,7 +234,7 @@ DEMO_TASK = "1003:right"
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rb`` (``--config.*`` overrides are split off before parsing)."""
-    from sim.robot import DEFAULT_GRIPPER, GRIPPERS
+    from sim.grippers import DEFAULT_GRIPPER, GRIPPERS
 
     p = argparse.ArgumentParser(
         prog="rb", description="reorientbot: learned reorientation for specific-posed placement"

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from rbcore.dataset import DatasetWriter
 from rbcore.errors import ConfigError, unknown
 from sim import objects, settle_engines, shelf
-from sim.robot import DEFAULT_GRIPPER, GripperSpec, gripper
+from sim.grippers import DEFAULT_GRIPPER, GripperSpec, gripper
 
 SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
 

@@ -41,8 +41,8 @@ from tqdm import tqdm
 
 from rb.eval_report import DIRECT
 from rbcore.errors import ConfigError, RbError, SceneError, unknown
+from sim.grippers import GripperSpec
 from sim.pile_dataset import EVAL_SEED_START
-from sim.robot import GripperSpec
 
 N_TASK_SEEDS = 200
 FIRST_EVAL_PILE = EVAL_SEED_START  # task seed s uses evaluation pile FIRST_EVAL_PILE + s

@@ -43,7 +43,8 @@ from rbcore.geometry import pose_inv, pose_mul
 from rbcore.world import PILE_CENTER_XY
 from sim import drops, raycast, render, shelf
 from sim import objects as object_registry
-from sim.robot import HOME_Q, JOINT_LIMITS, GripperSpec, joint_qpos_adr
+from sim.grippers import GripperSpec
+from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
 from sim.settle import SettleParams, WindowSettle
 from sim.suction import Suction
 from sim.task import TaskScene

@@ -38,7 +38,7 @@ from ml_collections import ConfigDict
 from plan import candidates as cand_lib
 from plan.grasps import GraspSet
 from rbcore.errors import ModelError
-from sim.robot import GripperSpec
+from sim.grippers import GripperSpec
 
 
 def default_config() -> ConfigDict:

@@ -3,8 +3,8 @@
 A gripper travels as a :class:`GripperSpec`: a name from a command line or a config is resolved once, where it
 enters (:func:`gripper`, or :func:`as_gripper` where a spec or a name is accepted), and the spec is passed down.
 Where a gripper persists (JSON records, dataset manifests, ``scorer.json``, config fields, file names) it is the
-spec's ``name``. :mod:`sim.robot` re-exports all of this; it lives here, without MuJoCo, so that argument parsers
-(``rb bench``) can read the registry without importing the simulator.
+spec's ``name``. It lives apart from :mod:`sim.robot`, without MuJoCo, so that argument parsers (``rb bench``) can
+read the registry without importing the simulator; import it from here.
 """
 
 from dataclasses import dataclass

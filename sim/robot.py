@@ -9,13 +9,7 @@ import mujoco
 import numpy as np
 
 from rbcore.paths import panda_dir
-
-# The gripper registry, re-exported: ``robot.gripper(name)`` resolves a name, ``robot.GripperSpec`` is the type.
-from sim.grippers import DEFAULT_GRIPPER as DEFAULT_GRIPPER
-from sim.grippers import GRIPPERS as GRIPPERS
-from sim.grippers import GripperSpec as GripperSpec
-from sim.grippers import as_gripper as as_gripper
-from sim.grippers import gripper as gripper
+from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
 
 N_JOINTS = 7
 HOME_Q = np.array([0.0, -np.pi / 4, 0.0, -np.pi / 2, 0.0, np.pi / 4, np.pi / 4])

@@ -15,7 +15,8 @@ from ml_collections import ConfigDict
 from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import robot as robot_lib
-from sim.robot import STATIC_BITS, GripperSpec
+from sim.grippers import GripperSpec
+from sim.robot import STATIC_BITS
 
 
 def default_config() -> ConfigDict:

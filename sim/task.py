@@ -18,7 +18,7 @@ from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import pile as pile_lib
 from sim import raycast, scene, shelf
-from sim.robot import GripperSpec, as_gripper
+from sim.grippers import GripperSpec, as_gripper
 
 MIN_VISIBILITY = 0.95
 

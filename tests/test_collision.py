@@ -20,7 +20,8 @@ from plan.ik import IKSolver
 from plan.planner import MotionPlanner
 from rbcore.geometry import quat_from_two_vectors
 from sim import scene
-from sim.robot import GRIPPERS, HOME_Q, JOINT_LIMITS
+from sim.grippers import GRIPPERS
+from sim.robot import HOME_Q, JOINT_LIMITS
 
 DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
 FOLDED = np.array([0.0, -np.pi / 4, 0.0, -3.0, 0.0, 0.3, np.pi / 4])

@@ -6,7 +6,7 @@ import pytest
 from rb import datagen
 from rbcore.dataset import ShardDataset, read_manifest
 from rbcore.errors import AssetError, ConfigError
-from sim import robot
+from sim import grippers
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +153,7 @@ def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
     from sim import drops
 
     unit = next(u for u in datagen.units(tiny_config) if u.split == "val")
-    g = robot.gripper(tiny_config.gripper)
+    g = grippers.gripper(tiny_config.gripper)
     prep, _, _ = datagen.pickable_prepare(unit, tiny_config, g)
     assert prep is not None and prep.gripper is g
     settled = drops.settle_c(prep.class_name, prep.released)

@@ -7,7 +7,7 @@ import pytest
 
 from rb import cli, evaluation, pipeline
 from rbcore.errors import ConfigError, RbError
-from sim import robot
+from sim import grippers
 
 
 def test_task_ranges():
@@ -116,7 +116,7 @@ def _spec(out):
     """A one-task spec of the heuristic into ``out``."""
     return evaluation.EvalSpec(
         out=out,
-        grippers=(robot.gripper("i_shape"),),
+        grippers=(grippers.gripper("i_shape"),),
         methods=("heuristic",),
         tasks=range(0, 1),
         seeds=(0,),

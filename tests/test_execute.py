@@ -6,7 +6,8 @@ import pytest
 
 from plan.execute import default_config, execute, joint_speed_limits, model_speed_limits, time_parametrize
 from sim import scene
-from sim.robot import HOME_Q, JOINT_LIMITS, gripper, joint_qpos_adr
+from sim.grippers import gripper
+from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
 
 
 def _random_path(rng: np.random.Generator, k: int) -> np.ndarray:

@@ -6,7 +6,8 @@ import pytest
 from plan.ik import IKSolver
 from rbcore.geometry import axis_angle_to_quat, quat_angle, quat_mul, quat_to_mat, rotate
 from sim import scene
-from sim.robot import HOME_Q, JOINT_LIMITS, gripper
+from sim.grippers import gripper
+from sim.robot import HOME_Q, JOINT_LIMITS
 
 I_SHAPE = gripper("i_shape")
 

@@ -6,7 +6,8 @@ import pytest
 from plan.labels import PickableLabeller
 from rbcore.geometry import pose_mul, quat_from_two_vectors
 from sim import objects, raycast
-from sim.robot import HOME_Q, gripper
+from sim.grippers import gripper
+from sim.robot import HOME_Q
 
 CLASS = "003_cracker_box"
 DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))

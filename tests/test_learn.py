@@ -18,7 +18,7 @@ from learn.scorer import Scorer, Scores
 from rb import cli
 from rbcore.dataset import ShardDataset
 from rbcore.errors import AssetError, ConfigError, ModelError
-from sim.robot import GRIPPERS
+from sim.grippers import GRIPPERS
 
 TINY_MODEL = {"channels": (4, 4, 4, 4, 4, 4), "mlp_features": (32, 32)}
 

@@ -7,7 +7,8 @@ from plan.collision import Box, CollisionChecker, PlanningScene
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner, PlanStatus, _segment_free, default_config, path_length
 from rbcore.geometry import quat_from_two_vectors
-from sim.robot import HOME_Q, JOINT_LIMITS, gripper
+from sim.grippers import gripper
+from sim.robot import HOME_Q, JOINT_LIMITS
 
 DOWN = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
 WALL = Box("wall", (0.5, 0.0, 0.15), (0.2, 0.02, 0.15))

@@ -6,14 +6,14 @@ import pytest
 
 from rbcore.errors import AssetError
 from rbcore.geometry import pose_inv, pose_mul
-from sim import robot, scene, suction
+from sim import grippers, robot, scene, suction
 
 FK_TOL = 1e-6
 
 
-@pytest.fixture(scope="module", params=sorted(robot.GRIPPERS))
+@pytest.fixture(scope="module", params=sorted(grippers.GRIPPERS))
 def robot_model(request):
-    return request.param, robot.robot_spec(robot.gripper(request.param)).compile()
+    return request.param, robot.robot_spec(grippers.gripper(request.param)).compile()
 
 
 def test_flange_matches_dh_at_home_and_random(robot_model):
@@ -57,21 +57,18 @@ def test_tcp_offsets(robot_model):
 
 def test_unknown_gripper_lists_the_valid_ones():
     with pytest.raises(AssetError, match="unknown gripper 'y_shape'; known: i_shape, l_shape"):
-        robot.gripper("y_shape")
+        grippers.gripper("y_shape")
     with pytest.raises(AssetError, match="unknown gripper 'y_shape'; known: i_shape, l_shape"):
-        robot.as_gripper("y_shape")
+        grippers.as_gripper("y_shape")
 
 
 def test_a_gripper_spec_passes_through_and_a_name_resolves_to_the_registrys():
-    from sim import grippers
-
-    spec = robot.gripper("l_shape")
-    assert robot.as_gripper(spec) is spec and robot.as_gripper("l_shape") is spec
+    spec = grippers.gripper("l_shape")
+    assert grippers.as_gripper(spec) is spec and grippers.as_gripper("l_shape") is spec
     assert (spec.name, spec.mjcf) == ("l_shape", "gripper_l.xml")
-    assert robot.GripperSpec is grippers.GripperSpec and robot.GRIPPERS is grippers.GRIPPERS
-    assert robot.DEFAULT_GRIPPER in robot.GRIPPERS
-    own = robot.GripperSpec("l_copy", spec.mjcf, "a spec made by hand, not in the registry")
-    assert robot.as_gripper(own) is own
+    assert grippers.DEFAULT_GRIPPER in grippers.GRIPPERS
+    own = grippers.GripperSpec("l_copy", spec.mjcf, "a spec made by hand, not in the registry")
+    assert grippers.as_gripper(own) is own
     assert robot.robot_spec(own).modelname == "panda_l_copy"
 
 
@@ -91,7 +88,7 @@ def _grasp_world(gripper: str, gap: float):
     """A sugar box on the table right under the cup (cup pointing down), ``gap`` metres below the tip."""
     from sim import objects
 
-    g = robot.gripper(gripper)
+    g = grippers.gripper(gripper)
     q0 = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.5, np.pi / 4])
     m0 = robot.robot_spec(g).compile()
     d0 = mujoco.MjData(m0)
@@ -120,7 +117,7 @@ def _relative(m, d, w):
     return pose_mul(pose_inv(np.r_[d.xpos[g], d.xquat[g]]), np.r_[d.xpos[b], d.xquat[b]])
 
 
-@pytest.mark.parametrize("gripper", sorted(robot.GRIPPERS))
+@pytest.mark.parametrize("gripper", sorted(grippers.GRIPPERS))
 def test_held_object_follows_a_fast_move_and_falls_when_released(gripper):
     w, m, d, q0 = _grasp_world(gripper, gap=-0.0005)  # 0.5 mm into the cup: in contact
     s = suction.Suction(w)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rbcore.errors import AssetError, SceneError
-from sim import objects, pile, pile_dataset, robot, shelf, task
+from sim import grippers, objects, pile, pile_dataset, shelf, task
 
 
 def test_pile_is_reproducible_and_round_trips(small_pile, small_pile_config, tmp_path):
@@ -222,7 +222,7 @@ def test_task_scene_carries_a_custom_shelf(small_pile):
 
 
 def test_task_scene_takes_a_gripper_spec_or_name_and_refuses_an_unknown_one_first(small_pile, monkeypatch):
-    spec = robot.gripper("l_shape")
+    spec = grippers.gripper("l_shape")
     ts = task.build_task_scene(task.Task(3, "front"), spec, pile=small_pile)
     assert ts.gripper is spec and ts.world.gripper is spec
     assert task.build_task_scene(task.Task(3, "front"), "l_shape", pile=small_pile).gripper is spec

@@ -8,7 +8,7 @@ from plan.collision import pile_heightmap
 from rb import pipeline, selection
 from rbcore.geometry import quat_angle
 from sim import raycast, task
-from sim.robot import GRIPPERS
+from sim.grippers import GRIPPERS
 
 
 def test_distinct_rotations_of_the_euler_grid():

@@ -33,7 +33,7 @@ def bench_candidates(
     from plan.collision import pile_heightmap
     from rbcore.errors import ConfigError
     from sim import drops, objects, settle_engines, task
-    from sim.robot import DEFAULT_GRIPPER
+    from sim.grippers import DEFAULT_GRIPPER
 
     if n_piles < 1 or check < 1 or mjx_batch < 0:
         raise ConfigError(f"need --n >= 1 piles, --check >= 1, --mjx-batch >= 0; got {n_piles}, {check}, {mjx_batch}")

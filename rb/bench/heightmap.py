@@ -7,7 +7,7 @@ import time
 def bench_heightmap(n: int) -> dict:
     """Ray-cast heightmap (128 x 128) and depth camera (320 x 240) times on the default task scene."""
     from sim import raycast, task
-    from sim.robot import DEFAULT_GRIPPER
+    from sim.grippers import DEFAULT_GRIPPER
 
     ts = task.build_task_scene(task.Task(1000, "front"), DEFAULT_GRIPPER)
     m = ts.world.model

@@ -13,7 +13,7 @@ if TYPE_CHECKING:
 def bench_plan(n_ik: int, n_checks: int, n_queries: int) -> dict:
     """IK of every gripper (``n_ik`` poses per mode), ``n_checks`` collision checks and ``n_queries`` RRT-Connect
     queries in a fixed scene (:func:`_scene`)."""
-    from sim.robot import GRIPPERS
+    from sim.grippers import GRIPPERS
 
     return {
         "ik": {name: bench_ik(g, n_ik) for name, g in GRIPPERS.items()},
