@@ -23,6 +23,7 @@ the units of this invocation.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -165,11 +166,17 @@ def _load_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
     return p
 
 
-def _same_pile_config(p, folder: str):
-    """The pile, if it was simulated with today's pile config (:func:`sim.pile.default_config`); else ConfigError."""
+@functools.cache
+def _pile_config() -> dict[str, Any]:
+    """Today's pile config (:func:`sim.pile.default_config`) as plain JSON types: what the piles must be made with."""
     from sim import pile as pile_lib
 
-    now = pile_lib.config_dict(pile_lib.default_config())
+    return pile_lib.config_dict(pile_lib.default_config())
+
+
+def _same_pile_config(p, folder: str):
+    """The pile, if it was simulated with today's pile config (:func:`_pile_config`); else ConfigError."""
+    now = _pile_config()
     differ = sorted(k for k in now.keys() | p.config.keys() if now.get(k) != p.config.get(k))
     if differ:
         raise ConfigError(
@@ -550,14 +557,13 @@ def _settings(spec: EvalSpec) -> dict[str, Any]:
     """What the results depend on: the shared settings, and each method's own config block (its variant's, with the
     variant's overrides applied)."""
     from rb import reorient_methods
-    from sim import pile as pile_lib
 
     config = json.loads(spec.config.to_json())
     methods = config.pop("methods")
     return {
         "layout": spec.layout,
         "pile_dir": str(spec.pile_dir) if spec.pile_dir else None,
-        "pile_config": pile_lib.config_dict(pile_lib.default_config()),
+        "pile_config": _pile_config(),
         "config": config,
         "methods": {m: reorient_methods.method_settings(m, methods) for m in spec.methods},
     }
