@@ -22,8 +22,10 @@ previous one (a jump of more than ``max_joint_step`` rejects the line), checked 
 expected at the ends of some lines, so: the last ``contact_free`` m of an approach are checked without the
 target; a lift is checked for the robot at margin 0 and, from ``lift_free`` m on, for the held object with
 ``lift_penetration`` m of penetration tolerated (an object wedged in a pile starts in contact with its neighbours,
-and drags past them; the original tolerated 1-2 cm). On the pile's 2.5-D height field, whose columns make the space
-under and beside the object's neighbours solid, ``lift_free`` = 0.15 m skips the held object's first part of the lift.
+and drags past them; the original tolerated 1-2 cm and checked no lift at all). The held object's first
+``lift_free`` = 0.15 m are not checked, on the true geometry as on the pile's 2.5-D height field (whose columns make
+the space under and beside the neighbours solid): the suction lift pulls the object out of its pile, pushing
+neighbours aside.
 Other lines are checked with margin 0, free space (RRT) with the checker's margin.
 """
 
@@ -53,7 +55,7 @@ def default_config() -> ConfigDict:
     c.press = 0.002
     c.seek = 0.10  # m, further drive along the suction axis at execution until the cup touches (original: 8-12 cm)
     c.lift_height = 0.20
-    c.lift_free = 0.0  # m of the lift not checked for the held object (0.15 on the 2.5-D height-field scene)
+    c.lift_free = 0.15  # m of the lift not checked for the held object (see the module docstring)
     c.lift_penetration = 0.01  # m of the held object's penetration tolerated along the lift
     # "all": a pick is checked against everything known; "static": its pre-grasp, approach and lift only against
     # the table, shelf and row, with pick_penetration (approach) and lift_penetration tolerated: the original
@@ -82,13 +84,6 @@ TRANSPORT_STAGES = ("pick_ik", "pick_approach", "pick_lift", "place_ik", "place_
 
 
 PICK_CHECKS = ("all", "static")
-
-
-def heightmap_scene_config() -> ConfigDict:
-    """:func:`default_config` for planning scenes whose pile is the 2.5-D height field (see the module docstring)."""
-    c = default_config()
-    c.lift_free = 0.15
-    return c
 
 
 @dataclass

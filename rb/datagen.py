@@ -67,7 +67,7 @@ def default_reorientable_config() -> ConfigDict:
     del c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue
     c.pairs_per_unit = 32
     c.preput = 0.10
-    c.primitives = primitives.heightmap_scene_config()  # the labels plan on the pile heightmap
+    c.primitives = primitives.default_config()  # the labels plan on the pile heightmap
     c.primitives.ik_restarts = 8  # labels search harder than the online pipeline (fewer false negatives)
     return c
 
@@ -258,7 +258,7 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
         static_objects=prep.row,
         shelf_config=prep.shelf_config,
     )
-    config = primitives.heightmap_scene_config()
+    config = primitives.default_config()
     ctx = primitives.MotionContext.for_scene(scene, rng, config)
     return ctx, shelf.OPENING_DIRECTION * config.preplace_distance
 

@@ -75,7 +75,6 @@ def default_config() -> ConfigDict:
     c.settle_max = 3.0  # s, letting the reoriented object come to rest
     c.final_hold = 2.0  # s after the final release before scoring (the original: 480 steps at 1/240 s)
     c.diagnose = True  # when direct pick-and-place does not plan, diagnose each goal grasp's failing stage
-    c.heightmap_lift_free = 0.15  # m, primitives.lift_free on the height-field scene (0 on the true geometry)
     return c
 
 
@@ -87,15 +86,6 @@ def validate_config(c: ConfigDict) -> None:
         raise ConfigError(unknown("start configuration", c.start, STARTS))
     if c.primitives.pick_checks not in primitives.PICK_CHECKS:
         raise ConfigError(unknown("pick check mode", c.primitives.pick_checks, primitives.PICK_CHECKS))
-
-
-def _scene_primitives(c: ConfigDict) -> ConfigDict:
-    """The primitives' config for the planning scene: the height field skips the held object's first lift."""
-    if c.scene != "heightmap":
-        return c.primitives
-    p = c.primitives.copy_and_resolve_references()
-    p.lift_free = float(c.heightmap_lift_free)
-    return p
 
 
 def start_configuration(gripper: GripperSpec, config: ConfigDict | None = None) -> np.ndarray:
@@ -310,7 +300,7 @@ def _context(
         pile_objects=tuple((ts.world.object_classes[i], poses[i]) for i in others) if geometry else (),
         shelf_config=ts.shelf_config,
     )
-    prim = _scene_primitives(run.config)
+    prim = run.config.primitives
     config = prim if ik_restarts is None else _with_restarts(prim, ik_restarts)
     return primitives.MotionContext.for_scene(ps, rng, config, put_cache=put_cache), hm
 
