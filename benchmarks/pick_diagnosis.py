@@ -26,8 +26,8 @@ same order, with the same configuration):
 The piecewise funnel is checked against the real ``_plan_pick`` on the same random stream (``replica_agreement``).
 Sensitivity (a task counts when >= 1 of its grasps passes): ``a_final_ignore_pile`` (pile left out on the last
 ``contact_free`` m of the approach), ``a_approach_ignore_pile`` (on the whole approach), ``b_margin0`` (checker margin
-0 instead of :data:`plan.collision.DEFAULT_MARGIN`), ``b_margin0_thin`` (also the Panda link capsules 1 cm thinner),
-``c_restarts32`` (32 IK restarts), ``no_self_collision`` (the robot's self-collision pairs left out),
+0 instead of :data:`plan.planning_scene.DEFAULT_MARGIN`), ``b_margin0_thin`` (also the Panda link capsules 1 cm
+thinner), ``c_restarts32`` (32 IK restarts), ``no_self_collision`` (the robot's self-collision pairs left out),
 ``static`` (``pick_checks = "static"``: the pile left out of the pick's checks,
 the original's leniency), ``abc`` (a + b + c).
 
@@ -425,7 +425,8 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
 def survey_one(args: tuple[int, int]) -> tuple[int, int, list[float], bool, bool]:
     """(pile seed, target, target position, target inside the original's keep box, a pile object (target included)
     within the checker's margin of the Panda's base capsules) of one pile."""
-    from plan.collision import CollisionChecker, PlanningScene
+    from plan.collision import CollisionChecker
+    from plan.planning_scene import PlanningScene
     from sim import pile as pile_lib
 
     seed, target = args

@@ -3,20 +3,11 @@
 Free of JAX (planning must not pay JAX start-up).
 """
 
-from plan.collision import (
-    Box,
-    CollisionChecker,
-    CollisionReport,
-    PlanningScene,
-    SelfCollision,
-    build_planning_spec,
-    derive_self_collision,
-    pile_heightmap,
-    self_collision,
-    write_self_collision_files,
-)
+from plan.collision import CollisionChecker, CollisionReport
 from plan.ik import IKResult, IKSolver
 from plan.planner import MotionPlanner, PlanResult, PlanStatus, path_length
+from plan.planning_scene import Box, PlanningScene, build_planning_spec, pile_heightmap
+from plan.self_collision_pairs import SelfCollision, derive_self_collision, self_collision, write_self_collision_files
 
 __all__ = [
     "Box",

@@ -1,381 +1,36 @@
-"""Collision checking on a *planning model*: what the robot knows about the world, compiled with MjSpec.
+"""Collision checking of robot configurations on the planning model (:mod:`plan.planning_scene`).
 
-The planning model holds the Panda with its gripper, the table, the shelf (and any known static objects, e.g.
-the row of objects already on the shelf), the pile as a height field built from a heightmap that excludes the
-target object, the target object's convex hulls at its estimated pose, and, when an object is held, that
-object's hulls rigidly attached to the gripper. A check is ``mj_kinematics`` + ``mj_collision`` with every
-geom's (and pair's) margin set to the check's margin: a configuration is in collision iff MuJoCo reports a
-contact with distance below the margin (some colliders also report contacts a little beyond it; those are
-ignored).
-
-Collision bits of the planning model (its own; the physics model's bits are in :mod:`sim.robot`):
-
-====================  ========  ===========  ===========================================
-role                  contype   conaffinity  collides with
-====================  ========  ===========  ===========================================
-robot links/gripper   1         2            environment, held object; not itself (*)
-environment           2         5            robot, held object
-held object           4         3            robot (not its own weld body), environment
-====================  ========  ===========  ===========================================
-
-(*) Robot self-collision goes through explicit ``<pair>`` elements, one per geom pair kept by
-:func:`derive_self_collision`: from ``n_samples`` uniform random configurations, a pair is excluded if its
-bodies are consecutive Panda links (joined by a joint: their conservative capsules overlap around the joint by
-design), if it is in contact in (almost) every sample (``always_fraction``), or if it never comes within
-``near_distance`` in any sample. Pairs on one rigid body (link7, flange and gripper are one weld body) are
-never tested. The derivation is cached in ``assets/panda/self_collision_<gripper>.json`` (written by
-``python -m plan.collision``); without the file it runs at start-up (deterministic: the file only saves start-up time).
-
-MuJoCo never tests geoms of one weld body against each other, so the held object (a child body of the gripper)
-is not tested against the gripper and link7, to which it is rigidly fixed; it is tested against everything
-else. The robot's first two links stand on (in) the table: ``world``-``panda/link1`` is excluded, and
-``panda/link0`` shares the world's weld body, as in the physics model.
+A check is ``mj_kinematics`` + ``mj_collision`` with every geom's (and pair's) margin set to the check's margin: a
+configuration is in collision iff MuJoCo reports a contact with distance below the margin (some colliders also
+report contacts a little beyond it; those are ignored). The checker owns the compiled planning model and changes
+it in place between checks (the held object, the target's pose, the pile left out), which is what the planners
+and primitives query thousands of times per plan; the scene's description and compilation live in
+:mod:`plan.planning_scene`.
 """
 
 from __future__ import annotations
 
-import functools
-import itertools
-import json
-from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
-from pathlib import Path
+from dataclasses import replace
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from ml_collections import ConfigDict
 
+from plan.planning_scene import (
+    DEFAULT_MARGIN,
+    HELD_PREFIX,
+    PILE_GEOM,
+    PILE_PREFIX,
+    TARGET_BODY,
+    PlanningScene,
+    build_planning_spec,
+    pile_field,
+)
 from rbcore.errors import SceneError
 from rbcore.geometry import pose_mul
-from rbcore.paths import panda_dir
 from sim import objects as object_registry
-from sim import raycast, scene, shelf
-from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
-from sim.robot import JOINT_LIMITS, N_JOINTS, joint_qpos_adr, robot_spec
-
-ROBOT_PLAN_BITS = (1, 2)
-ENV_PLAN_BITS = (2, 5)
-HELD_PLAN_BITS = (4, 3)
-
-DEFAULT_MARGIN = 0.005
-PILE_GEOM = "pile"
-PILE_PREFIX = "pile"  # pile object i's geoms are named pile<i>/...
-TARGET_BODY = "target"
-_HELD_PREFIX = "held/"
-_EMPTY_PILE_HEIGHT = 1e-4  # a height field needs a positive elevation range
-
-
-def self_collision_path(gripper: GripperSpec) -> Path:
-    """The cached self-collision derivation of a gripper: ``assets/panda/self_collision_<gripper>.json``."""
-    return panda_dir() / f"self_collision_{gripper.name}.json"
-
-
-@dataclass(frozen=True)
-class SelfCollision:
-    """Robot self-collision pairs derived by sampling.
-
-    Attributes:
-      gripper: Gripper name.
-      kept: Geom-name pairs tested for self-collision.
-      adjacent: Excluded: geoms of consecutive Panda links.
-      always: Excluded: in contact in at least ``always_fraction`` of the samples.
-      never: Excluded: never within ``near_distance`` in any sample.
-      hit_fraction: Fraction of samples in contact, per kept pair (same order as ``kept``).
-      n_samples, seed, near_distance, always_fraction: The derivation's parameters.
-    """
-
-    gripper: str
-    kept: tuple[tuple[str, str], ...]
-    adjacent: tuple[tuple[str, str], ...]
-    always: tuple[tuple[str, str], ...]
-    never: tuple[tuple[str, str], ...]
-    hit_fraction: tuple[float, ...]
-    n_samples: int
-    seed: int
-    near_distance: float
-    always_fraction: float
-
-    def to_json(self) -> dict:
-        """A JSON-serialisable dict."""
-        return {
-            "gripper": self.gripper,
-            "generated_by": "plan.collision.derive_self_collision (python -m plan.collision)",
-            "n_samples": self.n_samples,
-            "seed": self.seed,
-            "near_distance": self.near_distance,
-            "always_fraction": self.always_fraction,
-            "kept": [[a, b, round(f, 5)] for (a, b), f in zip(self.kept, self.hit_fraction, strict=True)],
-            "adjacent": [list(p) for p in self.adjacent],
-            "always": [list(p) for p in self.always],
-            "never": [list(p) for p in self.never],
-        }
-
-    @staticmethod
-    def from_json(raw: dict) -> SelfCollision:
-        """Inverse of :meth:`to_json`."""
-        return SelfCollision(
-            gripper=raw["gripper"],
-            kept=tuple((a, b) for a, b, _ in raw["kept"]),
-            adjacent=tuple(tuple(p) for p in raw["adjacent"]),
-            always=tuple(tuple(p) for p in raw["always"]),
-            never=tuple(tuple(p) for p in raw["never"]),
-            hit_fraction=tuple(float(f) for _, _, f in raw["kept"]),
-            n_samples=int(raw["n_samples"]),
-            seed=int(raw["seed"]),
-            near_distance=float(raw["near_distance"]),
-            always_fraction=float(raw["always_fraction"]),
-        )
-
-
-def _robot_geom(name: str) -> bool:
-    return name.startswith(("panda/", "gripper/"))
-
-
-def derive_self_collision(
-    gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER],
-    n_samples: int = 20_000,
-    seed: int = 0,
-    near_distance: float = 0.02,
-    always_fraction: float = 0.99,
-) -> SelfCollision:
-    """Classifies the robot's geom pairs by sampling uniform random configurations (see the module docstring).
-
-    Args:
-      gripper: Gripper variant.
-      n_samples: Number of configurations.
-      seed: Seed of the ``np.random.Generator`` drawing them.
-      near_distance: A pair that never comes closer than this (m) is excluded as "never".
-      always_fraction: A pair in contact in at least this fraction of samples is excluded as "always".
-    """
-    spec = robot_spec(gripper)
-    for g in spec.geoms:
-        if g.contype or g.conaffinity:
-            g.contype, g.conaffinity = 1, 1
-    m = spec.compile()
-    d = mujoco.MjData(m)
-    # Parent filtering off, so that consecutive links are measured too (they are excluded by name below).
-    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_FILTERPARENT
-    m.geom_margin[:] = near_distance
-    adr = joint_qpos_adr(m)
-    rng = np.random.default_rng(seed)
-    qs = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n_samples, N_JOINTS))
-    hit = np.zeros((m.ngeom, m.ngeom), dtype=np.int64)
-    near = np.zeros((m.ngeom, m.ngeom), dtype=np.int64)
-    for q in qs:
-        d.qpos[adr] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_collision(m, d)
-        n = d.ncon
-        if n == 0:
-            continue
-        g = np.sort(d.contact.geom[:n], axis=1)
-        dist = d.contact.dist[:n]
-        near_pairs = np.unique(g, axis=0)
-        near[near_pairs[:, 0], near_pairs[:, 1]] += 1
-        hit_pairs = np.unique(g[dist < 0], axis=0)
-        if len(hit_pairs):
-            hit[hit_pairs[:, 0], hit_pairs[:, 1]] += 1
-    names = [m.geom(i).name for i in range(m.ngeom)]
-    body_names = [m.body(m.geom_bodyid[i]).name for i in range(m.ngeom)]
-    links = {f"panda/link{i}": i for i in range(N_JOINTS + 1)}
-    kept, adjacent, always, never, frac = [], [], [], [], []
-    candidates = [i for i in range(m.ngeom) if m.geom_contype[i] and _robot_geom(names[i])]
-    for a, b in itertools.combinations(candidates, 2):
-        if m.body_weldid[m.geom_bodyid[a]] == m.body_weldid[m.geom_bodyid[b]]:
-            continue
-        pair = (names[a], names[b])
-        la, lb = links.get(body_names[a]), links.get(body_names[b])
-        if la is not None and lb is not None and abs(la - lb) == 1:
-            adjacent.append(pair)
-        elif hit[a, b] >= always_fraction * n_samples:
-            always.append(pair)
-        elif near[a, b] == 0:
-            never.append(pair)
-        else:
-            kept.append(pair)
-            frac.append(float(hit[a, b]) / n_samples)
-    return SelfCollision(
-        gripper=gripper.name,
-        kept=tuple(kept),
-        adjacent=tuple(adjacent),
-        always=tuple(always),
-        never=tuple(never),
-        hit_fraction=tuple(frac),
-        n_samples=n_samples,
-        seed=seed,
-        near_distance=near_distance,
-        always_fraction=always_fraction,
-    )
-
-
-@functools.lru_cache(maxsize=8)
-def self_collision(gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]) -> SelfCollision:
-    """The self-collision pairs of a gripper: from the cached JSON if present, else derived now (cached)."""
-    path = self_collision_path(gripper)
-    if path.is_file():
-        return SelfCollision.from_json(json.loads(path.read_text()))
-    return derive_self_collision(gripper)
-
-
-def write_self_collision_files(grippers: Sequence[GripperSpec] = tuple(GRIPPERS.values())) -> list[Path]:
-    """Derives and writes ``assets/panda/self_collision_<gripper>.json`` per gripper; returns the paths."""
-    paths = []
-    for g in grippers:
-        path = self_collision_path(g)
-        path.write_text(json.dumps(derive_self_collision(g).to_json(), indent=1) + "\n")
-        paths.append(path)
-    self_collision.cache_clear()
-    return paths
-
-
-@dataclass(frozen=True)
-class Box:
-    """A static box obstacle: ``center`` (3,) and ``half_size`` (3,) in the world frame (m), axis-aligned."""
-
-    name: str
-    center: tuple[float, float, float]
-    half_size: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class PlanningScene:
-    """What the robot knows about the world.
-
-    Attributes:
-      gripper: Gripper variant.
-      heightmap: (n, n) heights above the table (m) of the pile *without* the target, image convention of
-        :func:`sim.raycast.heightmap` (row 0 = +y edge, column 0 = -x edge); None for no pile.
-      heightmap_config: Its grid (:func:`sim.raycast.heightmap_config` if None).
-      dilate_px: The height field is the heightmap max-filtered over (2 k + 1)^2 pixels, so that its linear
-        interpolation between pixel centres stays above the true surface.
-      target_class: Class of the target object (its hulls are placed at ``T_world_target``), or None.
-      T_world_target: (7,) estimated pose of the target.
-      static_objects: Other known objects as (class, (7,) pose), e.g. the row on the shelf.
-      pile_objects: The pile's other objects as (class, (7,) pose), planned against with their collision hulls
-        (the pile's true geometry; with a ``heightmap`` as well, both count). They can be left out of checks
-        (:meth:`CollisionChecker.ignore_pile`).
-      shelf: Whether to add the shelf; ``shelf_config`` is its config (:func:`sim.shelf.default_config`).
-      boxes: Extra static boxes.
-      held_classes: Classes that can be attached without a rebuild (the target class is always included).
-      table_config: World layout (:func:`sim.scene.default_config` if None).
-    """
-
-    gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]
-    heightmap: np.ndarray | None = None
-    heightmap_config: ConfigDict | None = None
-    dilate_px: int = 1
-    target_class: str | None = None
-    T_world_target: np.ndarray | None = None
-    static_objects: tuple[tuple[str, np.ndarray], ...] = ()
-    pile_objects: tuple[tuple[str, np.ndarray], ...] = ()
-    shelf: bool = True
-    shelf_config: ConfigDict | None = None
-    boxes: tuple[Box, ...] = ()
-    held_classes: tuple[str, ...] = ()
-    table_config: ConfigDict | None = field(default=None, repr=False)
-
-    def attachable(self) -> tuple[str, ...]:
-        """Classes with a held body in the model: the target class, then ``held_classes``, no repeats."""
-        names = ((self.target_class,) if self.target_class else ()) + tuple(self.held_classes)
-        return tuple(dict.fromkeys(names))
-
-
-def _max_filter(a: np.ndarray, k: int) -> np.ndarray:
-    """Max filter over (2 k + 1)^2 windows, edges padded with the edge value."""
-    if k <= 0:
-        return a
-    p = np.pad(a, k, mode="edge")
-    n0, n1 = a.shape
-    return np.max([p[i : i + n0, j : j + n1] for i in range(2 * k + 1) for j in range(2 * k + 1)], axis=0)
-
-
-def _pile_field(ps: PlanningScene) -> np.ndarray:
-    """The pile's collision height field (image convention, m): the heightmap clipped at 0 and max-filtered."""
-    assert ps.heightmap is not None
-    return _max_filter(np.maximum(np.asarray(ps.heightmap, dtype=float), 0.0), ps.dilate_px)
-
-
-def _add_object(parent: mujoco.MjsBody, class_name: str, prefix: str, pose: np.ndarray | None) -> None:
-    """Attaches a class's body (hulls + visual) under ``parent`` via a frame at ``pose`` (None: identity)."""
-    obj_spec = object_registry.load(class_name).load_spec()
-    frame = parent.add_frame()
-    if pose is not None:
-        frame.pos = list(np.asarray(pose[:3], dtype=float))
-        frame.quat = list(np.asarray(pose[3:], dtype=float))
-    frame.attach_body(obj_spec.body(class_name), prefix, "")
-
-
-def _set_bits(g: mujoco.MjsGeom, bits: tuple[int, int]) -> None:
-    g.contype, g.conaffinity = bits
-
-
-def build_planning_spec(ps: PlanningScene) -> mujoco.MjSpec:
-    """The planning model's spec for a scene (see the module docstring for its collision bits)."""
-    spec = scene.new_world_spec(ps.table_config, gripper=ps.gripper)
-    spec.modelname = "planning"
-    if ps.shelf:
-        shelf.add_shelf(spec, ps.shelf_config)
-    for b in ps.boxes:
-        spec.worldbody.add_geom(
-            name=b.name,
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=list(b.half_size),
-            pos=list(b.center),
-            rgba=[0.5, 0.5, 0.8, 1.0],
-        )
-    if ps.heightmap is not None:
-        hc = ps.heightmap_config or raycast.heightmap_config()
-        hm = np.asarray(ps.heightmap, dtype=float)
-        if hm.ndim != 2 or hm.shape[0] != hm.shape[1] or hm.shape[0] != hc.size:
-            raise SceneError(f"heightmap must have shape ({hc.size}, {hc.size}), got {hm.shape}")
-        # MuJoCo's height-field row 0 is the -y edge; the heightmap's row 0 is the +y edge.
-        hf = _pile_field(ps)[::-1]
-        top = max(float(hf.max()), _EMPTY_PILE_HEIGHT)
-        half = (hc.size - 1) / 2 * hc.resolution
-        spec.add_hfield(
-            name=PILE_GEOM,
-            nrow=hc.size,
-            ncol=hc.size,
-            size=[half, half, top, 0.01],
-            userdata=list((hf / top).ravel()),
-        )
-        spec.worldbody.add_geom(
-            name=PILE_GEOM,
-            type=mujoco.mjtGeom.mjGEOM_HFIELD,
-            hfieldname=PILE_GEOM,
-            pos=[hc.center[0], hc.center[1], 0.0],
-            rgba=[0.6, 0.6, 0.6, 0.5],
-        )
-    if ps.target_class is not None:
-        if ps.T_world_target is None:
-            raise SceneError("a target class needs its pose T_world_target")
-        body = spec.worldbody.add_body(name=TARGET_BODY, mocap=True)
-        body.pos = list(np.asarray(ps.T_world_target[:3], dtype=float))
-        body.quat = list(np.asarray(ps.T_world_target[3:], dtype=float))
-        _add_object(body, ps.target_class, f"{TARGET_BODY}/", None)
-    for i, (cls, pose) in enumerate(ps.static_objects):
-        _add_object(spec.worldbody, cls, f"static{i}/", np.asarray(pose, dtype=float))
-    for i, (cls, pose) in enumerate(ps.pile_objects):
-        _add_object(spec.worldbody, cls, f"{PILE_PREFIX}{i}/", np.asarray(pose, dtype=float))
-    grip = spec.body("gripper/base")
-    for cls in ps.attachable():
-        holder = grip.add_body(name=f"holder/{cls}")
-        _add_object(holder, cls, _HELD_PREFIX, None)
-    for g in spec.geoms:
-        if not (g.contype or g.conaffinity):
-            continue
-        if _robot_geom(g.name):
-            _set_bits(g, ROBOT_PLAN_BITS)
-        elif g.name.startswith(_HELD_PREFIX):
-            _set_bits(g, HELD_PLAN_BITS)
-        else:
-            _set_bits(g, ENV_PLAN_BITS)
-        g.margin = DEFAULT_MARGIN
-        g.gap = 0.0
-    for name1, name2 in self_collision(ps.gripper).kept:
-        spec.add_pair(geomname1=name1, geomname2=name2, margin=DEFAULT_MARGIN)
-    return spec
+from sim import raycast
+from sim.robot import JOINT_LIMITS, N_JOINTS, joint_qpos_adr
 
 
 class CollisionReport(NamedTuple):
@@ -431,7 +86,7 @@ class CollisionChecker:
         self._held_geoms: dict[str, np.ndarray] = {}
         self._holder: dict[str, int] = {}
         for cls in ps.attachable():
-            body = m.body(f"{_HELD_PREFIX}{cls}").id
+            body = m.body(f"{HELD_PREFIX}{cls}").id
             self._held_geoms[cls] = np.flatnonzero((m.geom_bodyid == body) & (self._contype != 0))
             self._holder[cls] = m.body(f"holder/{cls}").id
             self._enable(self._held_geoms[cls], False)
@@ -454,7 +109,7 @@ class CollisionChecker:
         if ps.heightmap is not None:  # the height field as built (dilated), image convention
             hc = ps.heightmap_config or raycast.heightmap_config()
             xs, ys = raycast.heightmap_grid(hc)
-            self._hf = (_pile_field(ps), float(xs[0]), float(ys[0]), float(hc.resolution))
+            self._hf = (pile_field(ps), float(xs[0]), float(ys[0]), float(hc.resolution))
         self._applied_margin = -1.0
         self._apply_margin(self.margin)
         if self._held is not None:
@@ -622,35 +277,3 @@ class CollisionChecker:
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, d.site_xmat[self._tcp_site])
         return np.concatenate([d.site_xpos[self._tcp_site], quat])
-
-
-def pile_heightmap(
-    world: scene.World,
-    d: mujoco.MjData,
-    exclude: Sequence[int] = (),
-    config: ConfigDict | None = None,
-) -> np.ndarray:
-    """The pile heightmap (:func:`sim.raycast.heightmap`) with the object instances ``exclude`` left out.
-
-    The excluded instances are moved far away in a scratch copy of ``d``; ``d`` itself is not changed.
-    """
-    m = world.model
-    scratch = mujoco.MjData(m)
-    scratch.qpos[:] = d.qpos
-    scratch.mocap_pos[:] = d.mocap_pos
-    scratch.mocap_quat[:] = d.mocap_quat
-    for k, i in enumerate(exclude):
-        adr = world.object_qpos_adr[i]
-        scratch.qpos[adr : adr + 7] = [100.0 + 2.0 * k, 100.0, 100.0, 1.0, 0.0, 0.0, 0.0]
-    mujoco.mj_kinematics(m, scratch)
-    return raycast.heightmap(m, scratch, config)
-
-
-def main() -> None:
-    """Writes the self-collision files (``python -m plan.collision``)."""
-    for path in write_self_collision_files():
-        print(path)
-
-
-if __name__ == "__main__":
-    main()

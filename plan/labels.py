@@ -24,8 +24,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from ml_collections import ConfigDict
 
-from plan.collision import CollisionChecker, PlanningScene
+from plan.collision import CollisionChecker
 from plan.ik import IKSolver
+from plan.planning_scene import PlanningScene
 from sim.grippers import GripperSpec
 
 if TYPE_CHECKING:

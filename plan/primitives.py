@@ -39,10 +39,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from ml_collections import ConfigDict
 
-from plan.collision import CollisionChecker, PlanningScene
+from plan.collision import CollisionChecker
 from plan.grasps import GraspSet
 from plan.ik import IKResult, IKSolver
 from plan.planner import MotionPlanner, PlanResult
+from plan.planning_scene import PlanningScene
 from rbcore.geometry import axis_angle_to_quat, pose_inv, pose_mul, rotate
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])

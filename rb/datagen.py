@@ -153,7 +153,7 @@ def pickable_prepare(unit: Unit, c: ConfigDict, g: GripperSpec) -> tuple[Pickabl
     """Phase 1 of a pickable unit (in a worker) with gripper ``g``: (prep, or None if nothing to release; pile
     heightmap; stats)."""
     from plan import candidates as cand_lib
-    from plan.collision import pile_heightmap
+    from plan.planning_scene import pile_heightmap
     from rb import pipeline
     from sim import raycast, task
 
@@ -248,7 +248,7 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
     """(motion context, pre-place offset) of a pickable unit's regrasp checks: the pile's height field without the
     target, the shelf and its row, the primitives of a height-field scene."""
     from plan import primitives
-    from plan.collision import PlanningScene
+    from plan.planning_scene import PlanningScene
 
     scene = PlanningScene(
         gripper=prep.gripper,
@@ -289,8 +289,8 @@ def reorientable_unit(
     a worker)."""
     from plan import candidates as cand_lib
     from plan import primitives
-    from plan.collision import PlanningScene, pile_heightmap
     from plan.labels import reorientable_label
+    from plan.planning_scene import PlanningScene, pile_heightmap
     from rb import pipeline
     from sim import raycast, task
     from sim.robot import HOME_Q

@@ -35,8 +35,8 @@ from ml_collections import ConfigDict
 from plan import execute as execute_lib
 from plan import grasps as grasps_lib
 from plan import metric, primitives
-from plan.collision import PlanningScene, pile_heightmap
 from plan.ik import IKSolver
+from plan.planning_scene import PlanningScene, pile_heightmap
 from rb import reorient_methods
 from rbcore.errors import ConfigError, RenderError, unknown
 from rbcore.geometry import pose_inv, pose_mul

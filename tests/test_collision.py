@@ -1,5 +1,6 @@
-"""Tests of plan.collision: known colliding/free configurations, margins, the pile height field, the target
-and held objects, the self-collision derivation, and coarse-vs-dense edge checking."""
+"""Tests of plan.collision, plan.planning_scene and plan.self_collision_pairs: known colliding/free
+configurations, margins, the pile height field, the target and held objects, the self-collision derivation, and
+coarse-vs-dense edge checking."""
 
 import json
 
@@ -7,17 +8,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from plan.collision import (
-    Box,
-    CollisionChecker,
-    PlanningScene,
-    derive_self_collision,
-    pile_heightmap,
-    self_collision,
-    self_collision_path,
-)
+from plan.collision import CollisionChecker
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner
+from plan.planning_scene import Box, PlanningScene, pile_heightmap
+from plan.self_collision_pairs import derive_self_collision, self_collision, self_collision_path
 from rbcore.geometry import quat_from_two_vectors
 from sim import scene
 from sim.grippers import GRIPPERS
@@ -174,7 +169,7 @@ def test_self_collision_file_is_reproducible(gripper):
     g = GRIPPERS[gripper]
     path = self_collision_path(g)
     assert path.name == f"self_collision_{gripper}.json"
-    assert path.is_file(), f"missing {path}; run python -m plan.collision"
+    assert path.is_file(), f"missing {path}; run python -m plan.self_collision_pairs"
     assert json.loads(path.read_text()) == derive_self_collision(g).to_json()
     sc = self_collision(g)
     assert sc.gripper == gripper

@@ -144,9 +144,10 @@ def test_reachable_approach(position, axis, ok):
 
 
 def test_free_yaw_pick_keeps_the_grasp_point_and_axis_and_fixes_the_put(direct_task):
-    from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
+    from plan.collision import CollisionChecker
     from plan.ik import IKSolver
     from plan.planner import MotionPlanner
+    from plan.planning_scene import PlanningScene, pile_heightmap
     from rbcore.geometry import pose_inv, rotate
     from sim.robot import HOME_Q
 

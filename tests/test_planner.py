@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from plan.collision import Box, CollisionChecker, PlanningScene
+from plan.collision import CollisionChecker
 from plan.ik import IKSolver
 from plan.planner import MotionPlanner, PlanStatus, _segment_free, default_config, path_length
+from plan.planning_scene import Box, PlanningScene
 from rbcore.geometry import quat_from_two_vectors
 from sim.grippers import gripper
 from sim.robot import HOME_Q, JOINT_LIMITS

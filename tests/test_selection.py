@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from plan import candidates as cand_lib
-from plan.collision import pile_heightmap
+from plan.planning_scene import pile_heightmap
 from rb import pipeline, selection
 from rbcore.geometry import quat_angle
 from sim import raycast, task

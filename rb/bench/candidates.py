@@ -30,7 +30,7 @@ def bench_candidates(
     import numpy as np
 
     from plan import candidates as cand_lib
-    from plan.collision import pile_heightmap
+    from plan.planning_scene import pile_heightmap
     from rbcore.errors import ConfigError
     from sim import drops, objects, settle_engines, task
     from sim.grippers import DEFAULT_GRIPPER

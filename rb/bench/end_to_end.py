@@ -26,7 +26,8 @@ def checks_per_second(ts, n: int = 5000, seed: int = 0) -> float:
     :class:`sim.task.TaskScene`)."""
     import numpy as np
 
-    from plan.collision import CollisionChecker, PlanningScene, pile_heightmap
+    from plan.collision import CollisionChecker
+    from plan.planning_scene import PlanningScene, pile_heightmap
     from sim.robot import JOINT_LIMITS
 
     d = ts.new_data()

@@ -49,7 +49,7 @@ def _scene():
     """A fixed planning scene: a wall and two raised blocks of height field standing in for a pile."""
     import numpy as np
 
-    from plan.collision import Box, PlanningScene
+    from plan.planning_scene import Box, PlanningScene
 
     hm = np.zeros((128, 128), np.float32)
     hm[30:70, 40:90] = 0.12

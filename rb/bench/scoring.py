@@ -148,7 +148,7 @@ def bench_selection(n: int, gripper: "GripperSpec", cores: int | None, repeats: 
     import numpy as np
     from tqdm import tqdm
 
-    from plan.collision import pile_heightmap
+    from plan.planning_scene import pile_heightmap
     from rb import pipeline, selection
     from rb.evaluation import FIRST_EVAL_PILE
     from sim import pile as pile_lib
