@@ -6,8 +6,8 @@ rebuilt as :mod:`benchmarks.rest_fidelity` does and run again through :func:`rb.
 seed and pipeline config as the evaluation, ``try_direct=False``) up to
 :func:`rb.reorient_methods.pickable_pile_grasps`, which is intercepted: the real function runs first on the
 pipeline's own context and pile grasps (this must find none again: ``reproduced``), then each grasp is put through
-:func:`plan.primitives._plan_pick`'s checks one at a time (the primitives' own functions, called piecewise, in the
-same order, with the same configuration):
+:func:`plan.primitives.plan_pick_uncached`'s checks one at a time (the primitives' own functions, called piecewise,
+in the same order, with the same configuration):
 
 1. ``axis_toward_base``: :func:`primitives.reachable_approach` rejects the suction axis;
 2. ``pregrasp_below_surface``: :func:`primitives.tcp_point_blocked`;
@@ -23,7 +23,8 @@ same order, with the same configuration):
    ``lift_penetration`` tolerated): the lift;
 9. ``ok``.
 
-The piecewise funnel is checked against the real ``_plan_pick`` on the same random stream (``replica_agreement``).
+The piecewise funnel is checked against the real ``plan_pick_uncached`` on the same random stream
+(``replica_agreement``).
 Sensitivity (a task counts when >= 1 of its grasps passes): ``a_final_ignore_pile`` (pile left out on the last
 ``contact_free`` m of the approach), ``a_approach_ignore_pile`` (on the whole approach), ``b_margin0`` (checker margin
 0 instead of :data:`plan.planning_scene.DEFAULT_MARGIN`), ``b_margin0_thin`` (also the Panda link capsules 1 cm
@@ -162,8 +163,9 @@ def pick_funnel(
     ignore_pile_final: bool = False,
     ignore_pile_approach: bool = False,
 ) -> dict:
-    """:func:`plan.primitives._plan_pick` (free yaw) check by check, with the primitives' own functions; returns the
-    first failing stage and its details. ``ignore_pile_*``: the pile left out of the approach's end / all of it."""
+    """:func:`plan.primitives.plan_pick_uncached` (free yaw) check by check, with the primitives' own functions;
+    returns the first failing stage and its details. ``ignore_pile_*``: the pile left out of the approach's end / all
+    of it."""
     from plan import primitives as P
     from rbcore.geometry import pose_inv, pose_mul
 
@@ -177,7 +179,7 @@ def pick_funnel(
         T_pre = P.translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
         if P.tcp_point_blocked(ctx, T_pre):
             return {"stage": "pregrasp_below_surface"}
-        P._set_state(ctx, T_world_obj, None)
+        P.set_checker_state(ctx, T_world_obj, None)
         rejected: list[dict] = []
 
         def accept(q: np.ndarray) -> bool:
@@ -208,7 +210,7 @@ def pick_funnel(
         if not P._line_valid(ctx, approach, 0, n_free, margin=margin):
             hit = _first_invalid(ctx, approach, 0, n_free, margin, pile_classes)
             return {**out, "stage": f"approach_collision/{_dominant([hit])}", "hits": [hit]}
-        P._set_state(ctx, None, None)
+        P.set_checker_state(ctx, None, None)
         if ignore_pile_final:
             ctx.checker.ignore_pile(True)
         if not P._line_valid(ctx, approach, n_free, margin=margin):
@@ -220,19 +222,19 @@ def pick_funnel(
         lift = P.straight_line(ctx, q_grasp, P.translate_world(ctx.ik.fk(q_grasp), np.array([0.0, 0.0, c.lift_height])))
         if lift is None:
             return {**out, "stage": "lift_ik"}
-        P._set_state(ctx, None, None)
+        P.set_checker_state(ctx, None, None)
         if not P._line_valid(ctx, lift, 1):
             hit = _first_invalid(ctx, lift, 1, len(lift) - 1, 0.0, pile_classes)
-            P._set_state(ctx, T_world_obj, None)
+            P.set_checker_state(ctx, T_world_obj, None)
             return {**out, "stage": f"lift_robot_collision/{_dominant([hit])}", "hits": [hit]}
-        P._set_state(ctx, None, T_tcp_obj)
+        P.set_checker_state(ctx, None, T_tcp_obj)
         first = int(np.ceil(c.lift_free / c.cartesian_step))
         lm = -float(c.lift_penetration)
         if not P._line_valid(ctx, lift, first, margin=lm):
             hit = _first_invalid(ctx, lift, first, len(lift) - 1, lm, pile_classes)
-            P._set_state(ctx, T_world_obj, None)
+            P.set_checker_state(ctx, T_world_obj, None)
             return {**out, "stage": f"lift_object_collision/{_dominant([hit])}", "hits": [hit]}
-        P._set_state(ctx, T_world_obj, None)
+        P.set_checker_state(ctx, T_world_obj, None)
         return {**out, "stage": "ok"}
 
 
@@ -377,7 +379,7 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
     ctx, T, picks = seen["ctx"], seen["T"], seen["picks"]
     pile_classes = [cls for cls, _ in ctx.checker.scene.pile_objects]
     c = ctx.config
-    primitives._set_state(ctx, T, None)
+    primitives.set_checker_state(ctx, T, None)
     out.update(
         base_blocked=base_contacts(ctx.checker, pile_classes),
         base_blocked_margin0=base_contacts(ctx.checker, pile_classes, 0.0),
@@ -394,7 +396,7 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
         g = {"i": gi, **_geometry(T, G, c.pregrasp_distance, c.min_outward_approach)}
         # the real pick on a fixed stream, then the funnel on the same stream
         ctx.rng = np.random.default_rng([rec["run_seed"], gi, 99])
-        ok_real = primitives._plan_pick(ctx, T, G, HOME_Q, free_yaw=True) is not None
+        ok_real = primitives.plan_pick_uncached(ctx, T, G, HOME_Q, free_yaw=True) is not None
         for v in variants:
             ctx.rng = np.random.default_rng([rec["run_seed"], gi, 99])
             with _Variant(ctx, v) as flags:

@@ -179,15 +179,15 @@ def regrasp_label(
       offset: (3,) world offset of the pre-place from the goal pose.
       q_start: (7,) the arm's configuration (RRT start; IK seed).
       plan: Also plan the two RRT-Connect queries (reach the pre-grasp, carry to the pre-place); without, only
-        the waypoints and straight lines (:func:`plan.primitives.screen_transport`).
+        the waypoints and straight lines (:func:`plan.transport.screen_transport`).
     """
-    from plan import primitives
+    from plan import transport
 
     if plan:
         one = _one_grasp(T_obj_tcp)
-        done = primitives.plan_transport(ctx, T_world_obj, T_world_goal, one, offset, q_start, q_seed=q_start)
+        done = transport.plan_transport(ctx, T_world_obj, T_world_goal, one, offset, q_start, q_seed=q_start)
         return done is not None
-    found = primitives.screen_transport(ctx, T_world_obj, T_world_goal, T_obj_tcp, offset, q_start)
+    found = transport.screen_transport(ctx, T_world_obj, T_world_goal, T_obj_tcp, offset, q_start)
     return next(found, None) is not None
 
 
@@ -240,7 +240,7 @@ def reorientable_label(
       q_start: (7,) arm configuration the chain starts from.
       preput: Height (m) of the pre-put above the candidate.
     """
-    from plan import primitives
+    from plan import primitives, transport
 
     offset = np.array([0.0, 0.0, preput])
     pick = primitives.plan_pick(ctx, T_world_obj, T_obj_tcp, q_start, free_yaw=True)
@@ -248,7 +248,7 @@ def reorientable_label(
     put = primitives.plan_put(ctx, T_world_candidate, grasp, offset, q_start, free_yaw=pick is None)
     if pick is None or put is None:
         return ReorientableLabel(pick is not None, put is not None, False, float("nan"))
-    plan = primitives.plan_transport(
+    plan = transport.plan_transport(
         ctx, T_world_obj, T_world_candidate, _one_grasp(grasp), offset, q_start, pick_first=True
     )
     if plan is None:

@@ -7,10 +7,9 @@
   put pose, then moved in a straight line to the put pose and released; the gripper retreats along the same
   line. Two instances: *place* (the goal pose on the shelf; pre-place ``preplace_distance`` out of the opening)
   and *reorient* (a pose ``reorient_clearance`` above the table; pre-put ``reorient_above`` higher up).
-* **transport** = pick + transfer + put, for one of a set of grasps (object frame): the suction axis is fixed by
-  the grasp normal; its yaw is chosen by a free-yaw IK at the pre-put pose (then a few alternatives), and that
-  yaw fixes the pick's full TCP pose. With ``pick_first`` the roles swap: the yaw is chosen by a free-yaw IK at
-  the pre-grasp and fixes the put (for puts onto the open table, where the pick in the clutter is the hard side).
+
+Each primitive plans one motion; :mod:`plan.transport` composes a pick and a put, with the RRT-Connect paths
+between them, into one plan.
 
 Cheap tests come before costly ones: a grasp whose suction axis points back at the robot base is rejected
 before any IK (:func:`reachable_approach`); a grasp axis without a collision-free free-yaw pre-grasp is not
@@ -32,15 +31,12 @@ Other lines are checked with margin 0, free space (RRT) with the checker's margi
 from __future__ import annotations
 
 import contextlib
-import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from ml_collections import ConfigDict
 
 from plan.collision import CollisionChecker
-from plan.grasps import GraspSet
 from plan.ik import IKResult, IKSolver
 from plan.planner import MotionPlanner, PlanResult
 from plan.planning_scene import PlanningScene
@@ -80,10 +76,6 @@ def default_config() -> ConfigDict:
     return c
 
 
-# Where a transport can fail, in the order a grasp meets them (see :func:`diagnose_transport`).
-TRANSPORT_STAGES = ("pick_ik", "pick_approach", "pick_lift", "place_ik", "place_approach", "transport")
-
-
 PICK_CHECKS = ("all", "static")
 
 
@@ -105,8 +97,8 @@ class MotionContext:
       pick_cache: Pick plans by (object pose, grasp, free yaw): a pick does not depend on where the object goes
         (valid while the planning scene is unchanged).
       axis_cache: Whether a grasp axis has a collision-free pre-grasp for some yaw, by (object pose, grasp).
-      last_failure: The last stage (:data:`TRANSPORT_STAGES`) an uncached pick or put plan entered: where it failed,
-        when it failed.
+      last_failure: The last stage (:data:`plan.transport.TRANSPORT_STAGES`) an uncached pick or put plan entered:
+        where it failed, when it failed.
     """
 
     checker: CollisionChecker
@@ -195,34 +187,6 @@ class PutPlan:
     insert: np.ndarray
 
 
-@dataclass
-class TransportPlan:
-    """A complete pick -> transfer -> put plan.
-
-    Attributes:
-      grasp_index: Index of the grasp used in the grasp set.
-      pick: The pick.
-      put: The put.
-      to_pregrasp: (k, 7) RRT path from the start configuration to the pre-grasp (object not held).
-      transfer: (k, 7) RRT path from the end of the lift to the pre-put (object held).
-      planning_time: Wall-clock seconds spent, screening of rejected grasps included.
-      length: Sum |dq| over all paths (rad), the retreat (reverse of the insert) included.
-    """
-
-    grasp_index: int
-    pick: PickPlan
-    put: PutPlan
-    to_pregrasp: np.ndarray
-    transfer: np.ndarray
-    planning_time: float = 0.0
-
-    @property
-    def length(self) -> float:
-        """Trajectory length sum |dq| (rad) of all segments, retreat included."""
-        paths = (self.to_pregrasp, self.pick.approach, self.pick.lift, self.transfer, self.put.insert, self.put.insert)
-        return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in paths))
-
-
 def translate_world(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Pose T (7,) moved by a world-frame offset (3,)."""
     out = np.asarray(T, dtype=float).copy()
@@ -242,7 +206,7 @@ def yawed(T: np.ndarray, angle: float) -> np.ndarray:
     return pose_mul(T, np.array([0.0, 0.0, 0.0, *axis_angle_to_quat(Z_AXIS, angle)]))
 
 
-def _set_state(ctx: MotionContext, T_world_target: np.ndarray | None, T_tcp_obj: np.ndarray | None) -> None:
+def set_checker_state(ctx: MotionContext, T_world_target: np.ndarray | None, T_tcp_obj: np.ndarray | None) -> None:
     """Target hulls at a pose (or removed) and the object attached (or not)."""
     ctx.checker.set_target_pose(T_world_target)
     if T_tcp_obj is None:
@@ -290,7 +254,7 @@ def tcp_point_blocked(ctx: MotionContext, T_world_tcp: np.ndarray) -> bool:
     return bool(z < ctx.checker.surface_height(float(x), float(y)))
 
 
-def _preput_reachable(
+def preput_reachable(
     ctx: MotionContext, T_world_obj_put: np.ndarray, T_obj_tcp: np.ndarray, offset: np.ndarray
 ) -> bool:
     """:func:`reachable_approach` at the pre-put of a grasp (7,); yaw-independent, so it may run before a pick."""
@@ -320,7 +284,7 @@ def plan_pick(
     """
     key = np.concatenate([T_world_obj, T_obj_tcp, [float(free_yaw)]]).tobytes()
     if key not in ctx.pick_cache:
-        ctx.pick_cache[key] = _plan_pick(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw)
+        ctx.pick_cache[key] = plan_pick_uncached(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw)
     return ctx.pick_cache[key]
 
 
@@ -340,7 +304,7 @@ def _pregrasp_ik(
     T_pre = translate_local(T_grasp, np.array([0.0, 0.0, -c.pregrasp_distance]))
     if tcp_point_blocked(ctx, T_pre):
         return None
-    _set_state(ctx, T_world_obj, None)
+    set_checker_state(ctx, T_world_obj, None)
     r = ctx.ik.solve(
         T_pre, q_init=q_seed, rng=ctx.rng, free_yaw=free_yaw, max_restarts=c.ik_restarts, accept=ctx.checker.is_valid
     )
@@ -359,7 +323,7 @@ def _pick_checks(ctx: MotionContext):
         ctx.checker.ignore_pile(False)
 
 
-def _plan_pick(
+def plan_pick_uncached(
     ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool
 ) -> PickPlan | None:
     """Uncached :func:`plan_pick`."""
@@ -370,7 +334,7 @@ def _plan_pick(
 def _plan_pick_checked(
     ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray, free_yaw: bool
 ) -> PickPlan | None:
-    """:func:`_plan_pick` in the checker's current state."""
+    """:func:`plan_pick_uncached` in the checker's current state."""
     c = ctx.config
     found = _pregrasp_ik(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw)
     if found is None:
@@ -387,7 +351,7 @@ def _plan_pick_checked(
     n_free = int(np.floor((c.pregrasp_distance - c.contact_free) / c.cartesian_step))
     if not _line_valid(ctx, approach, 0, n_free, margin=-float(c.pick_penetration)):
         return None
-    _set_state(ctx, None, None)
+    set_checker_state(ctx, None, None)
     if not _line_valid(ctx, approach, n_free, margin=-float(c.pick_penetration)):
         return None
     q_grasp = approach[-1]
@@ -396,12 +360,12 @@ def _plan_pick_checked(
     lift = straight_line(ctx, q_grasp, translate_world(ctx.ik.fk(q_grasp), np.array([0.0, 0.0, c.lift_height])))
     if lift is None:
         return None
-    _set_state(ctx, None, None)
+    set_checker_state(ctx, None, None)
     ok = _line_valid(ctx, lift, 1)  # the first step leaves the contact (the cup may touch the height field)
     if ok:
-        _set_state(ctx, None, T_tcp_obj)
+        set_checker_state(ctx, None, T_tcp_obj)
         ok = _line_valid(ctx, lift, int(np.ceil(c.lift_free / c.cartesian_step)), margin=-float(c.lift_penetration))
-    _set_state(ctx, T_world_obj, None)
+    set_checker_state(ctx, T_world_obj, None)
     if not ok:
         return None
     return PickPlan(
@@ -429,11 +393,11 @@ def plan_put(
     """
     key = np.concatenate([T_world_obj_put, T_obj_tcp, offset, [float(free_yaw)]]).tobytes()
     if key not in ctx.put_cache:
-        ctx.put_cache[key] = _plan_put(ctx, T_world_obj_put, T_obj_tcp, offset, q_seed, free_yaw)
+        ctx.put_cache[key] = plan_put_uncached(ctx, T_world_obj_put, T_obj_tcp, offset, q_seed, free_yaw)
     return ctx.put_cache[key]
 
 
-def _plan_put(
+def plan_put_uncached(
     ctx: MotionContext,
     T_world_obj_put: np.ndarray,
     T_obj_tcp: np.ndarray,
@@ -444,11 +408,11 @@ def _plan_put(
     """Uncached :func:`plan_put`."""
     c = ctx.config
     ctx.last_failure = "place_ik"
-    if not _preput_reachable(ctx, T_world_obj_put, T_obj_tcp, offset):
+    if not preput_reachable(ctx, T_world_obj_put, T_obj_tcp, offset):
         return None
     T_obj_pre = translate_world(T_world_obj_put, offset)
     T_tcp_pre = pose_mul(T_obj_pre, T_obj_tcp)
-    _set_state(ctx, None, None)
+    set_checker_state(ctx, None, None)
 
     def accept(q: np.ndarray) -> bool:
         ctx.checker.attach(ctx.target_class, pose_mul(pose_inv(ctx.ik.fk(q)), T_obj_pre))
@@ -465,60 +429,10 @@ def _plan_put(
     insert = straight_line(ctx, r.q, T_tcp_put)
     if insert is None:
         return None
-    _set_state(ctx, None, T_tcp_obj)
+    set_checker_state(ctx, None, T_tcp_obj)
     ok = _line_valid(ctx, insert)
-    _set_state(ctx, None, None)
+    set_checker_state(ctx, None, None)
     return PutPlan(T_tcp_obj=T_tcp_obj, q_preput=r.q, insert=insert) if ok else None
-
-
-def _put_variants(
-    ctx: MotionContext, T_world_obj_put: np.ndarray, T_obj_tcp: np.ndarray, offset: np.ndarray, q_seed: np.ndarray
-):
-    """Put plans for one grasp axis: the free-yaw solution, then fixed yaws turned from it (lazily)."""
-    first = plan_put(ctx, T_world_obj_put, T_obj_tcp, offset, q_seed, free_yaw=True)
-    if first is None:  # no collision-free pre-put for any yaw was found; fixed yaws are harder still
-        return
-    yield first
-    base = pose_inv(first.T_tcp_obj)
-    for angle in ctx.config.extra_yaws:
-        p = plan_put(ctx, T_world_obj_put, yawed(base, float(angle)), offset, q_seed, free_yaw=False)
-        if p is not None:
-            yield p
-
-
-def screen_transport(
-    ctx: MotionContext,
-    T_world_obj_from: np.ndarray,
-    T_world_obj_to: np.ndarray,
-    T_obj_tcp: np.ndarray,
-    offset: np.ndarray,
-    q_seed: np.ndarray,
-    pick_first: bool = False,
-):
-    """(pick, put) pairs for one grasp whose waypoints and straight lines are all feasible (no RRT), lazily.
-
-    The yaw about the suction axis is chosen at the put (default) or, with ``pick_first``, at the pick.
-    """
-    if pick_first:
-        # The suction axis at the pre-put does not depend on the yaw the pick will choose: test it before any IK.
-        if not _preput_reachable(ctx, T_world_obj_to, T_obj_tcp, offset):
-            return
-        for k, pick in enumerate(_pick_variants(ctx, T_world_obj_from, T_obj_tcp, q_seed)):
-            # Relaxation (cached), once the pick is known to work: without a collision-free pre-put for some yaw
-            # about the axis, no fixed yaw will have one.
-            if k == 0 and plan_put(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed, free_yaw=True) is None:
-                return
-            # Seeded at the end of the lift: a pre-put near it makes a short transfer.
-            put = plan_put(ctx, T_world_obj_to, pick.T_obj_tcp, offset, pick.lift[-1], free_yaw=False)
-            if put is not None:
-                yield pick, put
-        return
-    if not pregrasp_axis_feasible(ctx, T_world_obj_from, T_obj_tcp, q_seed):
-        return
-    for put in _put_variants(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed):
-        pick = plan_pick(ctx, T_world_obj_from, pose_inv(put.T_tcp_obj), q_seed)
-        if pick is not None:
-            yield pick, put
 
 
 def pregrasp_axis_feasible(
@@ -534,134 +448,3 @@ def pregrasp_axis_feasible(
         with _pick_checks(ctx):
             ctx.axis_cache[key] = _pregrasp_ik(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw=True) is not None
     return ctx.axis_cache[key]
-
-
-def _pick_variants(ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray):
-    """Pick plans for one grasp axis: the free-yaw solution, then fixed yaws turned from it (lazily)."""
-    first = plan_pick(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw=True)
-    if first is None:
-        return
-    yield first
-    for angle in ctx.config.extra_yaws:
-        p = plan_pick(ctx, T_world_obj, yawed(first.T_obj_tcp, float(angle)), q_seed)
-        if p is not None:
-            yield p
-
-
-def plan_transport(
-    ctx: MotionContext,
-    T_world_obj_from: np.ndarray,
-    T_world_obj_to: np.ndarray,
-    grasps: GraspSet,
-    offset: np.ndarray,
-    q_start: np.ndarray,
-    order: Sequence[int] | None = None,
-    q_seed: np.ndarray | None = None,
-    pick_first: bool = False,
-) -> TransportPlan | None:
-    """Pick the object at one pose and put it at another, with the first grasp (in ``order``) that fully plans.
-
-    Args:
-      ctx: Planning context; the checker's target hulls are moved to ``T_world_obj_from``.
-      T_world_obj_from: (7,) current object pose.
-      T_world_obj_to: (7,) put pose.
-      grasps: Candidate grasps (object frame).
-      offset: (3,) world offset of the pre-put from the put pose.
-      q_start: (7,) current arm configuration (start of the RRT to the pre-grasp).
-      order: Grasp indices to try (default: all, in order).
-      q_seed: IK seed (default ``q_start``).
-      pick_first: Choose the yaw about the suction axis at the pick rather than at the put.
-
-    Returns:
-      The plan, or None if no grasp gave one within ``max_transport_candidates`` RRT attempts.
-    """
-    t0 = time.perf_counter()
-    seed = np.asarray(q_start if q_seed is None else q_seed, dtype=float)
-    attempts = 0
-    for gi in range(len(grasps)) if order is None else order:
-        for pick, put in screen_transport(
-            ctx, T_world_obj_from, T_world_obj_to, grasps.T_obj_tcp[gi], offset, seed, pick_first
-        ):
-            attempts += 1
-            _set_state(ctx, T_world_obj_from, None)
-            reach = ctx.rrt(q_start, pick.q_pregrasp)
-            if reach.success:
-                _set_state(ctx, None, pick.T_tcp_obj)
-                carry = ctx.rrt(pick.lift[-1], put.q_preput)
-                _set_state(ctx, T_world_obj_from, None)
-                if carry.success:
-                    assert reach.path is not None and carry.path is not None
-                    return TransportPlan(gi, pick, put, reach.path, carry.path, time.perf_counter() - t0)
-            if attempts >= ctx.config.max_transport_candidates:
-                return None
-            break  # another yaw of the same grasp rarely fixes an RRT failure; try the next grasp
-    _set_state(ctx, T_world_obj_from, None)
-    return None
-
-
-def replan_put(
-    ctx: MotionContext, plan: TransportPlan, T_tcp_obj: np.ndarray, T_world_obj_to: np.ndarray, offset: np.ndarray
-) -> tuple[np.ndarray, PutPlan] | None:
-    """Adapts the transfer and put of a plan to the grasp actually made (T_tcp_obj (7,) measured after suction).
-
-    Returns:
-      (transfer path, put plan) for the measured grasp, or None if neither the adapted nor a new path works.
-    """
-    T_obj_tcp = pose_inv(T_tcp_obj)
-    put = _plan_put(ctx, T_world_obj_to, T_obj_tcp, offset, plan.put.q_preput, free_yaw=False)
-    if put is None:
-        return None
-    _set_state(ctx, None, T_tcp_obj)
-    transfer = plan.transfer.copy()
-    transfer[0] = plan.pick.lift[-1]
-    transfer = np.vstack([transfer, put.q_preput[None]])
-    if ctx.checker.path_valid(transfer, 0.01, margin=0.0) is not None:
-        r = ctx.rrt(plan.pick.lift[-1], put.q_preput)
-        if not r.success or r.path is None:
-            _set_state(ctx, None, None)
-            return None
-        transfer = r.path
-    _set_state(ctx, None, None)
-    return transfer, put
-
-
-def diagnose_transport(
-    ctx: MotionContext,
-    T_world_obj_from: np.ndarray,
-    T_world_obj_to: np.ndarray,
-    grasps: GraspSet,
-    offset: np.ndarray,
-    q_seed: np.ndarray,
-    rng: np.random.Generator,
-) -> tuple[str, ...]:
-    """Why each grasp's transport fails: the first stage of :data:`TRANSPORT_STAGES` it does not pass.
-
-    Each grasp's pick and put are planned on their own, each with a free yaw about the suction axis (relaxations of
-    the coupled plan); the stage is the first failing one in the order a grasp meets them, pick before put. A grasp
-    whose pick and put both plan gets ``transport``: the coupled plan (one yaw for both), its RRT queries or the
-    attempt limit of :func:`plan_transport` failed it. Plans are not cached and IK restarts draw from ``rng``, not
-    the context's generator, so the diagnosis does not change what later plans find. For a transport that
-    :func:`plan_transport` could not plan, the furthest stage over the grasps (:func:`furthest_stage`) says where it
-    failed.
-    """
-    stages = []
-    saved, ctx.rng = ctx.rng, rng
-    try:
-        for gi in range(len(grasps)):
-            T_obj_tcp = grasps.T_obj_tcp[gi]
-            if (
-                _plan_pick(ctx, T_world_obj_from, T_obj_tcp, q_seed, free_yaw=True) is None
-                or _plan_put(ctx, T_world_obj_to, T_obj_tcp, offset, q_seed, free_yaw=True) is None
-            ):
-                stages.append(ctx.last_failure)
-            else:
-                stages.append("transport")
-    finally:
-        ctx.rng = saved
-        _set_state(ctx, T_world_obj_from, None)
-    return tuple(stages)
-
-
-def furthest_stage(stages: Sequence[str]) -> str:
-    """The latest of :data:`TRANSPORT_STAGES` among ``stages`` (``pick_ik`` for none)."""
-    return max(stages, key=TRANSPORT_STAGES.index, default="pick_ik")

@@ -6,8 +6,8 @@
    their simulator poses (``scene = "geometry"``, as the original checked the real geometry) or the pile's 2.5-D
    height field (``scene = "heightmap"``, the perception option).
 2. **Direct**: from the start configuration (above the pile, where the original's camera looks from), pick the
-   target with a goal grasp and place it (:func:`plan.primitives.plan_transport`). When it does not plan, the
-   stage where each goal grasp fails is diagnosed (:func:`plan.primitives.diagnose_transport`).
+   target with a goal grasp and place it (:func:`plan.transport.plan_transport`). When it does not plan, the
+   stage where each goal grasp fails is diagnosed (:func:`plan.transport.diagnose_transport`).
 3. Otherwise **reorient** with a method of :mod:`rb.reorient_methods`: pick the target in the pile, put it down
    at the method's pose, release, let it settle; then regrasp it with a goal grasp and place it.
 4. Every motion is time-parametrised and executed on the simulated Panda (:mod:`plan.execute`) with suction
@@ -34,7 +34,7 @@ from ml_collections import ConfigDict
 
 from plan import execute as execute_lib
 from plan import grasps as grasps_lib
-from plan import metric, primitives
+from plan import metric, primitives, transport
 from plan.ik import IKSolver
 from plan.planning_scene import PlanningScene, pile_heightmap
 from rb import reorient_methods
@@ -131,7 +131,7 @@ class TaskResult:
       method: Reorientation method (None: direct pick-and-place only).
       target_class: Class of the target object.
       direct: Direct pick-and-place was planned (no reorientation needed; False when not tried).
-      direct_stage: Where direct pick-and-place failed (:data:`plan.primitives.TRANSPORT_STAGES`, or
+      direct_stage: Where direct pick-and-place failed (:data:`plan.transport.TRANSPORT_STAGES`, or
         ``no_goal_grasp``); "" when it planned, was not tried or not diagnosed.
       reoriented: A reorientation was executed.
       reorient_success: After the reorientation a goal grasp could be planned (None when not reoriented).
@@ -349,7 +349,7 @@ def _tcp_pose(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
 def _execute_transport(
     run: _Run,
     ctx: primitives.MotionContext,
-    plan: primitives.TransportPlan,
+    plan: transport.TransportPlan,
     T_world_obj_to: np.ndarray,
     offset: np.ndarray,
     stage: str,
@@ -379,7 +379,7 @@ def _execute_transport(
     mujoco.mj_forward(run.m, run.d)
     with _Clock(run):
         T_tcp_obj = pose_mul(pose_inv(_tcp_pose(run.m, run.d)), run.target_pose())
-        adapted = primitives.replan_put(ctx, plan, T_tcp_obj, T_world_obj_to, offset)
+        adapted = transport.replan_put(ctx, plan, T_tcp_obj, T_world_obj_to, offset)
     transfer, put = adapted if adapted is not None else (plan.transfer, plan.put)
     run.move(f"{stage}/transfer", transfer)
     run.move(f"{stage}/insert", put.insert)
@@ -449,12 +449,12 @@ def run_task(
         ctx, heightmap = _context(run, rng, T0)
         goal = goal_grasps(ts, d, rng, c.grasps)
         if try_direct and len(goal):
-            plan = primitives.plan_transport(ctx, T0, goal_pose, goal, place_offset, q_start, q_seed=HOME_Q)
+            plan = transport.plan_transport(ctx, T0, goal_pose, goal, place_offset, q_start, q_seed=HOME_Q)
     direct = plan is not None
     if try_direct and not direct and len(goal) and c.diagnose:
         # Its own generator: the diagnosis must not change what the reorientation then finds.
-        direct_stage = primitives.furthest_stage(
-            primitives.diagnose_transport(
+        direct_stage = transport.furthest_stage(
+            transport.diagnose_transport(
                 ctx, T0, goal_pose, goal, place_offset, HOME_Q, np.random.default_rng([seed, 1])
             )
         )
@@ -516,7 +516,7 @@ def run_task(
                         k: v for k, v in ctx.put_cache.items() if v is not None
                     }
                     ctx, _ = _context(run, rng, T1, found_puts, c.regrasp_ik_restarts)
-                    plan = primitives.plan_transport(
+                    plan = transport.plan_transport(
                         ctx, T1, goal_pose, goal, place_offset, run.q_plan(), list(choice.place_order), HOME_Q
                     )
                 reorient_success = plan is not None

@@ -35,6 +35,7 @@ from ml_collections import ConfigDict
 
 from plan import grasps as grasps_lib
 from plan import primitives, reorient
+from plan import transport as transport_lib
 from rbcore.errors import ConfigError, unknown
 from rbcore.geometry import axis_angle_to_quat, quat_mul, quat_normalize, rotate
 from sim import objects as object_registry
@@ -111,7 +112,7 @@ class ReorientChoice:
       selection: The learned selection the pose came from (``reorientbot`` only), for pictures.
     """
 
-    transport: primitives.TransportPlan
+    transport: transport_lib.TransportPlan
     pose: np.ndarray
     place_order: tuple[int, ...]
     poses_tried: int
@@ -175,7 +176,7 @@ def plan_heuristic(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientC
     for tried, quat in enumerate(yaws, start=1):
         R = reorient.pose_on_table(quat, np.asarray(h.xy), pts, job.primitives_config.reorient_clearance)
         order = [int(i) for i in job.rng.choice(len(pool), size=min(int(h.pick_grasps), len(pool)), replace=False)]
-        plan = primitives.plan_transport(
+        plan = transport_lib.plan_transport(
             ctx, job.T_world_obj, R, pool, above, job.q_start, order=order, q_seed=HOME_Q, pick_first=True
         )
         if plan is not None:
@@ -217,13 +218,13 @@ def plan_heuristic_screen(ctx: primitives.MotionContext, job: ReorientJob) -> Re
         for xy in positions:
             R = reorient.pose_on_table(quat, xy, pts, job.primitives_config.reorient_clearance)
             R_rest = reorient.pose_on_table(quat, xy, pts, 0.0)
-            feasible = primitives.screen_transport(
+            feasible = transport_lib.screen_transport(
                 ctx, R_rest, ts.goal.goal_pose, goal.T_obj_tcp[gi], job.place_offset, HOME_Q
             )
             if next(feasible, None) is None:
                 continue
             tried += 1
-            plan = primitives.plan_transport(
+            plan = transport_lib.plan_transport(
                 ctx, job.T_world_obj, R, picks, above, job.q_start, order=pick_order, q_seed=HOME_Q, pick_first=True
             )
             if plan is not None:
@@ -300,7 +301,7 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
         scored = [int(i) for i in sel.pick_order[k]]
         seen = set(scored)
         order = scored + [i for i in usable if i not in seen]
-        plan = primitives.plan_transport(
+        plan = transport_lib.plan_transport(
             ctx, job.T_world_obj, R, picks, above, job.q_start, order=order, q_seed=HOME_Q, pick_first=True
         )
         if plan is not None:

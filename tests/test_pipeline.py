@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from plan import grasps as grasps_lib
-from plan import primitives
+from plan import primitives, transport
 from plan.metric import SUCCESS_AUC
 from rb import cli, pipeline, reorient_methods
 from rbcore.errors import ConfigError
@@ -71,7 +71,7 @@ def test_heuristic_reorientation_end_to_end():
     # heuristic reorients it.
     ts = task.build_task_scene(task.Task(1003, "right"), "i_shape")
     r = pipeline.run_task(ts, method="heuristic", seed=0)
-    assert not r.direct and r.direct_stage in primitives.TRANSPORT_STAGES
+    assert not r.direct and r.direct_stage in transport.TRANSPORT_STAGES
     assert r.reoriented and r.reorient_success and r.method == "heuristic"
     assert r.placed and r.success, r.failure
     stages = {m.name.split("/")[0] for m in r.motions}
@@ -101,7 +101,7 @@ def test_direct_filter_diagnoses_where_it_fails():
     ts = task.build_task_scene(task.Task(1000, "front"), "i_shape", pile=_spread_pile(1000))
     r = pipeline.run_task(ts, method=None, seed=0)
     assert not r.direct and not r.reoriented and not r.placed and not r.success
-    assert r.failure_stage == "direct" and r.direct_stage in primitives.TRANSPORT_STAGES
+    assert r.failure_stage == "direct" and r.direct_stage in transport.TRANSPORT_STAGES
     assert r.direct_stage in r.failure
     with pytest.raises(ConfigError, match="unknown reorientation method 'magic'"):
         pipeline.run_task(ts, method="magic")
@@ -183,7 +183,7 @@ def test_free_yaw_pick_keeps_the_grasp_point_and_axis_and_fixes_the_put(direct_t
         np.testing.assert_allclose(pick.T_obj_tcp[:3], picks.T_obj_tcp[gi, :3], atol=1e-9)
         cos = rotate(pick.T_obj_tcp[3:], z) @ rotate(picks.T_obj_tcp[gi, 3:], z)
         assert cos > np.cos(np.deg2rad(1.5))
-        for p, put in primitives.screen_transport(
+        for p, put in transport.screen_transport(
             ctx, T0, R, picks.T_obj_tcp[gi], np.array([0.0, 0.0, 0.1]), HOME_Q, pick_first=True
         ):
             np.testing.assert_allclose(pose_inv(put.T_tcp_obj), p.T_obj_tcp, atol=5e-3)  # IK tolerances

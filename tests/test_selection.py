@@ -192,7 +192,7 @@ def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch
     monkeypatch.setattr(rm, "pickable_pile_grasps", lambda ctx, T, picks: [0])
     monkeypatch.setattr(selection, "select", lambda *a, **k: sel)
     monkeypatch.setattr(rm, "regrasp_screen", lambda ctx, job, R, gi: screened.append(R[0]))
-    monkeypatch.setattr(rm.primitives, "plan_transport", lambda ctx, T, R, *a, **k: planned.append(R[0]))
+    monkeypatch.setattr(rm.transport_lib, "plan_transport", lambda ctx, T, R, *a, **k: planned.append(R[0]))
     c = rm.default_config()
     c.reorientbot.screen_fallback = fallback
     job = rm.ReorientJob(
