@@ -14,8 +14,9 @@ primitives plan one motion each and know nothing of these.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -34,6 +35,8 @@ from plan.primitives import (
     yawed,
 )
 from rbcore.geometry import pose_inv
+
+_Plan = TypeVar("_Plan", PickPlan, PutPlan)
 
 # Where a transport can fail, in the order a grasp meets them (see :func:`diagnose_transport`).
 TRANSPORT_STAGES = ("pick_ik", "pick_approach", "pick_lift", "place_ik", "place_approach", "transport")
@@ -67,19 +70,32 @@ class TransportPlan:
         return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in paths))
 
 
+def _yaw_variants(
+    ctx: MotionContext, plan_at: Callable[[np.ndarray, bool], _Plan | None], T_obj_tcp: np.ndarray, grasp_of
+) -> Iterator[_Plan]:
+    """Plans for one grasp axis, lazily: ``plan_at(T_obj_tcp, free_yaw=True)``, then, if it planned, fixed yaws
+    (``extra_yaws``) turned from the grasp it chose (``grasp_of(plan)``, object frame)."""
+    first = plan_at(T_obj_tcp, True)
+    if first is None:  # nothing for any yaw about the axis; fixed yaws are harder still
+        return
+    yield first
+    base = grasp_of(first)
+    for angle in ctx.config.extra_yaws:
+        p = plan_at(yawed(base, float(angle)), False)
+        if p is not None:
+            yield p
+
+
 def _put_variants(
     ctx: MotionContext, T_world_obj_put: np.ndarray, T_obj_tcp: np.ndarray, offset: np.ndarray, q_seed: np.ndarray
 ):
     """Put plans for one grasp axis: the free-yaw solution, then fixed yaws turned from it (lazily)."""
-    first = plan_put(ctx, T_world_obj_put, T_obj_tcp, offset, q_seed, free_yaw=True)
-    if first is None:  # no collision-free pre-put for any yaw was found; fixed yaws are harder still
-        return
-    yield first
-    base = pose_inv(first.T_tcp_obj)
-    for angle in ctx.config.extra_yaws:
-        p = plan_put(ctx, T_world_obj_put, yawed(base, float(angle)), offset, q_seed, free_yaw=False)
-        if p is not None:
-            yield p
+    return _yaw_variants(
+        ctx,
+        lambda T, free: plan_put(ctx, T_world_obj_put, T, offset, q_seed, free_yaw=free),
+        T_obj_tcp,
+        lambda put: pose_inv(put.T_tcp_obj),
+    )
 
 
 def screen_transport(
@@ -119,14 +135,12 @@ def screen_transport(
 
 def _pick_variants(ctx: MotionContext, T_world_obj: np.ndarray, T_obj_tcp: np.ndarray, q_seed: np.ndarray):
     """Pick plans for one grasp axis: the free-yaw solution, then fixed yaws turned from it (lazily)."""
-    first = plan_pick(ctx, T_world_obj, T_obj_tcp, q_seed, free_yaw=True)
-    if first is None:
-        return
-    yield first
-    for angle in ctx.config.extra_yaws:
-        p = plan_pick(ctx, T_world_obj, yawed(first.T_obj_tcp, float(angle)), q_seed)
-        if p is not None:
-            yield p
+    return _yaw_variants(
+        ctx,
+        lambda T, free: plan_pick(ctx, T_world_obj, T, q_seed, free_yaw=free),
+        T_obj_tcp,
+        lambda pick: pick.T_obj_tcp,
+    )
 
 
 def plan_transport(
