@@ -35,7 +35,7 @@ STAGES = ("none", "axis", "ik", "free_of_robot_table_shelf", "free_of_pile")
 def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str, str, str]]:
     """(task, target class, furthest stage) for the three faces of one task seed."""
     from plan import primitives
-    from rb import evaluation, pipeline
+    from rb import evaluation, pipeline, task_execution
     from rbcore.geometry import pose_mul
     from sim import shelf, task
     from sim.robot import HOME_Q
@@ -49,7 +49,7 @@ def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str,
         ts = task.build_task_scene(task.Task(pile_seed, face, target), gripper, pile=p)
         c = pipeline.default_config()
         rng = np.random.default_rng(0)
-        run = pipeline._Run(ts, ts.new_data(pipeline.start_configuration(gripper, c)), None, c, None)  # type: ignore[arg-type]
+        run = task_execution.TaskRun(ts, ts.new_data(pipeline.start_configuration(gripper, c)), None, c, None)  # type: ignore[arg-type]
         T0 = run.target_pose()
         ctx, _ = pipeline._context(run, rng, T0)
         goal = pipeline.goal_grasps(ts, run.d, rng, c.grasps)

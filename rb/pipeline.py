@@ -10,10 +10,10 @@
    stage where each goal grasp fails is diagnosed (:func:`plan.transport.diagnose_transport`).
 3. Otherwise **reorient** with a method of :mod:`rb.reorient_methods`: pick the target in the pile, put it down
    at the method's pose, release, let it settle; then regrasp it with a goal grasp and place it.
-4. Every motion is time-parametrised and executed on the simulated Panda (:mod:`plan.execute`) with suction
-   (:class:`sim.suction.Suction`); the robot's contacts other than the suction cup's with the target are
-   counted at every step (:class:`plan.execute.ContactMonitor`) and fail the task; the placed pose is scored by
-   ADD-S AUC (:mod:`plan.metric`).
+4. Every motion is time-parametrised and executed on the simulated Panda (:mod:`rb.task_execution`, on
+   :mod:`plan.execute`) with suction (:class:`sim.suction.Suction`); the robot's contacts other than the suction
+   cup's with the target are counted at every step (:class:`plan.execute.ContactMonitor`) and fail the task; the
+   placed pose is scored by ADD-S AUC (:mod:`plan.metric`).
 
 Planning time is wall clock of all planning work (grasp sampling, IK, collision checks, RRT); execution time is
 simulated time of the arm's motions and of letting the object settle. The reorientation's own figures (the
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -37,15 +37,13 @@ from plan import grasps as grasps_lib
 from plan import metric, primitives, transport
 from plan.ik import IKSolver
 from plan.planning_scene import PlanningScene, pile_heightmap
-from rb import reorient_methods
-from rbcore.errors import ConfigError, RenderError, unknown
-from rbcore.geometry import pose_inv, pose_mul
+from rb import reorient_methods, task_execution
+from rbcore.errors import ConfigError, unknown
 from rbcore.world import PILE_CENTER_XY
-from sim import drops, raycast, render, shelf
+from sim import drops, raycast, shelf
 from sim import objects as object_registry
 from sim.grippers import GripperSpec
-from sim.robot import HOME_Q, JOINT_LIMITS, joint_qpos_adr
-from sim.settle import SettleParams, WindowSettle
+from sim.robot import HOME_Q
 from sim.suction import Suction
 from sim.task import TaskScene
 
@@ -101,24 +99,6 @@ def start_configuration(gripper: GripperSpec, config: ConfigDict | None = None) 
     if not r.converged:
         raise ConfigError(f"camera_tcp {tuple(c.camera_tcp)} is out of the {gripper.name} arm's reach")
     return r.q
-
-
-@dataclass(frozen=True)
-class MotionRecord:
-    """One executed arm motion.
-
-    Attributes:
-      name: ``reach``, ``approach``, ``seek``, ``lift``, ``transfer``, ``insert``, ``retreat`` (with a stage
-        prefix).
-      execution_time: Simulated seconds (trajectory and final hold).
-      length: Sum |dq| (rad).
-      max_tracking_error: Largest joint tracking error during the motion (rad).
-    """
-
-    name: str
-    execution_time: float
-    length: float
-    max_tracking_error: float
 
 
 @dataclass(frozen=True)
@@ -183,7 +163,7 @@ class TaskResult:
     contact_pairs: str
     n_checks: int
     arm_motion_times: tuple[float, ...]
-    motions: tuple[MotionRecord, ...]
+    motions: tuple[task_execution.MotionRecord, ...]
     failure_stage: str
     failure: str
     pictures: tuple[Path, ...] = ()
@@ -202,79 +182,8 @@ FAILURE_STAGES = (
 )
 
 
-@dataclass
-class _Run:
-    """Mutable state of one task's execution (host loop)."""
-
-    ts: TaskScene
-    d: mujoco.MjData
-    suction: Suction
-    config: ConfigDict
-    out: Path | None
-    planning_time: float = 0.0
-    n_checks: int = 0
-    motions: list[MotionRecord] = field(default_factory=list)
-    pictures: list[Path] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-    extra_time: float = 0.0
-    contacts: execute_lib.ContactMonitor | None = None
-    released: dict[str, np.ndarray] = field(default_factory=dict)  # stage -> the target's pose when the cup let go
-
-    @property
-    def m(self) -> mujoco.MjModel:
-        return self.ts.world.model
-
-    def q(self) -> np.ndarray:
-        return self.d.qpos[joint_qpos_adr(self.m)].copy()
-
-    def q_plan(self) -> np.ndarray:
-        """The arm's configuration as a planning start: clipped into the joint limits, which the position servos
-        can overshoot by a little after a motion that ends at a limit (execution starts from the true q)."""
-        return np.clip(self.q(), JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1])
-
-    def target_pose(self) -> np.ndarray:
-        return self.ts.world.object_poses(self.d)[self.ts.target]
-
-    def move(self, name: str, path: np.ndarray, until=None) -> bool:
-        """Executes a path from the arm's current configuration; returns whether ``until`` stopped it."""
-        path = np.vstack([self.q()[None], np.asarray(path)[1:]])
-        traj = execute_lib.time_parametrize(path, self.config.execute, execute_lib.PANDA_MAX_VELOCITY)
-        r = execute_lib.execute(self.m, self.d, traj, self.config.execute, on_step=self.contacts, until=until)
-        self.motions.append(MotionRecord(name, r.duration, traj.length, r.max_tracking_error))
-        return r.stopped
-
-    def hold(self, seconds: float) -> None:
-        """Holds the arm where it is, contacts counted."""
-        execute_lib.hold(self.m, self.d, self.q(), seconds, on_step=self.contacts)
-
-    def picture(self, name: str, views: tuple[str, ...] = ("overview",)) -> None:
-        if self.out is None or self.notes:
-            return
-        try:
-            for view in views:
-                img = render.render_scene(self.m, self.d, view)
-                self.pictures.append(
-                    render.save_png(img, self.out / f"state_{len(self.pictures):02d}_{name}_{view}.png")
-                )
-        except RenderError as e:
-            self.notes.append(str(e))
-
-
-class _Clock:
-    """Adds the wall time of ``with`` blocks to a run's planning time."""
-
-    def __init__(self, run: _Run):
-        self.run = run
-
-    def __enter__(self) -> None:
-        self.t0 = time.perf_counter()
-
-    def __exit__(self, *exc) -> None:
-        self.run.planning_time += time.perf_counter() - self.t0
-
-
 def _context(
-    run: _Run,
+    run: task_execution.TaskRun,
     rng: np.random.Generator,
     T_world_target: np.ndarray,
     put_cache: dict[bytes, primitives.PutPlan | None] | None = None,
@@ -339,71 +248,6 @@ def pick_grasps(
     return g
 
 
-def _tcp_pose(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
-    site = m.site("gripper/tcp").id
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, d.site_xmat[site])
-    return np.concatenate([d.site_xpos[site], quat])
-
-
-def _execute_transport(
-    run: _Run,
-    ctx: primitives.MotionContext,
-    plan: transport.TransportPlan,
-    T_world_obj_to: np.ndarray,
-    offset: np.ndarray,
-    stage: str,
-) -> str:
-    """Executes a transport plan; returns a failure message or ""."""
-    run.move(f"{stage}/reach", plan.to_pregrasp)
-    target = run.ts.target
-
-    def touching(m: mujoco.MjModel, d: mujoco.MjData) -> bool:
-        return run.suction.touching(d) == target
-
-    if not run.move(f"{stage}/approach", plan.pick.approach, until=touching):
-        # The hulls the simulation collides with need not coincide with the sampled visual surface: drive on
-        # along the suction axis until the cup touches (the original drives 8-12 cm until contact).
-        with _Clock(run):
-            q = run.q_plan()
-            seek = primitives.straight_line(
-                ctx, q, primitives.translate_local(ctx.ik.fk(q), np.array([0.0, 0.0, ctx.config.seek]))
-            )
-        if seek is not None:
-            run.move(f"{stage}/seek", seek, until=touching)
-    held = run.suction.grasp(run.m, run.d)
-    if held != run.ts.target:
-        return f"{stage}: the suction cup did not touch the target (touching: {held})"
-    run.move(f"{stage}/lift", plan.pick.lift)
-    run.picture(f"{stage}_picked")
-    mujoco.mj_forward(run.m, run.d)
-    with _Clock(run):
-        T_tcp_obj = pose_mul(pose_inv(_tcp_pose(run.m, run.d)), run.target_pose())
-        adapted = transport.replan_put(ctx, plan, T_tcp_obj, T_world_obj_to, offset)
-    transfer, put = adapted if adapted is not None else (plan.transfer, plan.put)
-    run.move(f"{stage}/transfer", transfer)
-    run.move(f"{stage}/insert", put.insert)
-    run.released[stage] = run.target_pose()
-    with run.suction.letting_go(run.d):  # the cup's contacts are off until the gripper has retreated
-        run.move(f"{stage}/retreat", put.insert[::-1])
-    return ""
-
-
-def _settle(run: _Run) -> float:
-    """Steps (arm holding) until the target rests; returns the simulated seconds."""
-    params = SettleParams(horizon=run.config.settle_max)
-    tracker = WindowSettle(1, params)
-    m, d = run.m, run.d
-    q = run.q()
-    t0 = d.time
-    steps = max(1, round(params.window / m.opt.timestep))
-    while d.time - t0 < params.horizon:
-        execute_lib.hold(m, d, q, steps * m.opt.timestep, on_step=run.contacts)
-        if tracker.update(run.target_pose()[None])[0]:
-            break
-    return float(d.time - t0)
-
-
 def run_task(
     ts: TaskScene,
     method: str | None = "heuristic",
@@ -432,7 +276,7 @@ def run_task(
     rng = np.random.default_rng(seed)
     q_start = start_configuration(ts.gripper, c)
     d = ts.new_data(q_start)
-    run = _Run(ts, d, Suction(ts.world), c, Path(out) if out is not None else None)
+    run = task_execution.TaskRun(ts, d, Suction(ts.world), c, Path(out) if out is not None else None)
     run.contacts = execute_lib.ContactMonitor(run.m, ts.world.object_geoms[ts.target])
     run.picture("initial", ("overview", "pile"))
     place_offset = shelf.OPENING_DIRECTION * c.primitives.preplace_distance
@@ -444,7 +288,7 @@ def run_task(
     rest: drops.RestAgreement | None = None
     rrt_times: list[float] = []
     plan = None
-    with _Clock(run):
+    with task_execution.PlanningClock(run):
         T0 = run.target_pose()
         ctx, heightmap = _context(run, rng, T0)
         goal = goal_grasps(ts, d, rng, c.grasps)
@@ -459,7 +303,7 @@ def run_task(
             )
         )
     if plan is not None:
-        failure = _execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
+        failure = task_execution.execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
         placed = not failure
         stage = "place_suction" if failure else ""
     elif not len(goal):
@@ -482,7 +326,7 @@ def run_task(
             primitives_config=c.primitives,
         )
         t0 = time.perf_counter()
-        with _Clock(run):
+        with task_execution.PlanningClock(run):
             choice = plan_method(ctx, job)
         reorient_planning = time.perf_counter() - t0
         if isinstance(choice, reorient_methods.NoReorientation):
@@ -499,17 +343,17 @@ def run_task(
                 failure, stage = f"no {method} reorientation could be planned", "reorient_plan"
         else:
             above = np.array([0.0, 0.0, c.primitives.reorient_above])
-            failure = _execute_transport(run, ctx, choice.transport, choice.pose, above, "reorient")
+            failure = task_execution.execute_transport(run, ctx, choice.transport, choice.pose, above, "reorient")
             reoriented = not failure
             stage = "reorient_suction" if failure else ""
             if reoriented:
-                run.extra_time += _settle(run)
+                run.extra_time += task_execution.settle_target(run)
                 run.picture("reoriented")
                 rrt_times += ctx.rrt_times
                 run.n_checks += ctx.checker.n_checks
                 T1 = run.target_pose()
                 rest = drops.rest_agreement(ts.target_class, choice.pose, T1, run.released["reorient"])
-                with _Clock(run):
+                with task_execution.PlanningClock(run):
                     # Committed now (the object was moved): search the regrasp harder, and keep only the put
                     # plans that were found (a put that failed with less IK effort may succeed now).
                     found_puts: dict[bytes, primitives.PutPlan | None] = {
@@ -523,7 +367,7 @@ def run_task(
                 if plan is None:
                     failure, stage = "regrasp: no goal grasp could be planned on the reoriented object", "regrasp_plan"
                 else:
-                    failure = _execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
+                    failure = task_execution.execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
                     placed = not failure
                     stage = "place_suction" if failure else ""
     rrt_times += ctx.rrt_times

@@ -8,7 +8,7 @@ import pytest
 from plan import grasps as grasps_lib
 from plan import primitives, transport
 from plan.metric import SUCCESS_AUC
-from rb import cli, pipeline, reorient_methods
+from rb import cli, pipeline, reorient_methods, task_execution
 from rbcore.errors import ConfigError
 from rbcore.geometry import axis_angle_to_quat, quat_from_two_vectors, rotate
 from sim import pile, task
@@ -195,7 +195,7 @@ def test_planning_start_is_clipped_into_the_joint_limits():
     # The servos overshoot a limit a little after a motion that ends there; planning from that q must not fail.
     ts = task.build_task_scene(task.Task(1006, "front"), "i_shape")
     d = ts.new_data()
-    run = pipeline._Run(ts, d, Suction(ts.world), pipeline.default_config(), None)
+    run = task_execution.TaskRun(ts, d, Suction(ts.world), pipeline.default_config(), None)
     adr = joint_qpos_adr(ts.world.model)
     d.qpos[adr[6]] = JOINT_LIMITS[6, 1] + 0.004
     assert run.q()[6] > JOINT_LIMITS[6, 1]
