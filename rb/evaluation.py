@@ -40,7 +40,7 @@ from typing import Any
 from ml_collections import ConfigDict
 from tqdm import tqdm
 
-from rb.eval_report import DIRECT
+from rb.eval_records import DIRECT
 from rbcore.errors import ConfigError, RbError, SceneError, unknown
 from sim.grippers import GripperSpec
 from sim.pile_dataset import EVAL_SEED_START
@@ -272,7 +272,7 @@ def _unit_fields(unit: Unit) -> dict[str, Any]:
 
 
 def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
-    """The JSON line of a finished unit (fields of :mod:`rb.eval_report`)."""
+    """The JSON line of a finished unit (fields of :mod:`rb.eval_records`)."""
     direct = unit.method == DIRECT
     return {
         **_unit_fields(unit),

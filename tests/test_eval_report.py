@@ -1,10 +1,11 @@
-"""rb.eval_report on hand-built records with known outcomes (no MuJoCo)."""
+"""rb.eval_records, rb.eval_tables and rb.eval_report on hand-built records with known outcomes (no MuJoCo)."""
 
 import json
 
 import numpy as np
 import pytest
 
+from rb import eval_records, eval_tables
 from rb import eval_report as er
 from rbcore.errors import ConfigError, RbError
 
@@ -78,7 +79,7 @@ def records():
 
 
 def rows_by_method(records, gripper="i_shape", **kw):
-    return {r.method: r for r in er.method_table(records, gripper, **kw)}
+    return {r.method: r for r in eval_tables.method_table(records, gripper, **kw)}
 
 
 def test_rates_are_means_over_seeds(records):
@@ -120,7 +121,7 @@ def test_methods_choose_the_compared_set(records):
     assert alone["heuristic"].n_common == 5
     assert alone["heuristic"].planning_s == pytest.approx(11.0)
     with pytest.raises(ConfigError, match="known: heuristic, reorientbot"):
-        er.method_table(records, "i_shape", methods=["drill"])
+        eval_tables.method_table(records, "i_shape", methods=["drill"])
 
 
 def test_medians_without_common_tasks_are_none(records):
@@ -142,31 +143,31 @@ def test_single_seed_has_no_spread(records):
 
 
 def test_direct_summary(records):
-    d = er.direct_summary(records, "i_shape")
+    d = eval_tables.direct_summary(records, "i_shape")
     assert (d.n_tasks, d.planned, d.kept) == (8, 2, 6)
     assert d.rate == pytest.approx(25.0)
     assert d.stages == (("place_ik", 3), ("transport", 2), ("pick_ik", 1))
     repeated = [*records, direct(6, True)]
-    assert er.direct_summary(repeated, "i_shape").n_tasks == 8
-    unlabelled = er.direct_summary([*records, direct(8, False)], "i_shape")
-    assert dict(unlabelled.stages)[er.NO_STAGE] == 1
+    assert eval_tables.direct_summary(repeated, "i_shape").n_tasks == 8
+    unlabelled = eval_tables.direct_summary([*records, direct(8, False)], "i_shape")
+    assert dict(unlabelled.stages)[eval_records.NO_STAGE] == 1
     with pytest.raises(RbError, match="disagree"):
-        er.direct_summary([*records, direct(6, False, "pick_ik")], "i_shape")
+        eval_tables.direct_summary([*records, direct(6, False, "pick_ik")], "i_shape")
 
 
 def test_bad_input_raises(records):
     with pytest.raises(ConfigError, match="present: i_shape, l_shape"):
-        er.method_table(records, "v_shape")
+        eval_tables.method_table(records, "v_shape")
     with pytest.raises(RbError, match="two records"):
-        er.method_table([*records, records[0]], "i_shape")
+        eval_tables.method_table([*records, records[0]], "i_shape")
     broken = dict(records[0])
     del broken["success"]
     with pytest.raises(RbError, match="lacks success"):
-        er.method_table([broken], "i_shape")
+        eval_tables.method_table([broken], "i_shape")
 
 
 def test_class_success(records):
-    cs = {(c.method, c.target_class): c for c in er.class_success(records, "i_shape")}
+    cs = {(c.method, c.target_class): c for c in eval_tables.class_success(records, "i_shape")}
     # Heuristic: cracker box (tasks 0, 2, 4) solved at (0, 0), (0, 1), (2, 1); mustard (1, 3, 5) at (1, 0), (1, 1).
     assert (cs["heuristic", "003_cracker_box"].successes, cs["heuristic", "003_cracker_box"].n) == (3, 6)
     assert cs["heuristic", "006_mustard_bottle"].percent == pytest.approx(100 * 2 / 6)
@@ -178,25 +179,25 @@ def test_load_records_skips_a_truncated_last_line_only(tmp_path, records):
     path = tmp_path / "eval.jsonl"
     path.write_text("\n".join(lines[:3]) + "\n\n" + lines[3][:40])
     with pytest.warns(UserWarning, match="truncated"):
-        assert er.load_records(path) == records[:3]
+        assert eval_records.load_records(path) == records[:3]
     path.write_text("\n".join([lines[0], lines[1][:40], lines[2]]) + "\n")
     with pytest.raises(RbError, match=r"eval\.jsonl:2: corrupt"):
-        er.load_records(path)
+        eval_records.load_records(path)
     path.write_text("\n".join([lines[0], "[1, 2]", lines[2]]) + "\n")
     with pytest.raises(RbError, match="JSON object"):
-        er.load_records(path)
+        eval_records.load_records(path)
     with pytest.raises(RbError, match="no eval records"):
-        er.load_records(tmp_path / "missing.jsonl")
+        eval_records.load_records(tmp_path / "missing.jsonl")
 
 
 def test_markdown_table_shows_the_paper_beside_ours(records):
-    md = er.markdown_table(er.method_table(records, "i_shape"), "i_shape")
+    md = er.markdown_table(eval_tables.method_table(records, "i_shape"), "i_shape")
     lines = md.splitlines()
     assert lines[0] == "| method | reorient % | place % | overall % | planning s | execution s | trajectory rad |"
     ours = lines.index("| heuristic | 58.3 | 75.0 | 41.7 ± 11.8 [33.3, 50.0] | 11.5 | 23.0 | 34.5 |")
     assert lines[ours + 1] == "| heuristic (paper) | 71.9 | 81.0 | 58.2 | 3.3 | 4.0 | 4.2 |"
     assert "| ReorientBot (paper) | 97.9 | 95.1 | 93.2 | 2.5 | 3.2 | 3.3 |" in lines
-    l_md = er.markdown_table(er.method_table(records, "l_shape"), "l_shape")
+    l_md = er.markdown_table(eval_tables.method_table(records, "l_shape"), "l_shape")
     assert "| heuristic (paper) | 74.0 | 58.3 | 43.2 | 3.0 | 3.6 | 3.6 |" in l_md
 
 
@@ -246,8 +247,8 @@ def test_ablations_are_tabulated_apart_on_the_pairs_all_of_them_ran(tmp_path, re
     variant = [record("reorientbot_k1", t, 0, True, t < 3) for t in range(6)]
     rs = records + variant
     variants = {"reorientbot_k1": "reorientbot"}
-    assert er.main_methods(rs, "i_shape", variants) == ["heuristic", "reorientbot"]
-    table = er.ablation_tables(rs, "i_shape", variants)["reorientbot"]
+    assert eval_tables.main_methods(rs, "i_shape", variants) == ["heuristic", "reorientbot"]
+    table = eval_tables.ablation_tables(rs, "i_shape", variants)["reorientbot"]
     assert [r.method for r in table] == ["reorientbot", "reorientbot_k1"]
     assert [r.n_seeds for r in table] == [1, 1]  # reorientbot restricted to the variant's seed
     assert table[0].overall == pytest.approx(500 / 6) and table[1].overall == 50.0
@@ -279,7 +280,7 @@ def test_rest_summary_counts_the_compared_reorientations(records):
     for r, same, err in zip(compared, (True, True, True, False), (0.002, 0.004, 0.006, 0.2), strict=True):
         r.update(rest_same_face=same, rest_position_error_m=err, rest_tilt_deg=0.0 if same else 90.0)
     compared[0].update(rest_same_face_from_release=True, release_offset_m=0.01)  # one record with the release
-    (row,) = er.rest_summary(rs, "i_shape")
+    (row,) = eval_tables.rest_summary(rs, "i_shape")
     assert (row.method, row.n, row.same_face) == ("reorientbot", 4, 75.0)
     assert row.same_face_from_release == 100.0 and row.median_release_offset_m == 0.01
     assert row.median_position_error_m == pytest.approx(0.005) and row.median_tilt_deg == 0.0
