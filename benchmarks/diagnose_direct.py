@@ -35,14 +35,14 @@ STAGES = ("none", "axis", "ik", "free_of_robot_table_shelf", "free_of_pile")
 def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str, str, str]]:
     """(task, target class, furthest stage) for the three faces of one task seed."""
     from plan import primitives
-    from rb import evaluation, pipeline
+    from rb import eval_tasks, pipeline
     from rbcore.geometry import pose_mul
     from sim import shelf, task
     from sim.robot import HOME_Q
 
     seed, gripper, own_dir, pile_dir = args
-    pile_seed = evaluation.FIRST_EVAL_PILE + seed
-    p = evaluation._load_pile(pile_seed, pile_dir, own_dir)
+    pile_seed = eval_tasks.FIRST_EVAL_PILE + seed
+    p = eval_tasks.load_pile(pile_seed, pile_dir, own_dir)
     target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
     out = []
     for face in shelf.FACES:
@@ -88,7 +88,7 @@ def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str,
 
 def main() -> None:
     """Runs the funnel and prints (and optionally writes) JSON."""
-    from rb import evaluation
+    from rb import eval_tasks
     from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, gripper
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -99,7 +99,7 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--json", default=None)
     a = p.parse_args()
-    seeds = evaluation.parse_task_range(a.tasks)
+    seeds = eval_tasks.parse_task_range(a.tasks)
     t0 = time.perf_counter()
     jobs = [(s, gripper(a.gripper), a.work, a.piles) for s in seeds]
     with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:

@@ -496,7 +496,7 @@ def main() -> None:
     ap.add_argument("--survey", action="store_true", help="also tabulate failures by target position over all tasks")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    from rb.evaluation import read_results
+    from rb.eval_units import read_results
 
     folder = Path(args.eval)
     settings = json.loads((folder / "settings.json").read_text())

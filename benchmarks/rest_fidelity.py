@@ -234,7 +234,7 @@ def main() -> None:
     ap.add_argument("--jitter", type=int, default=0, help="with --offline: also N perturbed releases per record")
     ap.add_argument("--task-world", action="store_true", help="with --offline: also settle in each task's world")
     args = ap.parse_args()
-    from rb.evaluation import read_results
+    from rb.eval_units import read_results
 
     folder = Path(args.eval)
     if args.offline:

@@ -155,18 +155,18 @@ def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
 
 
 def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
-    from rb import evaluation, pipeline
+    from rb import eval_settings, eval_tasks, evaluation, pipeline
     from sim import grippers
 
     if args.report_only:
         print(f"wrote {evaluation.report_folder(Path(args.out))}")
         return 0
     config = apply_overrides(pipeline.default_config(), overrides)
-    spec = evaluation.EvalSpec(
+    spec = eval_settings.EvalSpec(
         out=Path(args.out),
         grippers=tuple(grippers.gripper(g) for g in args.gripper),  # an unknown name: the registry's error
         methods=() if args.direct_only else tuple(m for m in args.methods.split(",") if m),
-        tasks=evaluation.parse_task_range(args.tasks),
+        tasks=eval_tasks.parse_task_range(args.tasks),
         seeds=tuple(range(args.seed, args.seed + args.repeats)) if args.repeats >= 1 else (),
         pile_dir=Path(args.piles) if args.piles else None,
         layout=args.layout,

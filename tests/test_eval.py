@@ -1,21 +1,22 @@
-"""Tests of rb.evaluation and `rb eval`: task ranges, bad input before any work, resuming after a kill, the report."""
+"""Tests of `rb eval` (rb.evaluation, rb.eval_tasks, rb.eval_units, rb.eval_settings): task ranges, bad input
+before any work, resuming after a kill, the report."""
 
 import json
 
 import numpy as np
 import pytest
 
-from rb import cli, evaluation, pipeline
+from rb import cli, eval_settings, eval_tasks, eval_units, pipeline
 from rbcore.errors import ConfigError, RbError
 from sim import grippers
 
 
 def test_task_ranges():
-    assert evaluation.parse_task_range("0:200") == range(0, 200)
-    assert evaluation.parse_task_range("17") == range(17, 18)
+    assert eval_tasks.parse_task_range("0:200") == range(0, 200)
+    assert eval_tasks.parse_task_range("17") == range(17, 18)
     for bad in ("0:201", "5:5", "-1:3", "a:b", "1:2:3", "200"):
         with pytest.raises(ConfigError):
-            evaluation.parse_task_range(bad)
+            eval_tasks.parse_task_range(bad)
 
 
 @pytest.mark.parametrize(
@@ -45,11 +46,11 @@ def test_bad_input_fails_in_one_line_before_any_work(tmp_path, capsys, args, mes
 def test_read_results_drops_a_cut_off_line_and_rejects_a_corrupt_one(tmp_path):
     path = tmp_path / "results.jsonl"
     path.write_text('{"a": 1}\n{"a": 2}\n{"a": 3, "b"')
-    assert evaluation.read_results(path) == [{"a": 1}, {"a": 2}]
+    assert eval_units.read_results(path) == [{"a": 1}, {"a": 2}]
     assert path.read_text() == '{"a": 1}\n{"a": 2}\n'  # cut back, ready to append
     path.write_text('{"a": 1}\nnot json\n{"a": 3}\n')
     with pytest.raises(RbError, match=r"results\.jsonl:2: corrupt record"):
-        evaluation.read_results(path)
+        eval_units.read_results(path)
 
 
 def test_eval_end_to_end_resumes_and_reports(tmp_path, capsys):
@@ -114,7 +115,7 @@ def test_a_unit_that_raises_is_recorded_and_the_run_goes_on(tmp_path, capsys, mo
 
 def _spec(out):
     """A one-task spec of the heuristic into ``out``."""
-    return evaluation.EvalSpec(
+    return eval_settings.EvalSpec(
         out=out,
         grippers=(grippers.gripper("i_shape"),),
         methods=("heuristic",),
@@ -131,32 +132,32 @@ def test_a_folder_gains_methods_but_a_method_keeps_its_settings(tmp_path):
     from dataclasses import replace
 
     spec = _spec(tmp_path)
-    evaluation._check_settings(spec)
-    evaluation._check_settings(replace(spec, methods=("heuristic", "reorientbot_k1")))  # a new method adds its block
+    eval_settings.check_settings(spec)
+    eval_settings.check_settings(replace(spec, methods=("heuristic", "reorientbot_k1")))  # a new method adds its block
     saved = json.loads((tmp_path / "settings.json").read_text())
     assert set(saved["methods"]) == {"heuristic", "reorientbot_k1"} and saved["methods"]["reorientbot_k1"]["top_k"] == 1
     assert "methods" not in saved["config"]
     changed = pipeline.default_config()
     changed.methods.reorientbot.n_goal_grasps = 4
-    evaluation._check_settings(replace(spec, config=changed))  # heuristic alone: its block is unchanged
+    eval_settings.check_settings(replace(spec, config=changed))  # heuristic alone: its block is unchanged
     with pytest.raises(ConfigError, match=r"methods\.reorientbot_k1 differ"):
-        evaluation._check_settings(replace(spec, methods=("reorientbot_k1",), config=changed))
+        eval_settings.check_settings(replace(spec, methods=("reorientbot_k1",), config=changed))
     changed = pipeline.default_config()
     changed.final_hold = 1.0
     with pytest.raises(ConfigError, match="config differ"):
-        evaluation._check_settings(replace(spec, config=changed))
+        eval_settings.check_settings(replace(spec, config=changed))
 
 
 def test_settings_of_the_first_format_are_upgraded(tmp_path):
     from dataclasses import replace
 
     spec = _spec(tmp_path)
-    old = {"layout": "original", "pile_dir": None, "pile_config": evaluation._settings(spec)["pile_config"]}
+    old = {"layout": "original", "pile_dir": None, "pile_config": eval_settings._settings(spec)["pile_config"]}
     old["config"] = json.loads(spec.config.to_json())
     old["config"]["methods"]["reorientbot"]["top_k"] = 3  # never run in this folder: not binding
     (tmp_path / "settings.json").write_text(json.dumps(old))
     (tmp_path / "results.jsonl").write_text(json.dumps({"method": "heuristic"}) + "\n")
-    evaluation._check_settings(replace(spec, methods=("heuristic", "reorientbot")))
+    eval_settings.check_settings(replace(spec, methods=("heuristic", "reorientbot")))
     saved = json.loads((tmp_path / "settings.json").read_text())
     assert saved["methods"]["reorientbot"]["top_k"] == 10 and "methods" not in saved["config"]
 
@@ -198,17 +199,17 @@ def test_piles_of_another_pile_config_are_refused(tmp_path):
     from sim import pile as pile_lib
 
     spec = _spec(tmp_path)
-    evaluation._check_settings(spec)
+    eval_settings.check_settings(spec)
     saved = json.loads((tmp_path / "settings.json").read_text())
     assert saved["pile_config"]["keep_box"] == pile_lib.default_config().keep_box
     # A folder whose settings predate the pile config's record is refused: its piles' config is not known.
     del saved["pile_config"]
     (tmp_path / "settings.json").write_text(json.dumps(saved))
     with pytest.raises(ConfigError, match="pile_config differ"):
-        evaluation._check_settings(replace(spec, methods=("heuristic",)))
+        eval_settings.check_settings(replace(spec, methods=("heuristic",)))
     # A cached pile simulated with another config (here: without the containment rule) is refused by name.
-    fresh = evaluation._load_pile(1000, None, str(tmp_path / "fresh"))  # simulated with today's config, saved
-    assert np.allclose(evaluation._load_pile(1000, None, str(tmp_path / "fresh")).poses, fresh.poses, atol=1e-9)
-    replace(fresh, config={**fresh.config, "keep_box": 0.0}).save(evaluation._pile_path(tmp_path / "old", 1000))
+    fresh = eval_tasks.load_pile(1000, None, str(tmp_path / "fresh"))  # simulated with today's config, saved
+    assert np.allclose(eval_tasks.load_pile(1000, None, str(tmp_path / "fresh")).poses, fresh.poses, atol=1e-9)
+    replace(fresh, config={**fresh.config, "keep_box": 0.0}).save(eval_tasks._pile_path(tmp_path / "old", 1000))
     with pytest.raises(ConfigError, match=r"pile 1000 in .* another pile config \(keep_box differ\)"):
-        evaluation._load_pile(1000, None, str(tmp_path / "old"))
+        eval_tasks.load_pile(1000, None, str(tmp_path / "old"))

@@ -150,7 +150,7 @@ def bench_selection(n: int, gripper: "GripperSpec", cores: int | None, repeats: 
 
     from plan.collision import pile_heightmap
     from rb import pipeline, selection
-    from rb.evaluation import FIRST_EVAL_PILE
+    from rb.eval_tasks import FIRST_EVAL_PILE
     from sim import pile as pile_lib
     from sim import raycast, shelf, task
 

@@ -1,0 +1,127 @@
+"""What the results of ``rb eval`` depend on: the run's spec, checked before any work, and ``settings.json``.
+
+A folder is resumed, and gains methods, only under the settings it was evaluated with; the rules for that, and the
+record they compare against, are kept here apart from the run loop.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ml_collections import ConfigDict
+
+from rb.eval_tasks import N_TASK_SEEDS, pile_config
+from rb.eval_units import RESULTS_FILE, read_results
+from rbcore.errors import ConfigError, SceneError, unknown
+from sim.grippers import GripperSpec
+
+SETTINGS_FILE = "settings.json"  # what the results depend on besides the units: a resume must match it
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What one ``rb eval`` run evaluates (validated by :func:`validate`).
+
+    Attributes:
+      out: Output folder.
+      grippers: The grippers (resolved where the names come in: ``rb eval --gripper``).
+      methods: Reorientation method names (none: the direct filter alone).
+      tasks: Task seeds.
+      seeds: Run seeds of the methods.
+      pile_dir: A pile folder (``rb generate piles``), or None to simulate the evaluation piles into ``out/piles``.
+      layout: Shelf layout (:data:`sim.shelf.LAYOUTS`).
+      config: The pipeline config (:func:`rb.pipeline.default_config` with overrides).
+      workers: Processes.
+    """
+
+    out: Path
+    grippers: tuple[GripperSpec, ...]
+    methods: tuple[str, ...]
+    tasks: range
+    seeds: tuple[int, ...]
+    pile_dir: Path | None
+    layout: str
+    config: ConfigDict
+    workers: int
+
+
+def validate(spec: EvalSpec) -> None:
+    """One-line errors for bad input, before any work is done."""
+    from rb import pipeline, reorient_methods
+    from sim import shelf
+
+    for m in spec.methods:
+        if m not in reorient_methods.METHODS:
+            raise ConfigError(unknown("method", m, reorient_methods.METHODS))
+    if spec.tasks.start < 0 or spec.tasks.stop > N_TASK_SEEDS or len(spec.tasks) == 0:
+        raise ConfigError(f"task seeds must lie in 0-{N_TASK_SEEDS - 1}, got {spec.tasks.start}:{spec.tasks.stop}")
+    if spec.pile_dir is not None and not spec.pile_dir.is_dir():
+        raise SceneError(f"pile folder {spec.pile_dir} does not exist; make it with `rb generate piles --out DIR`")
+    if spec.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {spec.workers}")
+    if not spec.seeds:
+        raise ConfigError("at least one run seed is needed")
+    shelf.layout_config(spec.layout)
+    pipeline.validate_config(spec.config)
+    if any(reorient_methods.base_method(m) == "reorientbot" for m in spec.methods):
+        from rb import selection
+
+        for g in spec.grippers:  # the scorers' errors (missing, other gripper or kind) before any work
+            selection.load_scorers(g, str(spec.config.methods.reorientbot.scorers))
+
+
+def _settings(spec: EvalSpec) -> dict[str, Any]:
+    """What the results depend on: the shared settings, and each method's own config block (its variant's, with the
+    variant's overrides applied)."""
+    from rb import reorient_methods
+
+    config = json.loads(spec.config.to_json())
+    methods = config.pop("methods")
+    return {
+        "layout": spec.layout,
+        "pile_dir": str(spec.pile_dir) if spec.pile_dir else None,
+        "pile_config": pile_config(),
+        "config": config,
+        "methods": {m: reorient_methods.method_settings(m, methods) for m in spec.methods},
+    }
+
+
+def check_settings(spec: EvalSpec) -> None:
+    """Writes ``settings.json`` on a first run; raises ConfigError if a resume's settings differ.
+
+    A method not evaluated in the folder before adds its block, so a folder can gain methods; a method already
+    there must come with the same block, and the shared settings (layout, piles and their config, pipeline) must
+    match: a folder written before the pile config was recorded is refused (``pile_config`` differs).
+    """
+    path = spec.out / SETTINGS_FILE
+    now = json.loads(json.dumps(_settings(spec)))
+    if not path.is_file():
+        if (spec.out / RESULTS_FILE).is_file():
+            raise ConfigError(f"{spec.out} holds results but no {SETTINGS_FILE}; use another --out")
+        path.write_text(json.dumps(now, indent=1) + "\n")
+        return
+    before = _upgrade_settings(json.loads(path.read_text()), spec.out)
+    keys = sorted(k for k in now if k != "methods" and before.get(k) != now[k])
+    keys += [f"methods.{m}" for m, block in now["methods"].items() if before["methods"].get(m, block) != block]
+    if keys:
+        raise ConfigError(
+            f"{spec.out} was evaluated with other settings ({', '.join(keys)} differ; see {path}); "
+            "resume with the same ones or use another --out"
+        )
+    merged = {**before, "methods": {**before["methods"], **now["methods"]}}
+    if merged != before:
+        path.write_text(json.dumps(merged, indent=1) + "\n")
+
+
+def _upgrade_settings(before: dict[str, Any], out: Path) -> dict[str, Any]:
+    """Settings of the first format (every method's block inside ``config``) in today's: the blocks of the
+    methods that have results become that method's settings."""
+    if "methods" in before:
+        return before
+    config = dict(before["config"])
+    blocks = config.pop("methods", {})
+    ran = {r["method"] for r in read_results(out / RESULTS_FILE)} if (out / RESULTS_FILE).is_file() else set()
+    return {**before, "config": config, "methods": {m: b for m, b in blocks.items() if m in ran}}

@@ -1,0 +1,112 @@
+"""The tasks of ``rb eval``: task seeds, the evaluation pile and target of each, and the piles' config check.
+
+The task set and the workers that run a task's units both load piles through :func:`load_pile`, so that every pile
+an evaluation uses is checked against today's pile config the same way.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rbcore.errors import ConfigError, SceneError
+from sim.pile_dataset import EVAL_SEED_START
+
+N_TASK_SEEDS = 200
+FIRST_EVAL_PILE = EVAL_SEED_START  # task seed s uses evaluation pile FIRST_EVAL_PILE + s
+
+
+@dataclass(frozen=True)
+class EvalTask:
+    """One task of the evaluation set.
+
+    Attributes:
+      task_seed: 0-199.
+      face: Goal face.
+      pile_seed: The evaluation pile (``1000 + task_seed``).
+      target: Index of the target among the pile's objects.
+      target_class: Its class.
+    """
+
+    task_seed: int
+    face: str
+    pile_seed: int
+    target: int
+    target_class: str
+
+    @property
+    def name(self) -> str:
+        """``SEED:FACE`` with the task seed (not the pile seed)."""
+        return f"{self.task_seed}:{self.face}"
+
+
+def parse_task_range(text: str) -> range:
+    """``A:B`` (task seeds A .. B-1) or ``A`` (one seed), within 0-199; raises ConfigError otherwise."""
+    parts = text.split(":")
+    try:
+        if len(parts) == 1:
+            lo, hi = int(parts[0]), int(parts[0]) + 1
+        elif len(parts) == 2:
+            lo, hi = int(parts[0]), int(parts[1])
+        else:
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"bad task range {text!r}: expected A:B with task seeds A..B-1, e.g. 0:200") from None
+    if not 0 <= lo < hi <= N_TASK_SEEDS:
+        raise ConfigError(f"task range {text!r} is outside 0:{N_TASK_SEEDS} (task seeds 0-{N_TASK_SEEDS - 1})")
+    return range(lo, hi)
+
+
+def _pile_path(folder: Path, seed: int) -> Path:
+    return folder / "eval" / f"pile_{seed:06d}.json"
+
+
+def load_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
+    """A pile from the given pile folder, or from ``own_dir`` (simulated and saved there the first time)."""
+    from sim import pile as pile_lib
+    from sim import task
+
+    if pile_dir is not None:
+        return _same_pile_config(task.load_or_make_pile(pile_seed, Path(pile_dir)), pile_dir)
+    path = _pile_path(Path(own_dir), pile_seed)
+    if path.is_file():
+        return _same_pile_config(pile_lib.Pile.load(path), own_dir)
+    p = pile_lib.simulate_pile(pile_seed)
+    p.save(path)
+    return p
+
+
+@functools.cache
+def pile_config() -> dict[str, Any]:
+    """Today's pile config (:func:`sim.pile.default_config`) as plain JSON types: what the piles must be made with."""
+    from sim import pile as pile_lib
+
+    return pile_lib.config_dict(pile_lib.default_config())
+
+
+def _same_pile_config(p, folder: str):
+    """The pile, if it was simulated with today's pile config (:func:`pile_config`); else ConfigError."""
+    now = pile_config()
+    differ = sorted(k for k in now.keys() | p.config.keys() if now.get(k) != p.config.get(k))
+    if differ:
+        raise ConfigError(
+            f"pile {p.seed} in {folder} was simulated with another pile config ({', '.join(differ)} differ); "
+            "remake the piles or use another --out"
+        )
+    return p
+
+
+def task_worker(args: tuple[int, str | None, str]) -> dict[str, Any]:
+    """Pile (simulated and saved, or loaded) and target of one task seed."""
+    seed, pile_dir, own_dir = args
+    from sim import shelf, task
+
+    pile_seed = FIRST_EVAL_PILE + seed
+    p = load_pile(pile_seed, pile_dir, own_dir)
+    try:
+        target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
+    except SceneError as e:
+        return {"task_seed": seed, "pile_seed": pile_seed, "error": str(e)}
+    return {"task_seed": seed, "pile_seed": pile_seed, "target": target, "target_class": p.classes[target]}
