@@ -76,18 +76,14 @@ def bench_queries(n: int, seed: int = 0) -> dict:
     """RRT-Connect queries between random collision-free cup-down configurations around the wall and pile."""
     import numpy as np
 
-    from plan.collision import CollisionChecker
-    from plan.ik import IKSolver
-    from plan.planner import MotionPlanner
+    from plan.primitives import MotionContext
     from rbcore.geometry import quat_from_two_vectors
     from sim.robot import HOME_Q
 
     down = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
-    scene = _scene()
-    cc = CollisionChecker(scene)
-    ik = IKSolver(scene.gripper)
-    planner = MotionPlanner(cc)
     rng = np.random.default_rng(seed)
+    ctx = MotionContext.for_scene(_scene(), rng)
+    cc, ik, planner = ctx.checker, ctx.ik, ctx.planner
     times: list[float] = []
     lengths: list[float] = []
     checks: list[int] = []
