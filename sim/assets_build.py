@@ -8,6 +8,11 @@ and the vertex bound -> mass properties (the table's mass, inertia of the closed
 
 Outputs are in the object frame: origin at the centre of mass, axes the mesh's native axes. The same input
 and :class:`BuildParams` give byte-identical files. See :mod:`sim.objects` for the file layout and loading.
+
+This module is the pipeline's public API and its sequence of steps; the steps live beside it:
+:mod:`sim.assets_mesh` (load, validate, clean, repair), :mod:`sim.assets_geometry` (hulls, mass properties,
+surface samples), :mod:`sim.assets_upright` (the settled upright pose) and :mod:`sim.assets_files` (encoding and
+the atomic write).
 """
 
 import hashlib
@@ -16,24 +21,18 @@ import importlib.util
 import json
 import math
 import re
-import shutil
-import tempfile
 import time
-from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import coacd
-import mujoco
 import numpy as np
 import trimesh
 
 from rbcore.errors import AssetError, unknown
-from rbcore.geometry import quat_mul as _quat_mul
-from rbcore.geometry import quat_to_mat as _quat_to_mat
 from rbcore.paths import objects_dir
+from sim import assets_files, assets_geometry, assets_mesh, assets_upright
 from sim.objects import (
     META_NAME,
     MJCF_NAME,
@@ -49,7 +48,6 @@ YCB_ATTRIBUTION = (
     "B. Calli, A. Singh, A. Walsman, S. Srinivasa, P. Abbeel, A. M. Dollar, "
     '"The YCB object and model set: Towards common benchmarks for manipulation research", ICAR 2015'
 )
-MESH_SUFFIXES = (".obj", ".ply", ".stl")
 DEFAULT_RGBA = (0.6, 0.6, 0.6, 1.0)
 # Below this fraction of open or non-manifold edges a mesh counts as "nearly closed": if hole filling fails,
 # the union of its convex hulls stands in for its volume; above it the mesh is rejected.
@@ -124,15 +122,6 @@ class BuildReport:
     log: tuple[str, ...] = field(repr=False)
 
 
-@dataclass(frozen=True)
-class _MassProps:
-    """Mass properties in the native mesh frame."""
-
-    volume: float
-    com: np.ndarray  # (3,)
-    inertia: np.ndarray  # (3, 3) about the com, for the target mass
-
-
 # ------------------------------------------------------------------------------------------------ public API
 
 
@@ -189,11 +178,11 @@ def build_object(
         lines.append(msg)
         log(f"[{name}] {msg}")
 
-    mesh = _load_mesh(Path(mesh_path))
-    _clean(mesh, note)
-    _check_size(mesh, params)
-    open_fraction = _open_edge_fraction(mesh)
-    closed = _repair(mesh, note)
+    mesh = assets_mesh.load_mesh(Path(mesh_path))
+    assets_mesh.clean(mesh, note)
+    assets_mesh.check_size(mesh, params.min_extent, params.max_extent)
+    open_fraction = assets_mesh.open_edge_fraction(mesh)
+    closed = assets_mesh.repair(mesh, note)
     repaired = bool(lines and any(line.startswith("repair:") for line in lines))
     if not closed and open_fraction > _MAX_OPEN_EDGE_FRACTION:
         raise AssetError(
@@ -202,12 +191,21 @@ def build_object(
             "or it encloses no volume"
         )
 
-    hulls = _decompose(mesh, params, note)
+    hulls = assets_geometry.decompose(
+        mesh,
+        threshold=params.threshold,
+        max_convex_hull=params.max_convex_hull,
+        preprocess_mode=params.preprocess_mode,
+        seed=params.seed,
+        max_hull_vertices=params.max_hull_vertices,
+        min_hull_volume=params.min_hull_volume,
+        note=note,
+    )
     if closed:
-        props = _mesh_mass_props(mesh, mass)
+        props = assets_geometry.mesh_mass_props(mesh, mass)
         volume_source = "mesh"
     else:
-        props = _hull_union_mass_props(hulls, mass)
+        props = assets_geometry.hull_union_mass_props(hulls, mass)
         volume_source = "hull_union"
         repaired = True
         note(
@@ -224,18 +222,21 @@ def build_object(
     hulls = [h.copy() for h in hulls]
     for h in hulls:
         h.apply_translation(shift)
-    points = _sample_surface(visual, params.n_points, params.seed)
+    points = assets_geometry.sample_surface(visual, params.n_points, params.seed)
 
     obb = visual.bounding_box_oriented.primitive.extents
     extents = np.sort(np.asarray(obb, dtype=float))[::-1]
-    inertia6 = _inertia6(props.inertia)
-    files: dict[str, bytes] = {VISUAL_NAME: _stl_bytes(visual), POINTS_NAME: _npy_bytes(points)}
+    inertia6 = assets_geometry.inertia6(props.inertia)
+    files: dict[str, bytes] = {
+        VISUAL_NAME: assets_files.stl_bytes(visual),
+        POINTS_NAME: assets_files.npy_bytes(points),
+    }
     for i, h in enumerate(hulls):
-        files[hull_name(i)] = _stl_bytes(h)
-    files[MJCF_NAME] = _mjcf(name, mass, inertia6, len(hulls), params, rgba).encode()
-    upright, tilt = _settled_upright(name, files, hulls, quat)
+        files[hull_name(i)] = assets_files.stl_bytes(h)
+    files[MJCF_NAME] = assets_files.mjcf(name, mass, inertia6, len(hulls), params.friction, rgba).encode()
+    upright, tilt = assets_upright.settled_upright(name, files, hulls, quat)
     note(f"upright: settled {tilt:.1f} deg away from the nominal upright orientation")
-    content_sha = _content_hash(files)
+    content_sha = assets_files.content_hash(files)
     note(
         f"{len(hulls)} hulls (vertices {[len(h.vertices) for h in hulls]}), volume {props.volume * 1e6:.1f} "
         f"cm^3 ({volume_source}), oriented box {' x '.join(f'{e:.3f}' for e in extents)} m"
@@ -272,7 +273,7 @@ def build_object(
         "content_sha256": content_sha,
     }
     files[META_NAME] = (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode()
-    _write_atomically(out_root, name, files, mass, force)
+    assets_files.write_atomically(out_root, name, files, mass, force)
     seconds = time.perf_counter() - t0
     log(f"[{name}] written to {final} in {seconds:.1f} s")
     return BuildReport(
@@ -398,7 +399,7 @@ def register_mesh(
     _check_name(name)
     _check_mass(mass)
     out_root = objects_dir() if out_root is None else Path(out_root)
-    _check_file(path)
+    assets_mesh.check_file(path)
     source = {
         "package": None,
         "version": None,
@@ -443,413 +444,11 @@ def _check_mass(mass: float) -> float:
     return m
 
 
-def _check_file(path: Path) -> None:
-    """Rejects missing files and unsupported suffixes."""
-    if not path.is_file():
-        raise AssetError(f"mesh file {path} does not exist")
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise AssetError(f"unsupported mesh format {path.suffix!r} ({path}); supported: {', '.join(MESH_SUFFIXES)}")
-
-
-def _load_mesh(path: Path) -> trimesh.Trimesh:
-    """Loads a mesh file as one triangle mesh."""
-    _check_file(path)
-    try:
-        mesh = trimesh.load(str(path), force="mesh", process=False)
-    except Exception as exc:
-        raise AssetError(f"{path} is not a readable mesh ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise AssetError(f"{path} is not a readable mesh: it contains no triangles (empty or not a mesh file)")
-    if not np.isfinite(mesh.vertices).all():
-        raise AssetError(f"{path} is not a valid mesh: it has non-finite vertex coordinates")
-    return mesh
-
-
-def _check_size(mesh: trimesh.Trimesh, params: BuildParams) -> None:
-    """Rejects meshes whose largest extent is absurd (wrong units, mostly)."""
-    largest = float(np.max(mesh.extents))
-    if largest > params.max_extent:
-        raise AssetError(
-            f"mesh is too large: largest extent {largest:.3g} m > {params.max_extent} m (is it in millimetres?)"
-        )
-    if largest < params.min_extent:
-        raise AssetError(
-            f"mesh is too small: largest extent {largest:.3g} m < {params.min_extent} m (meshes must be in metres)"
-        )
-
-
-# ------------------------------------------------------------------------------------------------ geometry
-
-
-def _clean(mesh: trimesh.Trimesh, note: Log) -> None:
-    """Merges duplicate vertices and drops degenerate and duplicate faces, in place."""
-    nv, nf = len(mesh.vertices), len(mesh.faces)
-    mesh.merge_vertices()
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.update_faces(mesh.unique_faces())
-    mesh.remove_unreferenced_vertices()
-    if len(mesh.faces) == 0:
-        raise AssetError("mesh contains only degenerate triangles (empty after cleaning)")
-    note(f"clean: {nv} -> {len(mesh.vertices)} vertices, {nf} -> {len(mesh.faces)} faces")
-
-
-def _edge_counts(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
-    """Unique sorted edges (e, 2) and how many faces use each, (e,)."""
-    edges, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
-    return edges, counts
-
-
-def _open_edge_fraction(mesh: trimesh.Trimesh) -> float:
-    """Fraction of edges used by other than exactly two faces."""
-    _, counts = _edge_counts(mesh)
-    return float(np.mean(counts != 2))
-
-
-def _repair(mesh: trimesh.Trimesh, note: Log) -> bool:
-    """Closes the mesh in place if it can; returns whether it is watertight with positive volume after."""
-    if not mesh.is_watertight:
-        bad = Counter(int(c) for c in _edge_counts(mesh)[1] if c != 2)
-        note(
-            f"repair: mesh is not watertight ({bad.get(1, 0)} open edges, "
-            f"{sum(v for k, v in bad.items() if k > 2)} non-manifold edges)"
-        )
-        removed = _drop_dangling_faces(mesh)
-        if removed:
-            note(f"repair: removed {removed} dangling face(s) on non-manifold edges")
-        if not mesh.is_watertight:
-            n_holes, n_faces = _fill_holes(mesh)
-            note(f"repair: filled {n_holes} hole(s) with {n_faces} face(s)")
-        note(f"repair: watertight after repair: {mesh.is_watertight}")
-    trimesh.repair.fix_normals(mesh)
-    if not mesh.is_watertight:
-        return False
-    if mesh.volume < 0:
-        mesh.invert()
-    # A closed but flat shell (e.g. a filled sheet) encloses no volume: not usable.
-    return bool(mesh.volume > 1e-3 * float(np.prod(mesh.extents)) and mesh.volume > 1e-9)
-
-
-def _drop_dangling_faces(mesh: trimesh.Trimesh) -> int:
-    """Removes faces that touch both an open edge and a non-manifold edge (fins), repeatedly."""
-    removed = 0
-    while True:
-        edges, counts = _edge_counts(mesh)
-        lookup = {(int(a), int(b)): int(c) for (a, b), c in zip(edges, counts, strict=True)}
-        per_face = np.array([lookup[(int(a), int(b))] for a, b in mesh.edges_sorted]).reshape(-1, 3)
-        fins = (per_face == 1).any(axis=1) & (per_face > 2).any(axis=1)
-        if not fins.any():
-            return removed
-        removed += int(fins.sum())
-        mesh.update_faces(~fins)
-        mesh.remove_unreferenced_vertices()
-
-
-def _fill_holes(mesh: trimesh.Trimesh) -> tuple[int, int]:
-    """Closes simple boundary loops with triangle fans, in place; returns (holes filled, faces added)."""
-    half = np.asarray(mesh.faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    _, inverse, counts = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True, return_counts=True)
-    boundary = half[counts[inverse.ravel()] == 1]
-    nxt: dict[int, list[int]] = {}
-    for a, b in boundary.tolist():
-        nxt.setdefault(a, []).append(b)
-    if any(len(v) > 1 for v in nxt.values()):
-        return 0, 0  # loops touching at a vertex: not a simple hole
-    new_faces = []
-    n_holes = 0
-    seen: set[int] = set()
-    for start in sorted(nxt):
-        if start in seen:
-            continue
-        loop = [start]
-        while True:
-            seen.add(loop[-1])
-            b = nxt[loop[-1]][0]
-            if b == start:
-                break
-            if b in seen or b not in nxt:
-                return 0, 0
-            loop.append(b)
-        # Boundary half-edges run v_i -> v_i+1 in the existing faces; the fill must run them backwards.
-        new_faces += [[loop[0], loop[i + 1], loop[i]] for i in range(1, len(loop) - 1)]
-        n_holes += 1
-    if new_faces:
-        mesh.faces = np.concatenate([mesh.faces, np.asarray(new_faces, dtype=np.int64)])
-    return n_holes, len(new_faces)
-
-
-def _decompose(mesh: trimesh.Trimesh, params: BuildParams, note: Log) -> list[trimesh.Trimesh]:
-    """Convex decomposition with coacd; each part re-hulled, bounded in vertices, slivers dropped."""
-    coacd.set_log_level("error")
-    parts = coacd.run_coacd(
-        coacd.Mesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32)),
-        threshold=params.threshold,
-        max_convex_hull=params.max_convex_hull,
-        preprocess_mode=params.preprocess_mode,
-        decimate=False,  # coacd's decimation cuts corners; vertices are bounded by _bounded_hull instead
-        seed=params.seed,
-    )
-    hulls = []
-    dropped = 0
-    for vertices, _ in parts:
-        hull = _bounded_hull(np.asarray(vertices, dtype=float), params.max_hull_vertices)
-        if hull is None or hull.volume < params.min_hull_volume:
-            dropped += 1
-            continue
-        hulls.append(hull)
-    if dropped:
-        note(f"decompose: dropped {dropped} sliver hull(s) below {params.min_hull_volume:g} m^3")
-    if not hulls:
-        raise AssetError("convex decomposition produced no usable hull (is the mesh a closed solid?)")
-    return hulls[: params.max_convex_hull]
-
-
-def _settled_upright(
-    name: str, files: dict[str, bytes], hulls: Sequence[trimesh.Trimesh], nominal: np.ndarray
-) -> tuple[np.ndarray, float]:
-    """The canonical upright orientation: where the object comes to rest when set down in its nominal one.
-
-    Scanned meshes rarely have flat bottoms, so the nominal (native) orientation is not exactly at rest; the
-    object is released 1 mm above a plane in MuJoCo with the world's physics (:func:`sim.scene.default_config`),
-    left for 3 s, and its resting orientation, turned about z back to the nominal heading, is returned with its
-    angle (deg) from the nominal one.
-    """
-    from sim.scene import default_config as physics_config  # sim.scene imports the registry, not this module
-
-    try:
-        spec = mujoco.MjSpec.from_string(files[MJCF_NAME].decode(), assets=dict(files))
-    except ValueError as e:
-        raise AssetError(f"the generated MJCF of {name} does not compile: {e}") from e
-    physics = physics_config()
-    spec.option.timestep = physics.timestep
-    spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{physics.cone.upper()}")
-    spec.option.impratio = physics.impratio
-    spec.worldbody.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[0, 0, 1],
-        friction=[physics.friction, 0.005, 0.0001],  # as the table; contacts take the larger of each coefficient
-        contype=7,
-        conaffinity=7,
-    )
-    rot = _quat_to_mat(nominal)
-    lowest = min(float(np.min(np.asarray(h.vertices) @ rot.T, axis=0)[2]) for h in hulls)
-    body = spec.body(name)
-    body.pos = [0.0, 0.0, 1e-3 - lowest]
-    body.quat = [float(x) for x in nominal]
-    body.add_freejoint()
-    m = spec.compile()
-    d = mujoco.MjData(m)
-    mujoco.mj_step(m, d, nstep=round(3.0 / physics.timestep))
-    q = np.asarray(d.qpos[3:7], dtype=float)
-    # Remove the heading change: yaw of q * conj(nominal) about world z.
-    w, x, y, z = _quat_mul(q, nominal * np.array([1.0, -1.0, -1.0, -1.0]))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    q = _quat_mul(np.array([np.cos(-yaw / 2), 0.0, 0.0, np.sin(-yaw / 2)]), q)
-    q = q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
-    tilt = float(np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(q, nominal)))))))
-    return q, tilt
-
-
-def _support_directions(n: int) -> np.ndarray:
-    """Unit directions (m, 3): the 26 axis/edge/corner directions first, then a Fibonacci sphere of n."""
-    grid = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)])
-    order = np.argsort(-np.count_nonzero(grid, axis=1), kind="stable")  # corners, then edges, then faces
-    i = np.arange(n) + 0.5
-    phi = np.arccos(1 - 2 * i / n)
-    theta = np.pi * (1 + 5**0.5) * i
-    fib = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
-    dirs = np.concatenate([grid[order], fib])
-    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-
-
-def _bounded_hull(points: np.ndarray, max_vertices: int) -> trimesh.Trimesh | None:
-    """Convex hull of points with at most ``max_vertices`` vertices.
-
-    Larger hulls keep their extreme (support) vertices along a fixed set of directions -- box corners and
-    flat bottoms first -- so the simplified hull still rests on the same support polygon (a farthest-point or
-    edge-collapse simplification cuts corners, and objects then tip over from their upright pose).
-    """
-    try:
-        hull = trimesh.convex.convex_hull(points)
-    except Exception:
-        return None
-    if len(hull.vertices) > max_vertices:
-        v = np.asarray(hull.vertices)
-        keep: list[int] = []
-        for direction in _support_directions(512):
-            i = int(np.argmax(v @ direction))
-            if i not in keep:
-                keep.append(i)
-                if len(keep) == max_vertices:
-                    break
-        hull = trimesh.convex.convex_hull(v[sorted(keep)])
-    if not hull.is_volume:
-        return None
-    return hull
-
-
-def _mesh_mass_props(mesh: trimesh.Trimesh, mass: float) -> _MassProps:
-    """Mass properties of a closed mesh at uniform density for ``mass``."""
-    volume = float(mesh.volume)
-    inertia = np.asarray(mesh.moment_inertia, dtype=float) * (mass / volume)
-    return _MassProps(volume, np.asarray(mesh.center_mass, dtype=float), 0.5 * (inertia + inertia.T))
-
-
-def _hull_union_mass_props(hulls: Sequence[trimesh.Trimesh], mass: float, cells: int = 120) -> _MassProps:
-    """Mass properties of a union of convex hulls, integrated on a grid (``cells`` along the long side)."""
-    lo = np.min([h.bounds[0] for h in hulls], axis=0)
-    hi = np.max([h.bounds[1] for h in hulls], axis=0)
-    step = float(np.max(hi - lo)) / cells
-    axes = [lo[k] + step * (np.arange(int(np.ceil((hi[k] - lo[k]) / step))) + 0.5) for k in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    inside = np.zeros(len(grid), dtype=bool)
-    for h in hulls:
-        normals = np.asarray(h.face_normals)
-        offsets = np.einsum("ij,ij->i", normals, np.asarray(h.triangles)[:, 0])
-        for s in range(0, len(grid), 200_000):
-            chunk = grid[s : s + 200_000]
-            inside[s : s + 200_000] |= np.all(chunk @ normals.T <= offsets + 1e-12, axis=1)
-    pts = grid[inside]
-    if len(pts) == 0:
-        return _MassProps(0.0, np.zeros(3), np.eye(3))
-    volume = len(pts) * step**3
-    com = pts.mean(axis=0)
-    r = pts - com
-    m_cell = mass / len(pts)
-    inertia = m_cell * (np.sum(r * r) * np.eye(3) - r.T @ r) + np.eye(3) * mass * step**2 / 6.0
-    return _MassProps(volume, com, inertia)
-
-
-def _sample_surface(mesh: trimesh.Trimesh, n: int, seed: int) -> np.ndarray:
-    """Area-weighted uniform surface samples, (n, 3) float32."""
-    rng = np.random.default_rng(seed)
-    area = np.asarray(mesh.area_faces, dtype=float)
-    faces = rng.choice(len(area), size=n, p=area / area.sum())
-    u, v = rng.random((2, n))
-    flip = u + v > 1.0
-    u, v = np.where(flip, 1.0 - u, u), np.where(flip, 1.0 - v, v)
-    tri = np.asarray(mesh.triangles)[faces]
-    pts = tri[:, 0] + u[:, None] * (tri[:, 1] - tri[:, 0]) + v[:, None] * (tri[:, 2] - tri[:, 0])
-    return pts.astype(np.float32)
-
-
-def _inertia6(inertia: np.ndarray) -> np.ndarray:
-    """(3, 3) inertia -> (6,) [ixx, iyy, izz, ixy, ixz, iyz]."""
-    return np.array(
-        [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]],
-        dtype=float,
-    )
-
-
-# ------------------------------------------------------------------------------------------------ writing
-
-
 def _r(x: float) -> float:
     """Rounds to 9 significant digits so meta.json holds no float noise."""
     return float(f"{float(x) + 0.0:.9g}")
 
 
-def _fmt(values: Sequence[float] | np.ndarray) -> str:
-    """Space-separated MJCF number list."""
-    return " ".join(f"{float(x) + 0.0:.9g}" for x in values)  # + 0.0 turns -0 into 0
-
-
-def _stl_bytes(mesh: trimesh.Trimesh) -> bytes:
-    """Binary STL bytes (trimesh writes a zero header, so identical meshes give identical bytes)."""
-    data = mesh.export(file_type="stl")
-    assert isinstance(data, bytes)
-    return data
-
-
-def _npy_bytes(array: np.ndarray) -> bytes:
-    """The .npy encoding of an array."""
-    import io
-
-    buf = io.BytesIO()
-    np.save(buf, array, allow_pickle=False)
-    return buf.getvalue()
-
-
-def _mjcf(
-    name: str, mass: float, inertia6: np.ndarray, n_hulls: int, params: BuildParams, rgba: Sequence[float]
-) -> str:
-    """The standalone MJCF of one object body (no joint; mesh paths relative to the xml's folder)."""
-    meshes = [f'    <mesh name="{name}/visual" file="{VISUAL_NAME}"/>']
-    geoms = []
-    for i in range(n_hulls):
-        hn = f"{name}/hull_{i:02d}"
-        meshes.append(f'    <mesh name="{hn}" file="{hull_name(i)}"/>')
-        geoms.append(
-            f'      <geom name="{hn}" type="mesh" mesh="{hn}" group="3" contype="2" conaffinity="7" '
-            f'condim="6" friction="{_fmt(params.friction)}" mass="0"/>'
-        )
-    geoms.append(
-        f'      <geom name="{name}/visual" type="mesh" mesh="{name}/visual" group="2" contype="0" '
-        f'conaffinity="0" mass="0" rgba="{_fmt(rgba)}"/>'
-    )
-    return "\n".join(
-        [
-            f'<mujoco model="{name}">',
-            "  <!-- Generated by sim/assets_build.py; do not edit. Object frame: origin at the com. -->",
-            '  <compiler meshdir="." angle="radian"/>',
-            "  <asset>",
-            *meshes,
-            "  </asset>",
-            "  <worldbody>",
-            f'    <body name="{name}">',
-            f'      <inertial pos="0 0 0" mass="{mass:.9g}" fullinertia="{_fmt(inertia6)}"/>',
-            *geoms,
-            "    </body>",
-            "  </worldbody>",
-            "</mujoco>",
-            "",
-        ]
-    )
-
-
-def _content_hash(files: dict[str, bytes]) -> str:
-    """sha256 over the sorted (file name, file sha256) pairs."""
-    h = hashlib.sha256()
-    for fname in sorted(files):
-        h.update(fname.encode() + b"\0" + hashlib.sha256(files[fname]).hexdigest().encode() + b"\n")
-    return h.hexdigest()
-
-
 def _file_sha256(path: Path) -> str:
     """sha256 of a file's bytes."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _write_atomically(out_root: Path, name: str, files: dict[str, bytes], mass: float, force: bool) -> None:
-    """Writes the files into a temporary folder beside the target, checks the MJCF compiles, then renames."""
-    out_root.mkdir(parents=True, exist_ok=True)
-    final = out_root / name
-    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.tmp-", dir=out_root))
-    old: Path | None = None
-    try:
-        tmp.chmod(0o755)
-        for fname, data in files.items():
-            (tmp / fname).write_bytes(data)
-        try:
-            model = mujoco.MjModel.from_xml_path(str(tmp / MJCF_NAME))
-        except Exception as exc:
-            raise AssetError(f"generated MJCF for {name!r} does not compile: {exc}") from exc
-        if not math.isclose(float(model.body_mass[1]), mass, rel_tol=1e-6):
-            raise AssetError(f"generated MJCF for {name!r} has mass {model.body_mass[1]} instead of {mass}")
-        if final.exists():
-            if not force:
-                raise AssetError(f"object class {name!r} already exists in {out_root}; pass force=True to rebuild it")
-            old = Path(tempfile.mkdtemp(prefix=f".{name}.old-", dir=out_root))
-            old.rmdir()
-            final.rename(old)
-        try:
-            tmp.rename(final)
-        except OSError:
-            if old is not None:
-                old.rename(final)
-                old = None
-            raise
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

@@ -4,7 +4,8 @@ Each folder holds ``object.xml`` (a standalone MJCF body without a joint), ``vis
 ``points.npy`` and ``meta.json``. All geometry is in the object frame: origin at the centre of mass, axes the
 mesh's native axes (YCB native frames stand the object upright on z ~ 0; the drill lies on its side).
 
-This module is light (numpy, json, mujoco); the pipeline (trimesh, coacd) lives in :mod:`sim.assets_build`.
+This module is light (numpy, json, mujoco); the pipeline (trimesh, coacd) lives in :mod:`sim.assets_build` and its
+step modules (``sim/assets_*.py``).
 """
 
 import functools

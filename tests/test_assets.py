@@ -1,4 +1,4 @@
-"""Tests of the asset pipeline (sim/assets_build.py) and the object registry (sim/objects.py)."""
+"""Tests of the asset pipeline (sim/assets_build.py, sim/assets_*.py) and the object registry (sim/objects.py)."""
 
 import functools
 import json
@@ -12,7 +12,7 @@ import trimesh
 
 from rbcore.errors import AssetError
 from rbcore.geometry import quat_to_mat, random_quat
-from sim import assets_build, objects, scene
+from sim import assets_build, assets_files, assets_geometry, objects, scene
 from sim.assets_build import BuildParams, register_mesh
 from sim.settle import SettleParams, WindowSettle
 
@@ -274,7 +274,7 @@ def test_failed_build_leaves_nothing(tmp_path: Path, box_stl: Path, monkeypatch)
     root = tmp_path / "objects"
     register_mesh(box_stl, "box", 0.2, out_root=root, log=_silent)
     before = _contents(root)
-    monkeypatch.setattr(assets_build, "_mjcf", lambda *a, **k: "<mujoco><worldbody><body")
+    monkeypatch.setattr(assets_files, "mjcf", lambda *a, **k: "<mujoco><worldbody><body")
     with pytest.raises(AssetError, match="does not compile"):
         register_mesh(box_stl, "other", 0.2, out_root=root, log=_silent)
     with pytest.raises(AssetError, match="does not compile"):
@@ -304,7 +304,7 @@ def test_hull_union_mass_props_match_a_box():
     halves = [trimesh.creation.box((0.06, 0.05, 0.03)) for _ in range(2)]  # overlapping by 2 cm
     halves[0].apply_translation([-0.02, 0, 0])
     halves[1].apply_translation([0.02, 0, 0])
-    props = assets_build._hull_union_mass_props(halves, mass=1.0)
+    props = assets_geometry.hull_union_mass_props(halves, mass=1.0)
     assert props.volume == pytest.approx(box.volume, rel=0.03)
     np.testing.assert_allclose(props.com, 0.0, atol=1e-4)
     np.testing.assert_allclose(props.inertia, box.moment_inertia / box.volume, rtol=0.05, atol=1e-7)
