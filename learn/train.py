@@ -31,7 +31,8 @@ from flax import struct
 from ml_collections import ConfigDict
 
 from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
-from rbcore.dataset import Batch, ShardDataset, read_manifest
+from rbcore.dataset import read_manifest
+from rbcore.dataset_loader import Batch, ShardDataset
 from rbcore.errors import ConfigError, ModelError, unknown
 from rbcore.version import code_version
 

@@ -5,7 +5,8 @@ No MuJoCo, JAX or other package of this repository is imported here (``lint-impo
 
 - :mod:`rbcore.geometry`: rigid-body geometry (poses, quaternions, transforms).
 - :mod:`rbcore.world`: the constants of the task's world (pile centre, heightmap grid).
-- :mod:`rbcore.dataset`: the on-disk format of the learned scorers' labelled datasets.
+- :mod:`rbcore.dataset`: the on-disk format of the learned scorers' labelled datasets, and its writer.
+- :mod:`rbcore.dataset_loader`: the streaming loader that batches a dataset split for training.
 - :mod:`rbcore.errors`: the one exception hierarchy.
 - :mod:`rbcore.paths`, :mod:`rbcore.version`: data folders and the code version recorded in artefacts.
 

@@ -1,4 +1,6 @@
-"""Labelled datasets of the learned scorers: the on-disk format, a resumable writer and a streaming loader.
+"""Labelled datasets of the learned scorers: the on-disk format and a resumable writer.
+
+The streaming loader that ``learn/`` trains from is :mod:`rbcore.dataset_loader`.
 
 numpy only (no JAX): the data generators in ``sim/`` and ``plan/`` write with it and ``learn/`` reads with it.
 
@@ -42,9 +44,9 @@ so a run killed at any point and restarted with the same settings continues with
 import json
 import os
 import re
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -144,7 +146,8 @@ def shard_paths(root: str | Path, split: str) -> list[Path]:
     return sorted(p for p in folder.iterdir() if _SHARD_RE.match(p.name))
 
 
-def _load_npz(path: Path) -> dict[str, np.ndarray]:
+def load_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an .npz file (a shard or a scene), read whole; an unreadable file is a :class:`DatasetError`."""
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
@@ -157,7 +160,7 @@ def load_heightmap(root: str | Path, pile_seed: int) -> np.ndarray:
     path = scene_path(root, pile_seed)
     if not path.is_file():
         raise DatasetError(f"scene of pile {pile_seed} missing: {path}")
-    hm = _load_npz(path).get("heightmap")
+    hm = load_npz(path).get("heightmap")
     if hm is None or hm.shape != HEIGHTMAP_SHAPE:
         raise DatasetError(f"{path}: expected heightmap {HEIGHTMAP_SHAPE}, got {None if hm is None else hm.shape}")
     return hm.astype(np.float32, copy=False)
@@ -228,7 +231,7 @@ class DatasetWriter:
             paths = shard_paths(self.root, s)
             n = 0
             for p in paths:
-                z = _load_npz(p)
+                z = load_npz(p)
                 self._done.update(str(u) for u in z["units"])
                 n += len(z["pile_seed"])
             self._next_shard[s] = int(_SHARD_RE.match(paths[-1].name).group(1)) + 1 if paths else 0  # type: ignore[union-attr]
@@ -369,7 +372,7 @@ def stats(root: str | Path) -> dict[str, Any]:
         per_class = np.zeros((len(classes), 2))  # per class: samples, positives of the last label
         lengths: list[np.ndarray] = []
         for path in shard_paths(root, split):
-            z = _load_npz(path)
+            z = load_npz(path)
             n += len(z["class_id"])
             for label in labels:
                 pos[label] += int(z[label].sum())
@@ -390,133 +393,3 @@ def stats(root: str | Path) -> dict[str, Any]:
     out["scenes"] = len(list((root / "scenes").glob("*.npz")))
     out["bytes_on_disk"] = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
     return out
-
-
-class Batch(NamedTuple):
-    """A batch of B samples. Label fields not of the dataset's kind are None.
-
-    Attributes:
-      heightmap: (B, 128, 128) float32 pile heightmaps (m), gathered by ``pile_seed``.
-      pile_seed: (B,) int64.
-      class_id: (B,) int32.
-      init_pose: (B, 7) float32 target initial pose, world.
-      candidate_pose: (B, 7) float32 candidate pose, world.
-      grasp_point: (B, 3) float32, object frame.
-      grasp_axis: (B, 3) float32, object frame.
-      pickable: (B,) bool or None.
-      graspable: (B,) bool or None.
-      placable: (B,) bool or None.
-      reorientable: (B,) bool or None.
-      length: (B,) float32 or None (rad; meaningful where ``reorientable``).
-    """
-
-    heightmap: np.ndarray
-    pile_seed: np.ndarray
-    class_id: np.ndarray
-    init_pose: np.ndarray
-    candidate_pose: np.ndarray
-    grasp_point: np.ndarray
-    grasp_axis: np.ndarray
-    pickable: np.ndarray | None = None
-    graspable: np.ndarray | None = None
-    placable: np.ndarray | None = None
-    reorientable: np.ndarray | None = None
-    length: np.ndarray | None = None
-
-
-class ShardDataset:
-    """Streams one split of a dataset folder as :class:`Batch` es, shard by shard.
-
-    Memory holds at most ``buffer_shards`` shards plus the heightmap cache (64 KiB per pile). With an ``rng``,
-    shard order is permuted and samples are shuffled within a buffer of ``buffer_shards`` shards; without, the
-    order is the on-disk order. Each ``iter()`` is one epoch; the same generator state gives the same order.
-
-    Args:
-      root: Dataset folder.
-      split: ``train``, ``val`` or ``test``.
-      batch_size: Samples per batch.
-      rng: Shuffling generator, or None for on-disk order.
-      buffer_shards: Shards loaded and shuffled together.
-      drop_remainder: Drop the last, smaller batch of an epoch (constant shapes for a jitted step).
-    """
-
-    def __init__(
-        self,
-        root: str | Path,
-        split: str,
-        batch_size: int,
-        rng: np.random.Generator | None = None,
-        buffer_shards: int = 4,
-        drop_remainder: bool = False,
-    ):
-        if split not in SPLITS:
-            raise DatasetError(unknown("split", split, SPLITS))
-        if batch_size < 1 or buffer_shards < 1:
-            raise DatasetError(f"batch_size and buffer_shards must be >= 1, got {batch_size}, {buffer_shards}")
-        self.root = Path(root)
-        self.manifest = read_manifest(root)
-        self.kind: str = self.manifest["kind"]
-        self.classes: tuple[str, ...] = tuple(self.manifest["classes"])
-        self.split = split
-        self.batch_size = batch_size
-        self.rng = rng
-        self.buffer_shards = buffer_shards
-        self.drop_remainder = drop_remainder
-        self.shards = shard_paths(root, split)
-        self.fields = tuple(schema(self.kind))
-        self._heightmaps: dict[int, np.ndarray] = {}
-
-    @property
-    def num_samples(self) -> int:
-        """Samples in the split (from the shards on disk)."""
-        n = 0
-        for p in self.shards:
-            with np.load(p, allow_pickle=False) as z:
-                n += z["pile_seed"].shape[0]
-        return n
-
-    def num_batches(self) -> int:
-        """Batches per epoch."""
-        n = self.num_samples
-        return n // self.batch_size if self.drop_remainder else -(-n // self.batch_size)
-
-    def heightmap(self, pile_seed: int) -> np.ndarray:
-        """A pile's heightmap (cached)."""
-        seed = int(pile_seed)
-        if seed not in self._heightmaps:
-            self._heightmaps[seed] = load_heightmap(self.root, seed)
-        return self._heightmaps[seed]
-
-    def _load_shard(self, path: Path) -> dict[str, np.ndarray]:
-        z = _load_npz(path)
-        missing = [f for f in self.fields if f not in z]
-        if missing:
-            raise DatasetError(f"{path} lacks fields {missing}")
-        return {f: z[f] for f in self.fields}
-
-    def _batch(self, arrays: dict[str, np.ndarray]) -> Batch:
-        hm = np.stack([self.heightmap(s) for s in arrays["pile_seed"]]) if len(arrays["pile_seed"]) else None
-        if hm is None:
-            hm = np.zeros((0, *HEIGHTMAP_SHAPE), np.float32)
-        return Batch(heightmap=hm, **arrays)
-
-    def __iter__(self) -> Iterator[Batch]:
-        order = np.arange(len(self.shards))
-        if self.rng is not None:
-            order = self.rng.permutation(order)
-        pending: dict[str, np.ndarray] | None = None
-        for start in range(0, len(order), self.buffer_shards):
-            loaded = [self._load_shard(self.shards[i]) for i in order[start : start + self.buffer_shards]]
-            if pending is not None:
-                loaded.insert(0, pending)
-            buf = {f: np.concatenate([s[f] for s in loaded]) for f in self.fields}
-            n = len(buf["pile_seed"])
-            if self.rng is not None:
-                perm = self.rng.permutation(n)
-                buf = {f: a[perm] for f, a in buf.items()}
-            full = n - n % self.batch_size
-            for i in range(0, full, self.batch_size):
-                yield self._batch({f: a[i : i + self.batch_size] for f, a in buf.items()})
-            pending = {f: a[full:] for f, a in buf.items()}
-        if pending is not None and len(pending["pile_seed"]) and not self.drop_remainder:
-            yield self._batch(pending)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from rb import datagen
-from rbcore.dataset import ShardDataset, read_manifest
+from rbcore.dataset import read_manifest
+from rbcore.dataset_loader import ShardDataset
 from rbcore.errors import AssetError, ConfigError
 from sim import grippers
 

@@ -11,6 +11,7 @@ import pytest
 
 from learn import synthetic
 from rbcore import dataset
+from rbcore.dataset_loader import ShardDataset
 from rbcore.errors import DatasetError
 
 SEEDS = {"train": [1, 2, 3, 4, 5], "val": [10, 11], "test": [20]}
@@ -43,7 +44,7 @@ def test_round_trip_of_every_field(tmp_path, kind):
     assert m["kind"] == kind and m["classes"] == list(synthetic.CLASSES) and m["code_version"]
     assert m["counts"]["train"]["samples"] == 5 * 2 * 8 and m["counts"]["units_done"] == 8 * 2
     assert m["schema"]["init_pose"] == {"dtype": "float32", "shape": [7]}
-    batches = list(dataset.ShardDataset(tmp_path, "train", batch_size=7))
+    batches = list(ShardDataset(tmp_path, "train", batch_size=7))
     assert [len(b.pile_seed) for b in batches] == [7] * 11 + [3]
     b = batches[0]
     assert b.heightmap.shape == (7, 128, 128) and b.heightmap.dtype == np.float32
@@ -115,7 +116,7 @@ def test_splits_are_disjoint_by_pile(tmp_path):
     with pytest.raises(DatasetError, match="pile seed 3 is in both splits"):
         dataset.DatasetWriter(tmp_path / "a", "pickable", {}, "i_shape", ["a"], 8, {"train": [1, 3], "val": [3]})
     synthetic.write_synthetic(tmp_path / "b", "pickable", SEEDS, samples_per_unit=4)
-    piles = {s: {int(x) for b in dataset.ShardDataset(tmp_path / "b", s, 16) for x in b.pile_seed} for s in SEEDS}
+    piles = {s: {int(x) for b in ShardDataset(tmp_path / "b", s, 16) for x in b.pile_seed} for s in SEEDS}
     assert piles == {s: set(v) for s, v in SEEDS.items()}
     w = dataset.DatasetWriter(tmp_path / "c", "pickable", {}, "i_shape", synthetic.CLASSES, 8, SEEDS)
     unit = synthetic.synthetic_unit(np.random.default_rng(0), "pickable", 10, 4)
@@ -140,28 +141,22 @@ def test_bad_samples_are_refused_with_the_valid_fields(tmp_path):
 
 def test_streaming_order_is_seeded_and_shuffles_across_shards(tmp_path):
     synthetic.write_synthetic(tmp_path, "pickable", SEEDS, samples_per_unit=8, shard_size=16)
-    ds = dataset.ShardDataset(tmp_path, "train", 10, rng=np.random.default_rng(5), buffer_shards=2)
+    ds = ShardDataset(tmp_path, "train", 10, rng=np.random.default_rng(5), buffer_shards=2)
     first = np.concatenate([b.candidate_pose for b in ds])
     again = np.concatenate(
-        [
-            b.candidate_pose
-            for b in dataset.ShardDataset(tmp_path, "train", 10, rng=np.random.default_rng(5), buffer_shards=2)
-        ]
+        [b.candidate_pose for b in ShardDataset(tmp_path, "train", 10, rng=np.random.default_rng(5), buffer_shards=2)]
     )
     other = np.concatenate(
-        [
-            b.candidate_pose
-            for b in dataset.ShardDataset(tmp_path, "train", 10, rng=np.random.default_rng(6), buffer_shards=2)
-        ]
+        [b.candidate_pose for b in ShardDataset(tmp_path, "train", 10, rng=np.random.default_rng(6), buffer_shards=2)]
     )
-    plain = np.concatenate([b.candidate_pose for b in dataset.ShardDataset(tmp_path, "train", 10)])
+    plain = np.concatenate([b.candidate_pose for b in ShardDataset(tmp_path, "train", 10)])
     np.testing.assert_array_equal(first, again)
     assert not np.array_equal(first, other) and not np.array_equal(first, plain)
     # Same multiset of samples in every order; a second epoch of one loader differs from its first.
     key = lambda a: sorted(map(bytes, a))  # noqa: E731
     assert key(first) == key(plain) == key(other)
     assert not np.array_equal(first, np.concatenate([b.candidate_pose for b in ds]))
-    dropped = list(dataset.ShardDataset(tmp_path, "train", 32, rng=np.random.default_rng(0), drop_remainder=True))
+    dropped = list(ShardDataset(tmp_path, "train", 32, rng=np.random.default_rng(0), drop_remainder=True))
     assert [len(b.pile_seed) for b in dropped] == [32, 32] and ds.num_samples == 80
 
 
@@ -173,7 +168,7 @@ def test_stats_count_samples_and_positives_per_split(tmp_path, capsys):
     root = synthetic.write_synthetic(tmp_path / "d", "reorientable", {"train": [0, 1], "val": [2]}, samples_per_unit=16)
     s = dataset.stats(root)
     assert s["kind"] == "reorientable" and s["scenes"] == 3 and s["bytes_on_disk"] > 0
-    train = dataset.ShardDataset(root, "train", 8)
+    train = ShardDataset(root, "train", 8)
     assert s["train"]["samples"] == train.num_samples == 64 and s["val"]["samples"] == 32 and s["test"]["samples"] == 0
     labels = np.concatenate([b.reorientable for b in train])
     assert s["train"]["positive_rate"]["reorientable"] == pytest.approx(labels.mean(), abs=1e-4)

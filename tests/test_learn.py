@@ -16,7 +16,7 @@ from learn import export, synthetic, train
 from learn.models import ModelSpec, ScorerNet
 from learn.scorer import Scorer, Scores
 from rb import cli
-from rbcore.dataset import ShardDataset
+from rbcore.dataset_loader import ShardDataset
 from rbcore.errors import AssetError, ConfigError, ModelError
 from sim.grippers import GRIPPERS
 

@@ -89,7 +89,7 @@ def bench_scorer_training(config, batch: int, repeats: int = 5) -> dict:
 
     from learn import export, synthetic, train
     from learn.scorer import Scorer
-    from rbcore.dataset import ShardDataset
+    from rbcore.dataset_loader import ShardDataset
 
     out: dict[str, object] = {"device": str(jax.devices()[0]), "model": config.model.to_dict()}
     with tempfile.TemporaryDirectory() as tmp:
