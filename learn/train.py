@@ -30,6 +30,7 @@ import orbax.checkpoint as ocp
 from flax import struct
 from ml_collections import ConfigDict
 
+from learn.metrics import EvalMetrics, HeadMetrics, binary_metrics, plot_curves, read_metrics
 from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
 from rbcore.dataset import read_manifest
 from rbcore.dataset_loader import Batch, ShardDataset
@@ -98,49 +99,6 @@ class TrainState:
     opt_state: Any
 
 
-class HeadMetrics(NamedTuple):
-    """Validation metrics of one validity head (threshold 0.5 for accuracy and F1)."""
-
-    accuracy: float
-    f1: float
-    auroc: float
-    positive_rate: float
-
-
-class EvalMetrics(NamedTuple):
-    """Validation metrics at one step.
-
-    Attributes:
-      step: Training step.
-      epoch: Epochs completed.
-      train_loss: Mean training loss over the epoch's steps (this process's steps).
-      val_loss: Mean validation loss.
-      heads: Head name -> metrics.
-      length_l1: Mean |predicted - true| length (rad) over reorientable positives (None for pickable).
-    """
-
-    step: int
-    epoch: int
-    train_loss: float
-    val_loss: float
-    heads: dict[str, HeadMetrics]
-    length_l1: float | None
-
-    def flat(self) -> dict[str, float | int | None]:
-        """``{"step", "epoch", "train/loss", "val/loss", "val/<head>/<metric>", "val/length_l1"}``."""
-        out: dict[str, float | int | None] = {
-            "step": self.step,
-            "epoch": self.epoch,
-            "train/loss": self.train_loss,
-            "val/loss": self.val_loss,
-        }
-        for h, m in self.heads.items():
-            out.update({f"val/{h}/{k}": v for k, v in m._asdict().items()})
-        if self.length_l1 is not None:
-            out["val/length_l1"] = self.length_l1
-        return out
-
-
 class TrainResult(NamedTuple):
     """What a call of :func:`train_and_evaluate` did.
 
@@ -157,39 +115,6 @@ class TrainResult(NamedTuple):
     best_step: int
     best_value: float
     history: list[EvalMetrics]
-
-
-def auroc(labels: np.ndarray, scores: np.ndarray) -> float:
-    """Area under the ROC curve (Mann-Whitney U with mid-ranks for ties); NaN if one class is absent."""
-    labels = np.asarray(labels, bool).reshape(-1)
-    scores = np.asarray(scores, float).reshape(-1)
-    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
-    if n_pos == 0 or n_neg == 0:
-        return float("nan")
-    order = np.argsort(scores, kind="mergesort")
-    sorted_scores = scores[order]
-    ranks = np.empty(len(scores))
-    ranks[order] = np.arange(1, len(scores) + 1)
-    # Ties share the mean of their ranks.
-    _, start, counts = np.unique(sorted_scores, return_index=True, return_counts=True)
-    for s, c in zip(start, counts, strict=True):
-        if c > 1:
-            ranks[order[s : s + c]] = s + (c + 1) / 2
-    return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
-
-
-def binary_metrics(labels: np.ndarray, probs: np.ndarray) -> HeadMetrics:
-    """Accuracy, F1 (0 when there are no predicted or true positives), AUROC and the positive rate."""
-    labels = np.asarray(labels, bool)
-    pred = np.asarray(probs) >= 0.5
-    tp = int((pred & labels).sum())
-    denom = int(pred.sum() + labels.sum())
-    return HeadMetrics(
-        accuracy=float((pred == labels).mean()) if len(labels) else float("nan"),
-        f1=2 * tp / denom if denom else 0.0,
-        auroc=auroc(labels, probs),
-        positive_rate=float(labels.mean()) if len(labels) else float("nan"),
-    )
 
 
 def batch_inputs(batch: Batch) -> tuple[np.ndarray, ...]:
@@ -338,38 +263,6 @@ class _Checkpoints:
         return restored.state
 
 
-def _read_metrics(path: Path, upto_step: int) -> list[dict[str, Any]]:
-    if not path.exists():
-        return []
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return [r for r in rows if r["step"] <= upto_step]
-
-
-def plot_curves(rows: list[dict[str, Any]], path: Path) -> None:
-    """Learning curves (losses; AUROC per head) from metrics rows to a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = [r["step"] for r in rows]
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4))
-    for key in ("train/loss", "val/loss"):
-        ax0.plot(steps, [r[key] for r in rows], marker="o", label=key)
-    ax0.set_xlabel("step")
-    ax0.set_ylabel("loss")
-    ax0.legend()
-    for key in sorted(k for k in rows[-1] if k.endswith("/auroc")):
-        ax1.plot(steps, [r[key] for r in rows], marker="o", label=key)
-    ax1.set_xlabel("step")
-    ax1.set_ylabel("validation AUROC")
-    ax1.set_ylim(0.0, 1.0)
-    ax1.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-
-
 def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> TrainResult:
     """Trains a scorer on ``config.data_dir``, evaluating on its validation split every epoch; resumes a killed run.
 
@@ -437,7 +330,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     if start_step:
         log(f"resumed from {workdir / 'checkpoints' / str(start_step)}")
     metrics_path = workdir / "metrics.jsonl"
-    rows = _read_metrics(metrics_path, start_step)
+    rows = read_metrics(metrics_path, start_step)
     metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
     best = ckpt.best()
     best_step, best_value = (best["step"], best["value"]) if best and best["step"] <= start_step else (-1, -math.inf)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from learn import export, synthetic, train
+from learn import export, metrics, synthetic, train
 from learn.models import ModelSpec, ScorerNet
 from learn.scorer import Scorer, Scores
 from rb import cli
@@ -234,9 +234,9 @@ def test_auroc_matches_pairwise_counting():
     s = np.round(rng.random(200) + 0.5 * y, 1)  # ties on purpose
     pos, neg = s[y], s[~y]
     pairs = (pos[:, None] > neg[None]).mean() + 0.5 * (pos[:, None] == neg[None]).mean()
-    assert train.auroc(y, s) == pytest.approx(pairs)
-    assert np.isnan(train.auroc(np.ones(3, bool), np.arange(3.0)))
-    m = train.binary_metrics(np.array([1, 1, 0, 0], bool), np.array([0.9, 0.4, 0.6, 0.1]))
+    assert metrics.auroc(y, s) == pytest.approx(pairs)
+    assert np.isnan(metrics.auroc(np.ones(3, bool), np.arange(3.0)))
+    m = metrics.binary_metrics(np.array([1, 1, 0, 0], bool), np.array([0.9, 0.4, 0.6, 0.1]))
     assert (m.accuracy, m.f1, m.auroc) == (0.5, 0.5, 0.75)
 
 
