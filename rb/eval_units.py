@@ -72,6 +72,7 @@ def _record(unit: Unit, r, wall: float) -> dict[str, Any]:
         "task_planning_s": round(r.planning_time, 4),
         "task_execution_s": round(r.execution_time, 3),
         "task_trajectory_rad": round(r.trajectory_length, 3),
+        "reorient_screened": r.reorient_screened,
         **_rest_fields(r.rest),
         "robot_contacts": int(r.robot_contacts),
         "contact_pairs": r.contact_pairs,

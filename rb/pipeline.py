@@ -127,6 +127,8 @@ class TaskResult:
       reorient_execution_time: Simulated seconds of the reorientation carry (None when not reoriented).
       reorient_trajectory_length: Sum |dq| (rad) of the reorientation carry from the post-grasp on (None when not
         reoriented).
+      reorient_screened: Whether the reorientation's pose passed its method's regrasp screen (False: planned
+        unscreened after no pose passed; None: no reorientation planned, or a method without the screen).
       rest: The reorientation's actual rest pose against the drop that labels its release
         (:func:`sim.drops.rest_agreement`; None when not reoriented).
       robot_contacts: Simulation steps with a robot contact other than the suction cup's with the target.
@@ -158,6 +160,7 @@ class TaskResult:
     reorient_planning_time: float | None
     reorient_execution_time: float | None
     reorient_trajectory_length: float | None
+    reorient_screened: bool | None
     rest: drops.RestAgreement | None
     robot_contacts: int
     contact_pairs: str
@@ -286,6 +289,7 @@ def run_task(
     reorient_success: bool | None = None
     reorient_planning: float | None = None
     rest: drops.RestAgreement | None = None
+    screened: bool | None = None
     rrt_times: list[float] = []
     plan = None
     with task_execution.PlanningClock(run):
@@ -342,6 +346,7 @@ def run_task(
             if not stage:
                 failure, stage = f"no {method} reorientation could be planned", "reorient_plan"
         else:
+            screened = choice.screened
             above = np.array([0.0, 0.0, c.primitives.reorient_above])
             failure = task_execution.execute_transport(run, ctx, choice.transport, choice.pose, above, "reorient")
             reoriented = not failure
@@ -406,6 +411,7 @@ def run_task(
         reorient_trajectory_length=sum(mo.length for mo in carry if mo.name in CARRY_LENGTH_MOTIONS)
         if reoriented
         else None,
+        reorient_screened=screened,
         rest=rest,
         robot_contacts=contacts.steps,
         contact_pairs=contacts.summary(),

@@ -110,6 +110,8 @@ class ReorientChoice:
       place_order: Goal-grasp indices (into ``job.goal``) to try for the regrasp, in order.
       poses_tried: Candidate poses whose transport was planned.
       selection: The learned selection the pose came from (``reorientbot`` only), for pictures.
+      screened: Whether the pose passed the regrasp screen (False: planned unscreened because no pose passed;
+        None: the method has no screen).
     """
 
     transport: transport_lib.TransportPlan
@@ -117,6 +119,7 @@ class ReorientChoice:
     place_order: tuple[int, ...]
     poses_tried: int
     selection: Any = None
+    screened: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -275,6 +278,7 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
     above = _above(job)
     c = job.config.reorientbot
     first: list[int | None] = [None] * len(sel.poses)  # per pose, the goal grasp that passed the screen
+    screened: bool | None = None
     if c.screen_regrasp:
         passed: dict[int, int] = {}  # row -> the goal grasp that passed
         for k, R in enumerate(sel.poses):
@@ -292,6 +296,7 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
         rows = selection.trying_order(sel, candidates, bool(c.use_length))
         sel = sel.take(rows)
         first = [passed.get(r) for r in rows]
+        screened = bool(passed)
     for k, R in enumerate(sel.poses):
         goal_order = [int(i) for i in sel.goal_order[k]]
         fit = first[k]
@@ -307,7 +312,7 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
         if plan is not None:
             rated = set(goal_order)
             rest = [i for i in range(len(job.goal)) if i not in rated]
-            return ReorientChoice(plan, R, (*goal_order, *rest), k + 1, sel)
+            return ReorientChoice(plan, R, (*goal_order, *rest), k + 1, sel, screened)
     return None
 
 

@@ -169,14 +169,16 @@ def test_bench_selection_times_the_real_selection():
     assert r["scoring_s_median"] == pytest.approx(row["scoring_s"], abs=1e-4)
 
 
-@pytest.mark.parametrize("fallback", [True, False])
-def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch, fallback):
+def _screen_job(monkeypatch, fallback, passes, plans):
+    """plan_reorientbot on a 12-pose pool (validity order, lengths decreasing) with the pile grasps, the selection,
+    the screen (``passes(pose index)``: a goal grasp or None) and the transport (``plans``: its plan or None)
+    stubbed. Returns (the method's result, the poses screened, the poses planned, the config)."""
     from dataclasses import fields
     from types import SimpleNamespace
 
     from rb import reorient_methods as rm
 
-    pool = 12  # the screen's pool, in validity order; lengths decreasing so the length order reverses it
+    pool = 12
     sel = selection.Selection(
         poses=np.tile(np.arange(pool, dtype=float)[:, None], (1, 7)),
         pick_order=np.zeros((pool, 1), dtype=int),
@@ -189,10 +191,19 @@ def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch
         scoring_time=0.0,
     )
     screened, planned = [], []
+
+    def screen(ctx, job, R, gi):
+        screened.append(int(R[0]))
+        return passes(int(R[0]))
+
+    def transport(ctx, T, R, *a, **k):
+        planned.append(int(R[0]))
+        return plans
+
     monkeypatch.setattr(rm, "pickable_pile_grasps", lambda ctx, T, picks: [0])
     monkeypatch.setattr(selection, "select", lambda *a, **k: sel)
-    monkeypatch.setattr(rm, "regrasp_screen", lambda ctx, job, R, gi: screened.append(R[0]))
-    monkeypatch.setattr(rm.transport_lib, "plan_transport", lambda ctx, T, R, *a, **k: planned.append(R[0]))
+    monkeypatch.setattr(rm, "regrasp_screen", screen)
+    monkeypatch.setattr(rm.transport_lib, "plan_transport", transport)
     c = rm.default_config()
     c.reorientbot.screen_fallback = fallback
     job = rm.ReorientJob(
@@ -200,13 +211,30 @@ def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch
         | {
             "config": c,
             "pick_grasps": lambda n: [0],
+            "goal": [0],
             "ts": SimpleNamespace(gripper=GRIPPERS["i_shape"], target_class="x"),
             "primitives_config": rm.primitives.default_config(),
         }
     )
-    out = rm.plan_reorientbot(None, job)
-    assert screened == list(range(pool))  # the whole pool was screened, and none passed
+    return rm.plan_reorientbot(None, job), screened, planned, c
+
+
+@pytest.mark.parametrize("fallback", [True, False])
+def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch, fallback):
+    from rb import reorient_methods as rm
+
+    out, screened, planned, c = _screen_job(monkeypatch, fallback, lambda i: None, None)
+    assert screened == list(range(12))  # the whole pool was screened, and none passed
     if fallback:  # the paper's rule: the top_k by validity, planned by predicted length
         assert out is None and planned == list(range(c.reorientbot.top_k))[::-1]
     else:
         assert isinstance(out, rm.NoReorientation) and out.stage == "reorient_plan" and planned == []
+
+
+@pytest.mark.parametrize("passing", [True, False])
+def test_the_choice_says_whether_its_pose_passed_the_screen(monkeypatch, passing):
+    from rb import reorient_methods as rm
+
+    out, _, planned, _ = _screen_job(monkeypatch, True, lambda i: 0 if passing and i == 5 else None, object())
+    assert isinstance(out, rm.ReorientChoice) and out.screened is passing
+    assert planned == ([5] if passing else [9])  # the fallback's first by predicted length: the 10th of the pool
