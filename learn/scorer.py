@@ -65,7 +65,8 @@ def default_dir(kind: str, gripper: GripperSpec) -> Path:
 
 
 def check_params(spec: ModelSpec, params: Any, source: str) -> None:
-    """Raises :class:`ModelError` unless ``params`` has exactly the names and shapes the spec's network needs."""
+    """Raises :class:`ModelError` unless ``params`` has exactly the names and shapes the spec's network needs, all
+    finite."""
     if not isinstance(params, dict):
         raise ModelError(f"{source}: weights are a {type(params).__name__}, not a dict of arrays")
     want = {"/".join(k): v.shape for k, v in traverse_util.flatten_dict(param_shapes(spec)).items()}
@@ -75,6 +76,26 @@ def check_params(spec: ModelSpec, params: Any, source: str) -> None:
     if missing or extra or wrong:
         parts = [f"missing {missing}" if missing else "", f"unexpected {extra}" if extra else "", "; ".join(wrong)]
         raise ModelError(f"{source}: weights do not fit the architecture: " + "; ".join(p for p in parts if p))
+    # A diverged run exports NaN weights that load, benchmark and score NaN everywhere; refuse them here.
+    for name, v in traverse_util.flatten_dict(params).items():
+        bad = int(np.size(v) - np.count_nonzero(np.isfinite(v)))
+        if bad:
+            raise ModelError(
+                f"{source}: parameter {'/'.join(name)}: {bad} of {np.size(v)} values are NaN or Inf; "
+                "the training run diverged or the file was damaged: export another checkpoint (`rb export`)"
+            )
+
+
+def _check_finite(name: str, x: np.ndarray) -> None:
+    """Raises ModelError on NaN or Inf in a scoring input (an all-NaN heightmap would score like an empty table)."""
+    finite = np.isfinite(x)
+    if not finite.all():
+        bad = np.argwhere(~finite)[0]
+        where = f" (first at index {tuple(int(i) for i in bad)})" if x.ndim else ""
+        raise ModelError(
+            f"{name}: {int(x.size - np.count_nonzero(finite))} of {x.size} values are NaN or Inf{where}; "
+            "scoring needs finite inputs"
+        )
 
 
 @functools.cache
@@ -129,7 +150,7 @@ class Scorer:
 
         Raises:
           AssetError: An unknown gripper name.
-          ModelError: Missing, corrupt or mismatched files.
+          ModelError: Missing, corrupt or mismatched files, or weights with NaN or Inf (named by parameter).
         """
         if kind is not None and kind not in HEADS:
             raise ModelError(unknown("scorer kind", kind, HEADS))
@@ -201,6 +222,7 @@ class Scorer:
         hm = np.asarray(heightmap, np.float32)
         if hm.shape != HEIGHTMAP_SHAPE:
             raise ModelError(f"heightmap must be {HEIGHTMAP_SHAPE}, got {hm.shape}")
+        _check_finite("heightmap", hm)
         encode, _ = _fns(self.spec)
         return encode(self.params, jnp.asarray(hm))
 
@@ -222,8 +244,16 @@ class Scorer:
           candidate_poses: (N, 7) candidate poses, world.
           grasp_points: (N, 3) (or (3,), broadcast) suction points, object frame.
           grasp_axes: (N, 3) (or (3,)) suction axes, object frame.
+
+        Raises:
+          ModelError: An unknown class, a wrong shape, or NaN or Inf in any input (the network would score it
+            like valid data).
         """
-        emb = self.encode_scene(np.asarray(heightmap)) if np.ndim(heightmap) == 2 else jnp.asarray(heightmap)
+        if np.ndim(heightmap) == 2:
+            emb = self.encode_scene(np.asarray(heightmap))
+        else:
+            emb = jnp.asarray(heightmap)
+            _check_finite("scene embedding", np.asarray(emb))
         cand = np.asarray(candidate_poses, np.float32).reshape(-1, 7)
         n = len(cand)
         gp = np.broadcast_to(np.asarray(grasp_points, np.float32), (n, 3))
@@ -231,6 +261,8 @@ class Scorer:
         init = np.asarray(init_pose, np.float32)
         if init.shape != (7,):
             raise ModelError(f"init_pose must be (7,), got {init.shape}")
+        for name, x in (("init_pose", init), ("candidate_poses", cand), ("grasp_points", gp), ("grasp_axes", ga)):
+            _check_finite(name, x)
         cid = jnp.asarray(self.class_index(class_id), jnp.int32)
         m = _padded(n)
         pad = np.zeros((m - n, 7), np.float32)

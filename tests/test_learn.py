@@ -228,6 +228,71 @@ def test_scorer_checks_inputs(trained, tmp_path):
     assert full[-1] > full[0]  # high candidates are pickable in the synthetic problem
 
 
+def _with_nan_weight(folder, name=("cand_proj", "kernel")):
+    """Writes a NaN into one parameter of an exported folder, with a matching checksum (a diverged run's export)."""
+    params = serialization.msgpack_restore((folder / "weights.msgpack").read_bytes())
+    leaf = params
+    for k in name[:-1]:
+        leaf = leaf[k]
+    leaf[name[-1]] = np.array(leaf[name[-1]], copy=True)
+    leaf[name[-1]].flat[3] = np.nan
+    blob = serialization.msgpack_serialize(params)
+    (folder / "weights.msgpack").write_bytes(blob)
+    meta = json.loads((folder / "scorer.json").read_text())
+    (folder / "scorer.json").write_text(json.dumps({**meta, "weights_sha256": hashlib.sha256(blob).hexdigest()}))
+    return params
+
+
+def test_non_finite_weights_are_refused_naming_the_file_and_parameter(trained, tmp_path):
+    d = _exported(trained, tmp_path / "s")
+    params = _with_nan_weight(d)
+    with pytest.raises(
+        ModelError, match=r"weights\.msgpack: parameter cand_proj/kernel: 1 of \d+ values are NaN or Inf"
+    ):
+        Scorer.load(d)
+    s = Scorer.load(_exported(trained, tmp_path / "ok"))
+    with pytest.raises(ModelError, match=r"Scorer: parameter cand_proj/kernel: 1 of \d+ values are NaN or Inf"):
+        Scorer(s.spec, params, s.classes, s.gripper, s.meta)
+    # `rb bench scorer` refuses the folder instead of timing a scorer whose every score is NaN.
+    assert cli.main(["bench", "scorer", "--scorers", str(d), "--json", str(tmp_path / "b.json")]) == 2
+
+
+def test_non_finite_scoring_inputs_are_refused(trained, tmp_path):
+    s = Scorer.load(_exported(trained, tmp_path))
+    pose = np.array([0.5, 0, 0.1, 1, 0, 0, 0])
+    cands = np.tile(pose, (4, 1))
+    args = (0, pose, cands, np.zeros(3), np.array([0, 0, 1.0]))
+    empty = s.score(np.zeros((128, 128)), *args).validity
+    for fill in (np.nan, np.inf, -np.inf):
+        with pytest.raises(ModelError, match="heightmap: 16384 of 16384 values are NaN or Inf"):
+            s.score(np.full((128, 128), fill), *args)
+    hole = np.zeros((128, 128))
+    hole[5, 7] = np.nan
+    with pytest.raises(ModelError, match=r"heightmap: 1 of 16384 values are NaN or Inf \(first at index \(5, 7\)\)"):
+        s.encode_scene(hole)
+    emb = np.array(s.encode_scene(np.zeros((128, 128))))
+    np.testing.assert_array_equal(s.score(emb, *args).validity, empty)
+    emb[0] = np.nan
+    with pytest.raises(ModelError, match=r"scene embedding: 1 of [0-9]+ values are NaN or Inf"):
+        s.score(emb, *args)
+    bad_cands = cands.copy()
+    bad_cands[2, 4] = np.inf
+    bad_init = pose.copy()
+    bad_init[0] = np.nan
+    for i, (name, value) in enumerate(
+        [
+            ("init_pose", bad_init),
+            ("candidate_poses", bad_cands),
+            ("grasp_points", [0, np.nan, 0]),
+            ("grasp_axes", [np.nan] * 3),
+        ]
+    ):
+        bad = list(args)
+        bad[i + 1] = np.asarray(value, float)
+        with pytest.raises(ModelError, match=rf"{name}: [0-9]+ of [0-9]+ values are NaN or Inf"):
+            s.score(np.zeros((128, 128)), *bad)
+
+
 def test_auroc_matches_pairwise_counting():
     rng = np.random.default_rng(0)
     y = rng.random(200) < 0.3
