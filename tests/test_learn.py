@@ -257,6 +257,23 @@ def test_non_finite_weights_are_refused_naming_the_file_and_parameter(trained, t
     assert cli.main(["bench", "scorer", "--scorers", str(d), "--json", str(tmp_path / "b.json")]) == 2
 
 
+def test_export_refuses_a_checkpoint_with_non_finite_weights(trained, tmp_path):
+    import shutil
+
+    import orbax.checkpoint as ocp
+
+    _, work, _ = trained
+    step = tmp_path / "checkpoints" / "48"
+    shutil.copytree(work / "checkpoints" / "48" / "config", step / "config")
+    state = ocp.StandardCheckpointer().restore((work / "checkpoints" / "48" / "state").absolute())
+    state["params"]["out"]["bias"] = np.full_like(state["params"]["out"]["bias"], np.inf)
+    with ocp.StandardCheckpointer() as ckpt:
+        ckpt.save((step / "state").absolute(), state)
+    with pytest.raises(ModelError, match=r"checkpoints/48: parameter out/bias: 1 of 1 values are NaN or Inf"):
+        export.export(step, tmp_path / "out")
+    assert not (tmp_path / "out" / "weights.msgpack").exists()
+
+
 def test_non_finite_scoring_inputs_are_refused(trained, tmp_path):
     s = Scorer.load(_exported(trained, tmp_path))
     pose = np.array([0.5, 0, 0.1, 1, 0, 0, 0])
