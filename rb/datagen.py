@@ -15,7 +15,6 @@ import time
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ from tqdm import tqdm
 
 from rbcore.dataset import DatasetWriter
 from rbcore.errors import ConfigError, unknown
+from rbcore.process_pool import spawn_pool
 from sim import objects, settle_engines, shelf
 from sim.grippers import DEFAULT_GRIPPER, GripperSpec, gripper
 
@@ -473,7 +473,7 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     positives = dict.fromkeys(_LABELS[kind], 0)
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
-    with writer, ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    with writer, spawn_pool(workers) as pool:
         if engine is not None and engine.batched:
             results = _pickable_rounds(pool, todo, c, cj, g, engine)
         else:

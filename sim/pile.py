@@ -12,9 +12,7 @@ of one class composition on MJX, for comparison.
 import json
 import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import mujoco
@@ -24,6 +22,7 @@ from tqdm import tqdm
 
 from rbcore.errors import SceneError
 from rbcore.geometry import random_quat
+from rbcore.process_pool import spawn_pool
 from rbcore.version import code_version
 from rbcore.world import PILE_CENTER_XY
 from sim import objects as object_registry
@@ -329,7 +328,7 @@ def generate_piles(
             piles.append(_worker(job))
             bar.update()
     else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        with spawn_pool(workers) as pool:
             piles = []
             for pile in pool.map(_worker, jobs, chunksize=1):
                 piles.append(pile)

@@ -1,4 +1,10 @@
-"""Pickable data generation end to end on a tiny config: labels, splits, resume, loader."""
+"""Pickable data generation end to end on a tiny config: labels, splits, resume, loader, kills, locks."""
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -171,3 +177,40 @@ def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
     bad.labels.check = "teleport"
     with pytest.raises(ConfigError, match="unknown pickable check 'teleport'"):
         datagen.pickable_label(prep, settled, bad)
+
+
+# A real `rb generate pickable` run: 2 workers, a few units, one shard per unit.
+GENERATE = textwrap.dedent(
+    """
+    import sys
+
+    from rb import datagen
+
+    c = datagen.default_pickable_config()
+    c.train_seeds, c.val_seeds, c.test_seeds = (0, 6), (6, 6), (6, 6)
+    c.targets_per_pile, c.candidates_per_unit, c.grasps_per_candidate, c.shard_size = 1, 4, 1, 1
+    datagen.generate(sys.argv[1], "pickable", c, workers=2, progress=False)
+    """
+)
+
+
+def _start_generator(out: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    return subprocess.Popen([sys.executable, "-c", GENERATE, str(out)], env=env, stderr=subprocess.DEVNULL)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_kill_9_of_the_generator_leaves_no_process_behind(tmp_path):
+    from tests.processes import descendants, wait_for, wait_gone
+
+    out = tmp_path / "d"
+    parent = _start_generator(out)
+    try:
+        # Killed while the workers hold more units: the first one is on disk, 5 are still to do.
+        wait_for(lambda: any((out / "shards" / "train").glob("shard_*.npz")), 300, "the first unit")
+        procs = descendants(parent.pid)
+        assert len(procs) >= 2 and parent.poll() is None
+    finally:
+        parent.kill()
+        parent.wait()
+    assert wait_gone(procs, timeout=5) == []
