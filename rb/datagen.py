@@ -21,6 +21,7 @@ import numpy as np
 from ml_collections import ConfigDict
 from tqdm import tqdm
 
+from rbcore import folder_lock
 from rbcore.dataset import DatasetWriter
 from rbcore.errors import ConfigError, unknown
 from rbcore.process_pool import spawn_pool
@@ -458,35 +459,38 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
 
     Raises:
       ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper; DatasetError: ``out`` holds
-        another run's data.
+        another run's data; FolderBusyError: another run is writing to ``out``.
     """
     if kind not in _UNIT_FUNCTIONS:
         raise ConfigError(unknown("dataset kind", kind, KINDS))
     g = gripper(c.gripper)  # resolved once; the workers get the spec
     engine = settle_engine(c) if kind == "pickable" else None  # chosen once, before any work
     seeds = splits(c)
-    writer = DatasetWriter(out, kind, identity(c), g.name, objects.TARGET_CLASSES, c.shard_size, seeds)
-    todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
     workers = workers or os.cpu_count() or 1
     cj = c.to_json()
     n_samples = 0
     positives = dict.fromkeys(_LABELS[kind], 0)
-    t0 = time.perf_counter()
-    bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
-    with writer, spawn_pool(workers) as pool:
-        if engine is not None and engine.batched:
-            results = _pickable_rounds(pool, todo, c, cj, g, engine)
-        else:
-            work = [(kind, u, cj, g, engine) for u in todo]
-            results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, work, chunksize=1))
-        for unit, samples, hm in results:
-            writer.write_unit(unit.unit_id, unit.split, samples, {} if hm is None else {unit.pile_seed: hm})
-            n_samples += len(samples["pile_seed"])
-            for k in positives:
-                positives[k] += int(samples[k].sum())
-            bar.update()
-            bar.set_postfix(samples=n_samples)
-    bar.close()
+    # Locked before the writer opens the folder: opening deletes leftover *.tmp files, which would be the
+    # unfinished shards of another run writing there.
+    with folder_lock.locked(out, "`rb generate` run"):
+        writer = DatasetWriter(out, kind, identity(c), g.name, objects.TARGET_CLASSES, c.shard_size, seeds)
+        todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
+        t0 = time.perf_counter()
+        bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
+        with writer, spawn_pool(workers) as pool:
+            if engine is not None and engine.batched:
+                results = _pickable_rounds(pool, todo, c, cj, g, engine)
+            else:
+                work = [(kind, u, cj, g, engine) for u in todo]
+                results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, work, chunksize=1))
+            for unit, samples, hm in results:
+                writer.write_unit(unit.unit_id, unit.split, samples, {} if hm is None else {unit.pile_seed: hm})
+                n_samples += len(samples["pile_seed"])
+                for k in positives:
+                    positives[k] += int(samples[k].sum())
+                bar.update()
+                bar.set_postfix(samples=n_samples)
+        bar.close()
     seconds = time.perf_counter() - t0
     return {
         "kind": kind,

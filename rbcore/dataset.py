@@ -49,6 +49,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rbcore.errors import DatasetError, unknown
+from rbcore.folder_lock import LOCK_FILE
 from rbcore.version import code_version
 from rbcore.world import HEIGHTMAP_SHAPE
 
@@ -247,7 +248,7 @@ class DatasetWriter:
             for tmp in self.root.rglob("*.tmp"):
                 tmp.unlink()
             return old
-        if self.root.exists() and any(self.root.iterdir()):
+        if self.root.exists() and any(p.name != LOCK_FILE for p in self.root.iterdir()):
             raise DatasetError(f"{self.root} is not empty and has no {MANIFEST}; use an empty or new folder")
         (self.root / "scenes").mkdir(parents=True, exist_ok=True)
         for s in identity["seeds"]:

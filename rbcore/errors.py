@@ -38,3 +38,7 @@ class DatasetError(RbError):
 
 class ModelError(RbError):
     """Model weights or their description are missing, corrupt, or do not match."""
+
+
+class FolderBusyError(RbError):
+    """An output folder is in use by another running process."""

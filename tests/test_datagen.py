@@ -179,38 +179,54 @@ def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
         datagen.pickable_label(prep, settled, bad)
 
 
-# A real `rb generate pickable` run: 2 workers, a few units, one shard per unit.
-GENERATE = textwrap.dedent(
-    """
-    import sys
-
-    from rb import datagen
-
+def _few_units():
+    """A pickable config of 6 units, one shard each."""
     c = datagen.default_pickable_config()
     c.train_seeds, c.val_seeds, c.test_seeds = (0, 6), (6, 6), (6, 6)
     c.targets_per_pile, c.candidates_per_unit, c.grasps_per_candidate, c.shard_size = 1, 4, 1, 1
-    datagen.generate(sys.argv[1], "pickable", c, workers=2, progress=False)
+    return c
+
+
+# A real `rb generate pickable` run with 2 workers.
+GENERATE = textwrap.dedent(
+    """
+    import json
+    import sys
+
+    from ml_collections import ConfigDict
+
+    from rb import datagen
+
+    datagen.generate(sys.argv[1], "pickable", ConfigDict(json.loads(sys.argv[2])), workers=2, progress=False)
     """
 )
 
 
-def _start_generator(out: Path) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
-    return subprocess.Popen([sys.executable, "-c", GENERATE, str(out)], env=env, stderr=subprocess.DEVNULL)
-
-
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
-def test_kill_9_of_the_generator_leaves_no_process_behind(tmp_path):
+def test_a_busy_folder_is_refused_and_kill_9_leaves_no_process_or_lock_behind(tmp_path):
+    from rbcore import folder_lock
+    from rbcore.errors import FolderBusyError
     from tests.processes import descendants, wait_for, wait_gone
 
-    out = tmp_path / "d"
-    parent = _start_generator(out)
+    out, c = tmp_path / "d", _few_units()
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    first = subprocess.Popen(
+        [sys.executable, "-c", GENERATE, str(out), c.to_json()], env=env, stderr=subprocess.DEVNULL
+    )
     try:
-        # Killed while the workers hold more units: the first one is on disk, 5 are still to do.
+        # The first run has written a unit and its workers hold 5 more.
         wait_for(lambda: any((out / "shards" / "train").glob("shard_*.npz")), 300, "the first unit")
-        procs = descendants(parent.pid)
-        assert len(procs) >= 2 and parent.poll() is None
+        # A second run on the folder is refused before it opens it (which would delete the first's *.tmp).
+        unfinished = out / "shards" / "train" / "shard_99999.npz.tmp"
+        unfinished.write_bytes(b"")
+        with pytest.raises(FolderBusyError, match=rf"{out} is in use by another .* \(PID {first.pid}, holding"):
+            datagen.generate(out, "pickable", c, workers=1, progress=False)
+        assert unfinished.exists()
+        procs = descendants(first.pid)
+        assert len(procs) >= 2 and first.poll() is None
     finally:
-        parent.kill()
-        parent.wait()
-    assert wait_gone(procs, timeout=5) == []
+        first.kill()
+        first.wait()
+    assert wait_gone(procs, timeout=5) == []  # the workers and the resource tracker
+    with folder_lock.locked(out):  # the kernel dropped the killed run's lock
+        pass
