@@ -124,6 +124,15 @@ def units(c: ConfigDict) -> Iterator[Unit]:
                 yield Unit(split, seed, slot, str(rng.choice(shelf.FACES)))
 
 
+def check_piles(c: ConfigDict) -> None:
+    """Raises SceneError, before any work, if ``c.piles`` names a pile folder that lacks a pile of some unit."""
+    if c.piles:
+        from sim import pile_dataset
+
+        needed = {u.pile_seed for u in units(c)}
+        pile_dataset.require(Path(c.piles), needed, "or leave --config.piles empty to simulate each pile")
+
+
 def unit_target(unit: Unit, pile, c: ConfigDict) -> int | None:
     """The target instance of a unit in its pile, or None if the pile has too few target-class objects."""
     cands = [i for i, name in enumerate(pile.classes) if name in objects.TARGET_CLASSES]
@@ -459,13 +468,15 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
 
     Raises:
       ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper; DatasetError: ``out`` holds
-        another run's data; FolderBusyError: another run is writing to ``out``.
+        another run's data; FolderBusyError: another run is writing to ``out``; SceneError: ``config.piles`` lacks
+        piles the units need.
     """
     if kind not in _UNIT_FUNCTIONS:
         raise ConfigError(unknown("dataset kind", kind, KINDS))
     g = gripper(c.gripper)  # resolved once; the workers get the spec
     engine = settle_engine(c) if kind == "pickable" else None  # chosen once, before any work
     seeds = splits(c)
+    check_piles(c)
     workers = workers or os.cpu_count() or 1
     cj = c.to_json()
     n_samples = 0

@@ -17,7 +17,7 @@ from ml_collections import ConfigDict
 from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import pile as pile_lib
-from sim import raycast, scene, shelf
+from sim import pile_dataset, raycast, scene, shelf
 from sim.grippers import GripperSpec, as_gripper
 
 MIN_VISIBILITY = 0.95
@@ -109,10 +109,10 @@ class TaskScene:
 def load_or_make_pile(seed: int, pile_dir: Path | None = None, config: ConfigDict | None = None) -> pile_lib.Pile:
     """The pile of ``seed``: from ``pile_dir`` (``*/pile_<seed>.json``) if given, else simulated now."""
     if pile_dir is not None:
-        hits = sorted(Path(pile_dir).glob(f"*/pile_{seed:06d}.json"))
-        if not hits:
+        path = pile_dataset.find(pile_dir, seed)
+        if path is None:
             raise SceneError(f"no pile with seed {seed} under {pile_dir}; generate it with `rb generate piles`")
-        return pile_lib.Pile.load(hits[0])
+        return pile_lib.Pile.load(path)
     return pile_lib.simulate_pile(seed, config)
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from rb import datagen
 from rbcore.dataset import ShardDataset, read_manifest
-from rbcore.errors import AssetError, ConfigError
+from rbcore.errors import AssetError, ConfigError, SceneError
 from sim import grippers
 
 
@@ -85,6 +85,31 @@ def test_unknown_gripper_is_rejected_before_any_work(tmp_path, tiny_config):
     with pytest.raises(AssetError, match="unknown gripper 'v_shape'; known: i_shape, l_shape"):
         datagen.generate(tmp_path / "g", "pickable", c, workers=1, progress=False)
     assert not (tmp_path / "g").exists()
+
+
+def test_missing_pile_seeds_are_listed_before_any_work(tmp_path, tiny_config):
+    from sim import pile_dataset
+
+    piles = tmp_path / "piles"
+    for split, seed in [("train", 0), ("train", 1), ("train", 5), ("eval", 1000)]:
+        (piles / split).mkdir(parents=True, exist_ok=True)
+        (piles / split / f"pile_{seed:06d}.json").write_text("{}")  # never read: the check comes first
+    c = tiny_config.copy_and_resolve_references()
+    c.piles = str(piles)
+    c.train_seeds, c.val_seeds, c.test_seeds = (0, 8), (8, 10), (1000, 1003)
+    with pytest.raises(SceneError) as e:
+        datagen.generate(tmp_path / "out", "pickable", c, workers=1, progress=False)
+    said = str(e.value)
+    assert f"9 of the 13 piles needed are missing from {piles}: seeds 2-4, 6-9, 1001-1002;" in said
+    assert f"`rb generate piles --out {piles} --n 13 --eval-fraction 0.230769`" in said
+    assert "or leave --config.piles empty" in said
+    assert not (tmp_path / "out").exists()  # no folder, no lock, no worker
+    # The suggested run's splits hold every missing seed (and the seeds already there keep their split).
+    got = pile_dataset.split_seeds(13, 0.230769)
+    assert set(got["train"]) == set(range(10)) and set(got["eval"]) == {1000, 1001, 1002}
+    c.piles = str(tmp_path / "nowhere")
+    with pytest.raises(SceneError, match=r"13 of the 13 piles needed are missing from .*nowhere \(no such folder\)"):
+        datagen.generate(tmp_path / "out", "pickable", c, workers=1, progress=False)
 
 
 def test_cli_generate_pickable_and_foreign_folder(tmp_path, capsys):

@@ -211,6 +211,18 @@ def test_pile_dataset_split_resume_and_foreign_folder(tmp_path, small_pile_confi
     assert manifest["kind"] == "piles" and manifest["splits"]["eval"] == [1000, 1001]
 
 
+def test_missing_pile_seeds_come_with_a_command_that_keeps_the_folders_piles():
+    have = pile_dataset.split_seeds(60, 1 / 6)  # train 0-49, eval 1000-1009
+    missing = sorted(set(range(1050)) - set(have["train"]) - set(have["eval"]))  # the default label seeds' rest
+    assert pile_dataset.seed_ranges(missing) == "50-999, 1010-1049"
+    assert pile_dataset.seed_ranges(range(0, 40, 2), most=3) == "0, 2, 4, ... (17 more ranges)"
+    args = pile_dataset.covering_arguments(missing)
+    assert args == "--n 1050 --eval-fraction 0.047619"
+    got = pile_dataset.split_seeds(1050, 0.047619)
+    assert set(got["train"]) >= set(have["train"]) | {m for m in missing if m < 1000}
+    assert set(got["eval"]) >= set(have["eval"]) | {m for m in missing if m >= 1000}
+
+
 def test_task_scene_carries_a_custom_shelf(small_pile):
     c = shelf.default_config()
     c.center = (0.3, 0.6)
