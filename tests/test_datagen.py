@@ -1,4 +1,10 @@
-"""Pickable data generation end to end on a tiny config: labels, splits, resume, loader."""
+"""Pickable data generation end to end on a tiny config: labels, splits, resume, loader, kills, locks."""
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -6,7 +12,7 @@ import pytest
 from rb import datagen
 from rbcore.dataset import read_manifest
 from rbcore.dataset_loader import ShardDataset
-from rbcore.errors import AssetError, ConfigError
+from rbcore.errors import AssetError, ConfigError, SceneError
 from sim import grippers
 
 
@@ -80,6 +86,31 @@ def test_unknown_gripper_is_rejected_before_any_work(tmp_path, tiny_config):
     with pytest.raises(AssetError, match="unknown gripper 'v_shape'; known: i_shape, l_shape"):
         datagen.generate(tmp_path / "g", "pickable", c, workers=1, progress=False)
     assert not (tmp_path / "g").exists()
+
+
+def test_missing_pile_seeds_are_listed_before_any_work(tmp_path, tiny_config):
+    from sim import pile_dataset
+
+    piles = tmp_path / "piles"
+    for split, seed in [("train", 0), ("train", 1), ("train", 5), ("eval", 1000)]:
+        (piles / split).mkdir(parents=True, exist_ok=True)
+        (piles / split / f"pile_{seed:06d}.json").write_text("{}")  # never read: the check comes first
+    c = tiny_config.copy_and_resolve_references()
+    c.piles = str(piles)
+    c.train_seeds, c.val_seeds, c.test_seeds = (0, 8), (8, 10), (1000, 1003)
+    with pytest.raises(SceneError) as e:
+        datagen.generate(tmp_path / "out", "pickable", c, workers=1, progress=False)
+    said = str(e.value)
+    assert f"9 of the 13 piles needed are missing from {piles}: seeds 2-4, 6-9, 1001-1002;" in said
+    assert f"`rb generate piles --out {piles} --n 13 --eval-fraction 0.230769`" in said
+    assert "or leave --config.piles empty" in said
+    assert not (tmp_path / "out").exists()  # no folder, no lock, no worker
+    # The suggested run's splits hold every missing seed (and the seeds already there keep their split).
+    got = pile_dataset.split_seeds(13, 0.230769)
+    assert set(got["train"]) == set(range(10)) and set(got["eval"]) == {1000, 1001, 1002}
+    c.piles = str(tmp_path / "nowhere")
+    with pytest.raises(SceneError, match=r"13 of the 13 piles needed are missing from .*nowhere \(no such folder\)"):
+        datagen.generate(tmp_path / "out", "pickable", c, workers=1, progress=False)
 
 
 def test_cli_generate_pickable_and_foreign_folder(tmp_path, capsys):
@@ -172,3 +203,56 @@ def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
     bad.labels.check = "teleport"
     with pytest.raises(ConfigError, match="unknown pickable check 'teleport'"):
         datagen.pickable_label(prep, settled, bad)
+
+
+def _few_units():
+    """A pickable config of 6 units, one shard each."""
+    c = datagen.default_pickable_config()
+    c.train_seeds, c.val_seeds, c.test_seeds = (0, 6), (6, 6), (6, 6)
+    c.targets_per_pile, c.candidates_per_unit, c.grasps_per_candidate, c.shard_size = 1, 4, 1, 1
+    return c
+
+
+# A real `rb generate pickable` run with 2 workers.
+GENERATE = textwrap.dedent(
+    """
+    import json
+    import sys
+
+    from ml_collections import ConfigDict
+
+    from rb import datagen
+
+    datagen.generate(sys.argv[1], "pickable", ConfigDict(json.loads(sys.argv[2])), workers=2, progress=False)
+    """
+)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_a_busy_folder_is_refused_and_kill_9_leaves_no_process_or_lock_behind(tmp_path):
+    from rbcore import folder_lock
+    from rbcore.errors import FolderBusyError
+    from tests.processes import descendants, wait_for, wait_gone
+
+    out, c = tmp_path / "d", _few_units()
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    first = subprocess.Popen(
+        [sys.executable, "-c", GENERATE, str(out), c.to_json()], env=env, stderr=subprocess.DEVNULL
+    )
+    try:
+        # The first run has written a unit and its workers hold 5 more.
+        wait_for(lambda: any((out / "shards" / "train").glob("shard_*.npz")), 300, "the first unit")
+        # A second run on the folder is refused before it opens it (which would delete the first's *.tmp).
+        unfinished = out / "shards" / "train" / "shard_99999.npz.tmp"
+        unfinished.write_bytes(b"")
+        with pytest.raises(FolderBusyError, match=rf"{out} is in use by another .* \(PID {first.pid}, holding"):
+            datagen.generate(out, "pickable", c, workers=1, progress=False)
+        assert unfinished.exists()
+        procs = descendants(first.pid)
+        assert len(procs) >= 2 and first.poll() is None
+    finally:
+        first.kill()
+        first.wait()
+    assert wait_gone(procs, timeout=5) == []  # the workers and the resource tracker
+    with folder_lock.locked(out):  # the kernel dropped the killed run's lock
+        pass
