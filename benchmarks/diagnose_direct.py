@@ -19,12 +19,12 @@ import json
 import os
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from rbcore.process_pool import spawn_pool
 
 if TYPE_CHECKING:
     from sim.grippers import GripperSpec
@@ -102,7 +102,7 @@ def main() -> None:
     seeds = eval_tasks.parse_task_range(a.tasks)
     t0 = time.perf_counter()
     jobs = [(s, gripper(a.gripper), a.work, a.piles) for s in seeds]
-    with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:
+    with spawn_pool(a.workers) as pool:
         rows = [row for rows in pool.map(_funnel, jobs) for row in rows]
     counts = Counter(stage for _, _, stage in rows)
     reached = {s: sum(counts[t] for t in STAGES[i:]) for i, s in enumerate(STAGES) if i > 0}

@@ -42,12 +42,12 @@ import argparse
 import json
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import mujoco
 import numpy as np
+
+from rbcore.process_pool import spawn_pool
 
 VARIANTS = (
     "base",
@@ -518,7 +518,7 @@ def main() -> None:
         ][: args.n]
     t0 = time.perf_counter()
     jobs = [(r, settings["layout"], settings, variants) for r in recs]
-    with ProcessPoolExecutor(min(args.workers, 2), mp_context=get_context("spawn")) as pool:
+    with spawn_pool(min(args.workers, 2)) as pool:
         rows = list(pool.map(one, jobs))
     summary: dict = {"date": time.strftime("%Y-%m-%d"), "eval": str(folder), "method": args.method, "seed": args.seed}
     for gripper in args.grippers.split(","):
@@ -584,7 +584,7 @@ def main() -> None:
     if args.survey:
         records = [r for r in read_results(folder / "results.jsonl") if r["gripper"] in args.grippers.split(",")]
         keys = sorted({(r["pile_seed"], r["target"]) for r in records})
-        with ProcessPoolExecutor(min(args.workers, 2), mp_context=get_context("spawn")) as pool:
+        with spawn_pool(min(args.workers, 2)) as pool:
             info = {(s, t): (xyz, inside, blk) for s, t, xyz, inside, blk in pool.map(survey_one, keys)}
         for gripper in args.grippers.split(","):
             summary[gripper]["survey"] = survey(records, gripper, args.method, args.seed, info)

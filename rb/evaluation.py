@@ -33,8 +33,7 @@ import platform
 import sys
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
+from concurrent.futures import as_completed
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +44,7 @@ from rb.eval_settings import EvalSpec, check_settings, validate
 from rb.eval_tasks import EvalTask, task_worker
 from rb.eval_units import RESULTS_FILE, Unit, init_worker, read_results, unit_worker
 from rbcore.errors import ConfigError
+from rbcore.process_pool import spawn_pool
 
 TASKS_FILE = "tasks.json"
 RUNS_FILE = "runs.jsonl"  # one line per invocation: command, date, machine, wall time, units run
@@ -100,9 +100,7 @@ def _pool_map(fn, items: Sequence, workers: int, initializer=None, initargs=()) 
         for it in items:
             yield fn(it)
         return
-    with ProcessPoolExecutor(
-        max_workers=workers, mp_context=get_context("spawn"), initializer=initializer, initargs=initargs
-    ) as pool:
+    with spawn_pool(workers, initializer, initargs) as pool:
         futures = [pool.submit(fn, it) for it in items]
         for f in as_completed(futures):
             yield f.result()

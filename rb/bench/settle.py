@@ -19,14 +19,14 @@ def _pool_worker_ready(barrier) -> None:
 def warm_pool(workers: int, class_name: str, pose):
     """A spawned pool of ``workers`` MuJoCo C processes, started, imported and warmed on one drop of ``class_name``
     each (untimed: that takes seconds, longer than the timed work of a benchmark)."""
-    from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
+    from rbcore.process_pool import spawn_pool
     from sim import drops
 
     ctx = get_context("spawn")
     barrier = ctx.Barrier(workers)
-    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_worker_ready, initargs=(barrier,))
+    pool = spawn_pool(workers, _pool_worker_ready, (barrier,))
     list(pool.map(drops.settle_c, [class_name] * workers, [pose[None]] * workers))
     return pool
 

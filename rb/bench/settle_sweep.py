@@ -66,12 +66,10 @@ def bench_settle_sweep(
     ``batch`` slots; the engine's ``tail_shrink`` and ``min_tail_batch``); with ``step_cost`` > 0, env-steps/s of
     that many steps per variant instead (:func:`env_steps_per_s`). ``workers``: the reference's processes (None: all
     cores)."""
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
     import jax
     import numpy as np
 
+    from rbcore.process_pool import spawn_pool
     from sim import drops, settle_mjx
 
     workers = workers or os.cpu_count() or 1
@@ -90,7 +88,7 @@ def bench_settle_sweep(
     for name in classes:
         poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
         n_c = min(n, 200 * workers)
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        with spawn_pool(workers) as pool:
             chunks = np.array_split(poses[:n_c], workers)
             ref = list(pool.map(functools.partial(drops.settle_c, name, config=ref_config), chunks))
         faces_c = np.concatenate([drops.resting_face(r.poses) for r in ref])
