@@ -9,11 +9,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rb.arguments import Parser, bounded
 from rb.config import apply_overrides, load_config, split_overrides
 from rbcore.errors import RbError
 
 if TYPE_CHECKING:
     from sim.grippers import GripperSpec
+    from sim.task import Task
 
 
 def _assets_build(args: argparse.Namespace) -> int:
@@ -77,11 +79,18 @@ def _gripper(args: argparse.Namespace) -> "GripperSpec":
     return grippers.gripper(args.gripper)
 
 
-def _task_scene(args: argparse.Namespace, gripper: "GripperSpec"):
+def _task(args: argparse.Namespace) -> "Task":
+    """The task of ``--task``, parsed before any other work, so that a bad one fails at once."""
+    from sim import task
+
+    return task.Task.parse(args.task)
+
+
+def _task_scene(args: argparse.Namespace, spec: "Task", gripper: "GripperSpec"):
     from sim import task
 
     pile_dir = Path(args.piles) if args.piles else None
-    return task.build_task_scene(task.Task.parse(args.task), gripper, pile_dir=pile_dir)
+    return task.build_task_scene(spec, gripper, pile_dir=pile_dir)
 
 
 def _pipeline_config(args: argparse.Namespace, gripper: "GripperSpec"):
@@ -113,9 +122,9 @@ def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config) -> int
 def _demo(args: argparse.Namespace) -> int:
     from sim import pictures
 
-    gripper = _gripper(args)
+    spec, gripper = _task(args), _gripper(args)
     config = None if args.no_pipeline else _pipeline_config(args, gripper)
-    ts = _task_scene(args, gripper)
+    ts = _task_scene(args, spec, gripper)
     print(pictures.summary(ts))
     written, problems = pictures.write_task_pictures(ts, Path(args.out))
     for p in written:
@@ -128,16 +137,16 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    gripper = _gripper(args)
+    spec, gripper = _task(args), _gripper(args)
     config = _pipeline_config(args, gripper)
-    ts = _task_scene(args, gripper)
+    ts = _task_scene(args, spec, gripper)
     return _run_pipeline(ts, args, None if args.no_pictures else Path(args.out), config)
 
 
 def _show(args: argparse.Namespace) -> int:
     from sim import pictures
 
-    ts = _task_scene(args, _gripper(args))
+    ts = _task_scene(args, _task(args), _gripper(args))
     written, problems = pictures.write_task_pictures(ts, Path(args.out), views=args.views)
     for p in written:
         print(f"wrote {p}")
@@ -225,7 +234,9 @@ def _pipeline_options(sp: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="reorientbot: folder with pickable_<gripper>/ and reorientable_<gripper>/ (default: assets/scorers)",
     )
-    sp.add_argument("--seed", type=int, default=0, help="seed of grasp sampling, IK restarts and the planner")
+    sp.add_argument(
+        "--seed", type=int, action=bounded(0), default=0, help="seed of grasp sampling, IK restarts and the planner"
+    )
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
 
 
@@ -236,9 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rb`` (``--config.*`` overrides are split off before parsing)."""
     from sim.grippers import DEFAULT_GRIPPER, GRIPPERS
 
-    p = argparse.ArgumentParser(
-        prog="rb", description="reorientbot: learned reorientation for specific-posed placement"
-    )
+    p = Parser(prog="rb", description="reorientbot: learned reorientation for specific-posed placement")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     assets = sub.add_parser("assets", help="build and list object assets")
@@ -249,7 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--only", nargs="+", metavar="CLASS", help="YCB classes to build (default: all missing)")
     ab.add_argument("--force", action="store_true", help="rebuild classes that exist")
     ab.add_argument("--mesh", help="register a user mesh (obj/stl/ply) as a new class")
-    ab.add_argument("--name", help="class name for --mesh (letters, digits, _ and -)")
+    ab.add_argument(
+        "--name", help="class name for --mesh: 1-64 letters, digits or underscores, starting with a letter or digit"
+    )
     ab.add_argument("--mass", type=float, help="mass in kg for --mesh")
     ab.set_defaults(func=_assets_build)
     al = asub.add_parser("list", help="list registered object classes")
@@ -262,11 +273,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="settled piles: train and evaluation splits with disjoint seeds",
         description="Overrides: --config.FIELD=VALUE (fields of configs/piles.py).",
     )
-    gp.add_argument("--n", type=int, default=1200, help="piles in all (default 1200: 1000 train + 200 eval)")
+    gp.add_argument(
+        "--n", type=int, action=bounded(1), default=1200, help="piles in all (default 1200: 1000 train + 200 eval)"
+    )
     gp.add_argument("--out", default="data/piles", help="output folder (default data/piles)")
     gp.add_argument("--config", default="configs/piles.py", help="pile config file")
-    gp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    gp.add_argument("--eval-fraction", type=float, default=1 / 6, help="share of evaluation piles (default 1/6)")
+    gp.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
+    gp.add_argument(
+        "--eval-fraction",
+        type=float,
+        action=bounded(0, 1, below=True),
+        default=1 / 6,
+        help="share of evaluation piles (default 1/6)",
+    )
     gp.set_defaults(func=_generate_piles, takes_overrides=True)
     for kind, what in (
         ("pickable", "released reorientation candidates, settled and labelled by goal-grasp reachability"),
@@ -280,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         gl.add_argument("--config", default=None, help=f"data config file (default configs/{kind}_data.py)")
         gl.add_argument("--out", required=True, help="dataset folder (new, or this run's to resume it)")
-        gl.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+        gl.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
         gl.set_defaults(func=_generate_labels, takes_overrides=True)
 
     for name, helptext in (
@@ -321,9 +340,11 @@ def build_parser() -> argparse.ArgumentParser:
     evp.add_argument("--gripper", nargs="+", default=[DEFAULT_GRIPPER], help=" and/or ".join(sorted(GRIPPERS)))
     evp.add_argument("--methods", default="heuristic", help="comma-separated reorientation methods")
     evp.add_argument("--tasks", default="0:200", help="task seeds A:B (default 0:200; 3 faces each)")
-    evp.add_argument("--seed", type=int, default=0, help="first run seed (default 0)")
-    evp.add_argument("--repeats", type=int, default=1, help="run seeds per method: seed .. seed+repeats-1")
-    evp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    evp.add_argument("--seed", type=int, action=bounded(0), default=0, help="first run seed (default 0)")
+    evp.add_argument(
+        "--repeats", type=int, action=bounded(0), default=1, help="run seeds per method: seed .. seed+repeats-1"
+    )
+    evp.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
     evp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate into OUT)")
     evp.add_argument("--layout", default="original", help="shelf layout: original (default) or compact")
     evp.add_argument("--out", required=True, help="output folder (new, or this run's to resume it)")

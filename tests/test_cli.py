@@ -113,3 +113,73 @@ def test_every_command_has_help(argv, capsys):
         cli.main([*argv, "--help"])
     assert e.value.code == 0
     assert "usage: rb" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["run", "--seed", "-1", "--no-pictures"], "--seed must be >= 0, got -1"),
+        (["demo", "--seed", "-2"], "--seed must be >= 0, got -2"),
+        (["generate", "piles", "--out", "{tmp}", "--workers", "-1"], "--workers must be >= 1, got -1"),
+        (["generate", "piles", "--out", "{tmp}", "--n", "-3"], "--n must be >= 1, got -3"),
+        (
+            ["generate", "piles", "--out", "{tmp}", "--eval-fraction", "1.5"],
+            "--eval-fraction must be in [0, 1), got 1.5",
+        ),
+        (["generate", "pickable", "--out", "{tmp}", "--workers", "0"], "--workers must be >= 1, got 0"),
+        (["eval", "--out", "{tmp}", "--seed", "-1"], "--seed must be >= 0, got -1"),
+        (["eval", "--out", "{tmp}", "--repeats", "-1"], "--repeats must be >= 0, got -1"),
+        (["eval", "--out", "{tmp}", "--workers", "-1"], "--workers must be >= 1, got -1"),
+        (["bench", "piles", "--workers", "-1"], "--workers must be >= 1, got -1"),
+        (["bench", "pipeline", "--seed", "-1"], "--seed must be >= 0, got -1"),
+        (["bench", "candidates", "--n", "0"], "--n must be >= 1, got 0"),
+        (["bench", "plan", "--n-ik", "0"], "--n-ik must be >= 1, got 0"),
+        (["run", "--task=-5:front", "--no-pictures"], "bad task '-5:front': the seed must be >= 0"),
+    ],
+)
+def test_bad_numbers_are_one_line_errors_before_any_work(argv, words, tmp_path, capsys):
+    assert cli.main([a.replace("{tmp}", str(tmp_path / "out")) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1
+
+
+def _numeric_options(parser, prog="rb"):
+    """(command, option, action) of every int or float option of the `rb` parser and of every benchmark."""
+    import argparse
+
+    from rb import bench
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _numeric_options(sub, f"{prog} {name}")
+        elif action.type in (int, float):
+            yield prog, action.option_strings[0], action
+    if prog == "rb":
+        for name, b in bench.BENCHMARKS.items():
+            yield from _numeric_options(b.parser(), f"rb bench {name}")
+
+
+def test_every_numeric_option_is_bounded():
+    from rb.arguments import BoundedAction
+
+    options = list(_numeric_options(cli.build_parser()))
+    assert len(options) > 20
+    unbounded = [f"{prog} {flag}" for prog, flag, a in options if not isinstance(a, BoundedAction)]
+    assert unbounded == ["rb assets build --mass"]  # sim.assets_build checks the mass, with its own message
+
+
+def test_a_value_that_begins_with_a_dash_gets_the_equals_hint(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["run", "--task", "-5:front"])
+    assert e.value.code == 2
+    assert "write --task=-5:front" in capsys.readouterr().err
+
+
+def test_the_name_rule_in_the_help_is_the_one_enforced(capsys):
+    assert cli.main(["assets", "build", "--mesh", "/no/such/part.stl", "--name", "my-part", "--mass", "0.1"]) == 2
+    err = capsys.readouterr().err
+    rule = err.split("use ", 1)[1].strip()
+    with pytest.raises(SystemExit):
+        cli.main(["assets", "build", "--help"])
+    assert rule in " ".join(capsys.readouterr().out.split())

@@ -12,6 +12,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from rb.arguments import bounded
 from rb.bench import (
     assets,
     candidates,
@@ -30,8 +31,10 @@ from sim.grippers import DEFAULT_GRIPPER, gripper
 
 __all__ = ["BENCHMARKS", "SCRIPTS", "Arg", "Benchmark", "Script", "get", "listing", "main", "run"]
 
-_WORKERS = arg("--workers", "processes (default: all cores)", type=int, default=None)
-_BATCH = arg("--batch", "batch size", type=int, default=64)
+_COUNT = bounded(1)  # sizes, counts and processes
+_SEED = bounded(0)
+_WORKERS = arg("--workers", "processes (default: all cores)", type=int, default=None, action=_COUNT)
+_BATCH = arg("--batch", "batch size", type=int, default=64, action=_COUNT)
 _CLASSES = arg("--classes", "object classes (default: the targets)", nargs="+", default=None)
 _PILES = "configs/piles.py"
 
@@ -49,7 +52,7 @@ BENCHMARKS: dict[str, Benchmark] = {
             "piles",
             "pile generation with MuJoCo C in a process pool and in one process: piles/s",
             piles.bench_piles,
-            (arg("--n", "piles", type=int, default=32), _WORKERS),
+            (arg("--n", "piles", type=int, default=32, action=_COUNT), _WORKERS),
             config=_PILES,
         ),
         Benchmark(
@@ -63,22 +66,22 @@ BENCHMARKS: dict[str, Benchmark] = {
             "piles-mjx-steps",
             "MJX env-steps/s of the pile model mid-drop, and its compile time",
             piles.bench_piles_mjx_steps,
-            (_BATCH, arg("--n", "steps", type=int, default=32, dest="n_steps")),
+            (_BATCH, arg("--n", "steps", type=int, default=32, dest="n_steps", action=_COUNT)),
             config=_PILES,
         ),
         Benchmark(
             "settle",
             "settles/s of the MJX settle engine and of MuJoCo C in a warmed pool, and their resting-face agreement",
             settle.bench_settle,
-            (arg("--n", "drops per class", type=int, default=32), _BATCH, _CLASSES, _WORKERS),
+            (arg("--n", "drops per class", type=int, default=32, action=_COUNT), _BATCH, _CLASSES, _WORKERS),
         ),
         Benchmark(
             "settle-sweep",
             "MJX settles/s under drop-physics variants and their agreement with MuJoCo C (or env-steps/s)",
             settle_sweep.bench_settle_sweep,
             (
-                arg("--n", "drops per class", type=int, default=40960),
-                arg("--batch", "MJX slots", type=int, default=16384),
+                arg("--n", "drops per class", type=int, default=40960, action=_COUNT),
+                arg("--batch", "MJX slots", type=int, default=16384, action=_COUNT),
                 arg("--classes", "object classes", nargs="+", default=["003_cracker_box"]),
                 arg(
                     "--variant",
@@ -86,29 +89,53 @@ BENCHMARKS: dict[str, Benchmark] = {
                     action="append",
                     default=[],
                 ),
-                arg("--workers", "processes of the MuJoCo C reference (default: all cores)", type=int, default=None),
+                arg(
+                    "--workers",
+                    "processes of the MuJoCo C reference (default: all cores)",
+                    type=int,
+                    default=None,
+                    action=_COUNT,
+                ),
                 arg("--reference", "KEY=VALUE,... overrides of the MuJoCo C reference physics", default=""),
-                arg("--step-cost", "time this many steps per variant instead of settling", type=int, default=0),
-                arg("--tail-shrink", "SettleEngine tail_shrink (1: no tail stages)", type=int, default=None),
-                arg("--min-tail-batch", "SettleEngine min_tail_batch", type=int, default=512),
+                arg(
+                    "--step-cost",
+                    "time this many steps per variant instead of settling",
+                    type=int,
+                    default=0,
+                    action=bounded(0),
+                ),
+                arg(
+                    "--tail-shrink",
+                    "SettleEngine tail_shrink (1: no tail stages)",
+                    type=int,
+                    default=None,
+                    action=_COUNT,
+                ),
+                arg("--min-tail-batch", "SettleEngine min_tail_batch", type=int, default=512, action=_COUNT),
             ),
         ),
         Benchmark(
             "settle-peers",
             "settles/s of MuJoCo C (one process) and PyBullet (one core) on the same drops (needs pybullet)",
             settle_peers.bench_settle_peers,
-            (arg("--n", "drops per class", type=int, default=200), _CLASSES),
+            (arg("--n", "drops per class", type=int, default=200, action=_COUNT), _CLASSES),
         ),
         Benchmark(
             "candidates",
             "a pile's reorientation candidates settled through planar groups against direct simulation",
             candidates.bench_candidates,
             (
-                arg("--n", "piles", type=int, default=32, dest="n_piles"),
+                arg("--n", "piles", type=int, default=32, dest="n_piles", action=_COUNT),
                 _CLASSES,
                 _WORKERS,
-                arg("--check", "candidates per pile simulated directly", type=int, default=200),
-                arg("--mjx-batch", "also settle every candidate with MJX in this many slots", type=int, default=0),
+                arg("--check", "candidates per pile simulated directly", type=int, default=200, action=_COUNT),
+                arg(
+                    "--mjx-batch",
+                    "also settle every candidate with MJX in this many slots",
+                    type=int,
+                    default=0,
+                    action=bounded(0),
+                ),
                 arg(
                     "--piles", "pile folder (default: simulate each pile)", default=None, dest="pile_dir", metavar="DIR"
                 ),
@@ -118,7 +145,7 @@ BENCHMARKS: dict[str, Benchmark] = {
             "heightmap",
             "ray-cast heightmap and depth camera times on the default task scene",
             heightmap.bench_heightmap,
-            (arg("--n", "repetitions", type=int, default=32),),
+            (arg("--n", "repetitions", type=int, default=32, action=_COUNT),),
         ),
         Benchmark("assets", "rebuilds every YCB class into a temporary folder: seconds", assets.bench_assets),
         Benchmark(
@@ -126,9 +153,9 @@ BENCHMARKS: dict[str, Benchmark] = {
             "IK solve rate and time, collision checks/s and RRT-Connect queries on the CPU",
             planning.bench_plan,
             (
-                arg("--n-ik", "IK poses per gripper and mode", type=int, default=1000),
-                arg("--n-checks", "collision checks", type=int, default=20000),
-                arg("--n-queries", "RRT-Connect queries", type=int, default=20),
+                arg("--n-ik", "IK poses per gripper and mode", type=int, default=1000, action=_COUNT),
+                arg("--n-checks", "collision checks", type=int, default=20000, action=_COUNT),
+                arg("--n-queries", "RRT-Connect queries", type=int, default=20, action=_COUNT),
             ),
         ),
         Benchmark(
@@ -136,11 +163,11 @@ BENCHMARKS: dict[str, Benchmark] = {
             "the heuristic pipeline on evaluation piles: success rates, planning times, checks/s",
             end_to_end.bench_pipeline,
             (
-                arg("--n", "tasks", type=int, default=50),
-                arg("--first-seed", "first task seed", type=int, default=1000),
+                arg("--n", "tasks", type=int, default=50, action=_COUNT),
+                arg("--first-seed", "first task seed", type=int, default=1000, action=_SEED),
                 arg("--face", "goal face, or cycle: the faces in turn", default="cycle"),
                 _gripper("gripper"),
-                arg("--seed", "run seed", type=int, default=0),
+                arg("--seed", "run seed", type=int, default=0, action=_SEED),
                 arg(
                     "--piles", "pile folder (default: simulate each pile)", default=None, dest="pile_dir", metavar="DIR"
                 ),
@@ -169,9 +196,15 @@ BENCHMARKS: dict[str, Benchmark] = {
             "the learned selection's scoring time on real evaluation tasks",
             scoring.bench_selection,
             (
-                arg("--n", "tasks", type=int, default=32),
+                arg("--n", "tasks", type=int, default=32, action=_COUNT),
                 _gripper("gripper whose scorers are timed"),
-                arg("--cores", "pin to this many CPU cores before JAX starts (e.g. 1)", type=int, default=None),
+                arg(
+                    "--cores",
+                    "pin to this many CPU cores before JAX starts (e.g. 1)",
+                    type=int,
+                    default=None,
+                    action=_COUNT,
+                ),
             ),
         ),
     )

@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from rb.arguments import Parser
 from rb.config import apply_overrides, load_config
 from rbcore.errors import ConfigError
 from rbcore.paths import REPO_ROOT
@@ -36,8 +37,9 @@ class Arg:
 
 def arg(flag: str, help: str, **kwargs: Any) -> Arg:
     """An :class:`Arg` (``arg("--n", "piles", type=int, default=32)``); its metavar is the flag's name, also where
-    ``dest`` differs."""
-    if "dest" in kwargs and kwargs.get("action") is None:
+    ``dest`` differs (for an option that takes a value: no ``action``, or an action class such as
+    :func:`rb.arguments.bounded`'s)."""
+    if "dest" in kwargs and not isinstance(kwargs.get("action"), str):
         kwargs.setdefault("metavar", flag.lstrip("-").upper())
     return Arg(flag, help, kwargs)
 
@@ -73,7 +75,7 @@ class Benchmark:
             overrides = f"Overrides: --config.FIELD=VALUE (fields of {self.config.replace(':', '.')}())."
         else:
             overrides = "Takes no --config overrides."
-        p = argparse.ArgumentParser(prog=f"rb bench {self.name}", description=f"{self.help}. {overrides}")
+        p = Parser(prog=f"rb bench {self.name}", description=f"{self.help}. {overrides}")
         for a in self.args:
             default = a.kwargs.get("default")
             shown = f" (default {default})" if default not in (None, False, "", []) and "default" not in a.help else ""
