@@ -18,6 +18,11 @@ if TYPE_CHECKING:
     from sim.task import Task
 
 
+def _log(line: str) -> None:
+    """A progress line of a command whose stdout is JSON: it goes to stderr."""
+    print(line, file=sys.stderr, flush=True)
+
+
 def _assets_build(args: argparse.Namespace) -> int:
     from sim import assets_build, objects
 
@@ -198,7 +203,7 @@ def _train(args: argparse.Namespace, overrides: list[str]) -> int:
     from learn import train
 
     config = apply_overrides(load_config(args.config), overrides)
-    result = train.train_and_evaluate(config, Path(args.workdir))
+    result = train.train_and_evaluate(config, Path(args.workdir), log=_log)
     print(
         json.dumps(
             {

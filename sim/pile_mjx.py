@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from ml_collections import ConfigDict
-from mujoco import mjx
 
 from rbcore.version import code_version
 from sim import pile as pile_lib
+from sim.mjx_import import mjx
 from sim.settle import SettleParams
 
 

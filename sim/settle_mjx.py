@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from ml_collections import ConfigDict
-from mujoco import mjx
 
 from rbcore.errors import ConfigError
 from sim import drops
+from sim.mjx_import import mjx
 from sim.settle import SettleParams
 
 CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see check_cpu_batch)

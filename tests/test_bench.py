@@ -101,3 +101,23 @@ def test_listing_the_benchmarks_imports_neither_jax_nor_mujoco():
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     assert out.stdout.strip() == "[]"
+
+
+def test_progress_lines_of_the_benchmarks_go_to_stderr():
+    # `rb bench candidates` printed its rows on stdout before the JSON; every print of a family module now goes
+    # through registry.progress (stderr), and only rb.bench.main writes stdout.
+    import ast
+
+    for path in sorted((REPO_ROOT / "rb" / "bench").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "print":
+                to_stderr = any(k.arg == "file" and ast.unparse(k.value) == "sys.stderr" for k in node.keywords)
+                assert to_stderr or path.name == "__init__.py", f"{path.name}:{node.lineno} prints to stdout"
+
+
+def test_progress_goes_to_stderr(capsys):
+    from rb.bench.registry import progress
+
+    progress("candidates", {"pile": 0})
+    out = capsys.readouterr()
+    assert out.out == "" and "candidates {'pile': 0}" in out.err

@@ -183,3 +183,25 @@ def test_the_name_rule_in_the_help_is_the_one_enforced(capsys):
     with pytest.raises(SystemExit):
         cli.main(["assets", "build", "--help"])
     assert rule in " ".join(capsys.readouterr().out.split())
+
+
+def test_importing_mjx_prints_nothing_on_stdout():
+    # mujoco.mjx prints "Failed to import warp: ..." on stdout; the project imports it through sim.mjx_import.
+    import os
+    import subprocess
+    import sys
+
+    from rbcore.paths import REPO_ROOT
+
+    code = "import sim.pile_mjx, sim.settle_mjx, rb.bench.settle_sweep"
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT), "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout == ""
+    direct = [
+        str(p.relative_to(REPO_ROOT))
+        for d in ("rbcore", "sim", "plan", "learn", "rb")
+        for p in (REPO_ROOT / d).rglob("*.py")
+        if p.name != "mjx_import.py"
+        and ("from mujoco import mjx" in p.read_text() or "import mujoco.mjx" in p.read_text())
+    ]
+    assert direct == []

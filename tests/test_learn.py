@@ -154,6 +154,9 @@ def test_rb_train_parses_config_overrides(trained, tmp_path, capsys):
     ]
     assert cli.main(args) == 0
     assert json.loads(capsys.readouterr().out)["step"] == 2
+    assert cli.main(args) == 0  # resumes: the log line goes to stderr, stdout stays JSON
+    out = capsys.readouterr()
+    assert json.loads(out.out)["start_step"] == 2 and "resumed from" in out.err
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["batch_size"] == 16 and saved["model"]["channels"] == [4] * 6 and saved["learning_rate"] == 0.01
     assert cli.main(["train", "--workdir", str(tmp_path), "--config.batch_sise=8"]) == 2

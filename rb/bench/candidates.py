@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from rb.bench import settle
+from rb.bench.registry import progress
 
 
 def bench_candidates(
@@ -109,7 +110,7 @@ def bench_candidates(
                             np.mean(drops.resting_face(m.poses[ok]) == drops.resting_face(one.poses[ok]))
                         )
                     rows[mode].append(row)
-                    print(name, mode, _rounded(row), flush=True)
+                    progress(name, mode, _rounded(row))
         out[name] = {mode: _summarise_candidates(r) for mode, r in rows.items() if r} | {"rows": rows}
     return {"device": str(jax.devices()[0]), "piles": n_piles, "c_workers": workers, "per_class": out}
 

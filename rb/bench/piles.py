@@ -7,6 +7,8 @@ import os
 import statistics
 import time
 
+from rb.bench.registry import progress
+
 
 def bench_piles(n: int, workers: int | None, config) -> dict:
     """Process-pool pile generation (MuJoCo C): piles/s over ``n`` piles, and single-process piles/s."""
@@ -63,7 +65,7 @@ def bench_piles_mjx(batch: int, config) -> dict:
     t = time.perf_counter()
     sim = pile_mjx.MjxPileSimulator(classes, config)
     compile_s = sim.compile(batch)
-    print(f"piles-mjx: compiled for batch {batch} in {compile_s:.1f} s", flush=True)
+    progress(f"piles-mjx: compiled for batch {batch} in {compile_s:.1f} s")
     sim.simulate_batch(list(range(batch)))
     first = time.perf_counter() - t
     t = time.perf_counter()

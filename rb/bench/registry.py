@@ -10,6 +10,7 @@ import importlib
 import inspect
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -116,6 +117,11 @@ class Script:
 
     path: str
     help: str
+
+
+def progress(*parts: object) -> None:
+    """A benchmark's progress line, on stderr: stdout carries only the result's JSON (``rb bench NAME | jq``)."""
+    print(*parts, file=sys.stderr, flush=True)
 
 
 def machine() -> dict:

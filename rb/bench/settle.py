@@ -8,6 +8,8 @@ compared on the same drops and the same world.
 import os
 import time
 
+from rb.bench.registry import progress
+
 
 def _pool_worker_ready(barrier) -> None:
     """Pool initializer: import MuJoCo, then wait until every worker has (so none joins timed work late)."""
@@ -86,5 +88,5 @@ def bench_settle(n: int, batch: int, classes: list[str] | None, workers: int | N
             "face_agreement_mjx_vs_c": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
             "mjx_stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.for_class(name).stage_log],
         }
-        print(name, out[name], flush=True)
+        progress(name, out[name])
     return {"device": str(jax.devices()[0]), "n": n, "batch": batch, "c_workers": workers, "per_class": out}

@@ -9,6 +9,8 @@ a fixed 2 s) and, for a like-for-like comparison, the window settle test; MuJoCo
 
 import time
 
+from rb.bench.registry import progress
+
 
 def _pybullet_body(p, class_name: str) -> tuple[int, int]:
     """A PyBullet multibody of the class's convex hulls (one fixed link per extra hull); returns (body, n_hulls)."""
@@ -118,5 +120,5 @@ def bench_settle_peers(n: int, classes: list[str] | None) -> dict:
             ),
         }
         result["per_class"][name] = row
-        print(name, row, flush=True)
+        progress(name, row)
     return result

@@ -18,6 +18,7 @@ import json
 import os
 import time
 
+from rb.bench.registry import progress
 from rb.config import apply_overrides
 
 
@@ -33,9 +34,9 @@ def env_steps_per_s(name: str, config, batch: int, steps: int) -> float:
     import jax.numpy as jnp
     import mujoco
     import numpy as np
-    from mujoco import mjx
 
     from sim import drops
+    from sim.mjx_import import mjx
 
     world = drops.drop_world(name, config)
     m = world.model
@@ -85,7 +86,7 @@ def bench_settle_sweep(
                 rate = env_steps_per_s(name, apply_overrides(drops.batched_config(), overrides), batch, step_cost)
                 row = {"class": name, "variant": vname, "overrides": overrides, "env_steps_per_s": round(rate, 1)}
                 results["runs"].append(row)
-                print(json.dumps(row), flush=True)
+                progress(json.dumps(row))
         return results
     for name in classes:
         poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
@@ -117,5 +118,5 @@ def bench_settle_sweep(
                 "stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.stage_log],
             }
             results["runs"].append(row)
-            print(json.dumps(row), flush=True)
+            progress(json.dumps(row))
     return results
