@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rb.arguments import Parser, bounded
-from rb.config import apply_overrides, load_config, split_overrides
+from rb.config import apply_overrides, load_config, shipped_config, split_overrides
 from rbcore.errors import RbError
 
 if TYPE_CHECKING:
@@ -60,7 +60,7 @@ def _assets_list(args: argparse.Namespace) -> int:
 def _generate_piles(args: argparse.Namespace, overrides: list[str]) -> int:
     from sim import pile_dataset
 
-    config = apply_overrides(load_config(args.config), overrides)
+    config = apply_overrides(load_config(args.config or shipped_config("piles")), overrides)
     summary = pile_dataset.generate(
         Path(args.out), args.n, config, workers=args.workers, eval_fraction=args.eval_fraction
     )
@@ -71,7 +71,7 @@ def _generate_piles(args: argparse.Namespace, overrides: list[str]) -> int:
 def _generate_labels(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import datagen
 
-    config = apply_overrides(load_config(args.config or f"configs/{args.sub}_data.py"), overrides)
+    config = apply_overrides(load_config(args.config or shipped_config(f"{args.sub}_data")), overrides)
     summary = datagen.generate(Path(args.out), args.sub, config, workers=args.workers)
     print(json.dumps(summary, indent=1))
     return 0
@@ -202,7 +202,7 @@ def _dataset(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace, overrides: list[str]) -> int:
     from learn import train
 
-    config = apply_overrides(load_config(args.config), overrides)
+    config = apply_overrides(load_config(args.config or shipped_config("pickable")), overrides)
     result = train.train_and_evaluate(config, Path(args.workdir), log=_log)
     print(
         json.dumps(
@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--n", type=int, action=bounded(1), default=1200, help="piles in all (default 1200: 1000 train + 200 eval)"
     )
     gp.add_argument("--out", default="data/piles", help="output folder (default data/piles)")
-    gp.add_argument("--config", default="configs/piles.py", help="pile config file")
+    gp.add_argument("--config", default=None, help="pile config file (default: the shipped configs/piles.py)")
     gp.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
     gp.add_argument(
         "--eval-fraction",
@@ -302,7 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
             description=f"Overrides: --config.FIELD=VALUE (fields of configs/{kind}_data.py). Resumable: rerun the "
             "same command after an interruption.",
         )
-        gl.add_argument("--config", default=None, help=f"data config file (default configs/{kind}_data.py)")
+        gl.add_argument(
+            "--config", default=None, help=f"data config file (default: the shipped configs/{kind}_data.py)"
+        )
         gl.add_argument("--out", required=True, help="dataset folder (new, or this run's to resume it)")
         gl.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
         gl.set_defaults(func=_generate_labels, takes_overrides=True)
@@ -372,7 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Overrides: --config.FIELD=VALUE (learn.train.default_config fields, e.g. --config.batch_size=8).",
     )
     tp.add_argument(
-        "--config", default="configs/pickable.py", help="training config (configs/pickable.py, configs/reorientable.py)"
+        "--config",
+        default=None,
+        help="training config (default: the shipped configs/pickable.py; configs/reorientable.py for the other model)",
     )
     tp.add_argument("--workdir", required=True, help="output folder: checkpoints, metrics.jsonl, curves.png")
     tp.set_defaults(func=_train, takes_overrides=True)

@@ -3,6 +3,9 @@
 A config file is a Python file under ``configs/`` defining ``get_config() -> ConfigDict``. Overrides use dotted
 paths and Python literals: ``--config.batch_size=512``, ``--config.shelf.center=(0.3,0.5)``; each value must
 match the type of the field it replaces, and unknown fields are errors that list the valid ones.
+
+The shipped configs (:func:`rbcore.paths.configs_dir`) are found wherever ``rb`` runs: a command's default is
+:func:`shipped_config`, never a path relative to the working folder.
 """
 
 import ast
@@ -13,21 +16,32 @@ from pathlib import Path
 from ml_collections import ConfigDict
 
 from rbcore.errors import ConfigError
-from rbcore.paths import REPO_ROOT
+from rbcore.paths import configs_dir
 
-CONFIG_DIR = REPO_ROOT / "configs"
+
+def _shipped_names() -> list[str]:
+    return sorted(x.stem for x in configs_dir().glob("*.py") if not x.name.startswith("_"))
+
+
+def shipped_config(name: str) -> Path:
+    """The shipped config file of a name: ``piles``, ``piles.py`` or ``configs/piles.py`` ->
+    ``<configs_dir>/piles.py``; raises ConfigError listing the shipped ones for an unknown name."""
+    parts = Path(name).parts
+    stem = Path(*parts[1:]) if parts[:1] == ("configs",) and len(parts) > 1 else Path(name)
+    p = configs_dir() / (stem if stem.suffix == ".py" else f"{stem}.py")
+    if not p.is_file():
+        raise ConfigError(f"config file {name!r} not found; configs/ has: {', '.join(_shipped_names())}")
+    return p
 
 
 def load_config(path: str | Path) -> ConfigDict:
-    """Loads ``get_config()`` from a config file (a path, or a name under ``configs/``)."""
+    """Loads ``get_config()`` from a config file: a path (relative to the working folder) where it exists, else a
+    shipped config's name (``piles``, ``configs/piles.py``: :func:`shipped_config`)."""
     p = Path(path)
-    if not p.exists() and (CONFIG_DIR / p).exists():
-        p = CONFIG_DIR / p
-    if not p.exists() and (CONFIG_DIR / f"{p}.py").exists():
-        p = CONFIG_DIR / f"{p}.py"
     if not p.is_file():
-        known = sorted(x.stem for x in CONFIG_DIR.glob("*.py") if not x.name.startswith("_"))
-        raise ConfigError(f"config file {str(path)!r} not found; configs/ has: {', '.join(known)}")
+        if p.is_absolute():
+            raise ConfigError(f"config file {str(path)!r} not found")
+        p = shipped_config(str(path))
     spec = importlib.util.spec_from_file_location(f"rb_config_{p.stem}", p)
     if spec is None or spec.loader is None:
         raise ConfigError(f"cannot import config file {p}")

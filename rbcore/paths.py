@@ -19,3 +19,11 @@ def objects_dir() -> Path:
 def panda_dir() -> Path:
     """Folder holding the Panda and gripper MJCF files."""
     return assets_dir() / "panda"
+
+
+def configs_dir() -> Path:
+    """The shipped config files: ``<repo>/configs`` in a checkout (and an editable install); ``rb/configs`` in an
+    installed wheel, where pyproject.toml's ``package-dir`` puts them (a top-level ``configs`` package would claim a
+    name that other distributions use)."""
+    packaged = REPO_ROOT / "rb" / "configs"
+    return packaged if packaged.is_dir() else REPO_ROOT / "configs"

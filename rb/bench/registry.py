@@ -17,9 +17,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rb.arguments import Parser
-from rb.config import apply_overrides, load_config
+from rb.config import apply_overrides, load_config, shipped_config
 from rbcore.errors import ConfigError
-from rbcore.paths import REPO_ROOT
 
 
 @dataclass(frozen=True)
@@ -95,8 +94,8 @@ class Benchmark:
             if overrides:
                 raise ConfigError(f"`rb bench {self.name}` takes no --config overrides")
         else:
-            if self.config_file:  # the default under the repository, from any folder
-                base = load_config(REPO_ROOT / ns.config if ns.config == self.config else ns.config)
+            if self.config_file:  # the default is the shipped file, wherever rb runs
+                base = load_config(shipped_config(ns.config) if ns.config == self.config else ns.config)
             else:
                 module, _, function = self.config.partition(":")
                 base = getattr(importlib.import_module(module), function)()

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rb.config import apply_overrides, load_config
+from rb.config import load_config, shipped_config
 
 if TYPE_CHECKING:
     from sim.grippers import GripperSpec
@@ -96,7 +96,7 @@ def bench_scorer_training(config, batch: int, repeats: int = 5) -> dict:
         for kind, (_, label) in _LATENCY_SIZES.items():
             seeds = {"train": list(range(4)), "val": [100]}
             data = synthetic.write_synthetic(Path(tmp) / f"data_{kind}", kind, seeds, samples_per_unit=max(batch, 32))
-            c = apply_overrides(load_config(f"configs/{kind}.py"), [])
+            c = load_config(shipped_config(kind))
             c.model = config.model
             c.data_dir, c.batch_size, c.num_epochs, c.eval_batch_size = str(data), batch, 1, 256
             t = time.perf_counter()
