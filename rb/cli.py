@@ -1,4 +1,8 @@
-"""The ``rb`` command line: ``rb <command> [<subcommand>] [options]``; ``rb <command> --help`` documents each."""
+"""The ``rb`` command line: ``rb <command> [<subcommand>] [options]``; ``rb <command> --help`` documents each.
+
+Building the parser imports neither MuJoCo nor JAX (each command imports what it needs), so that ``rb --help``
+works where they cannot load; a command that needs MuJoCo first asks :func:`sim.gl_backend_problem`.
+"""
 
 import argparse
 import json
@@ -11,7 +15,7 @@ from typing import TYPE_CHECKING
 
 from rb.arguments import Parser, bounded
 from rb.config import apply_overrides, load_config, shipped_config, split_overrides
-from rbcore.errors import RbError
+from rbcore.errors import RbError, RenderError
 
 if TYPE_CHECKING:
     from sim.grippers import GripperSpec
@@ -103,6 +107,7 @@ def _pipeline_config(args: argparse.Namespace, gripper: "GripperSpec"):
     before any work."""
     from rb import pipeline, reorient_methods, selection
 
+    reorient_methods.method(args.method)  # an unknown name: the registry's error, listing the known ones
     config = pipeline.default_config()
     if args.scorers:
         config.methods.reorientbot.scorers = args.scorers
@@ -228,10 +233,11 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _pipeline_options(sp: argparse.ArgumentParser) -> None:
-    from rb.reorient_methods import METHODS
-
     sp.add_argument(
-        "--method", default="reorientbot", choices=list(METHODS), help="reorientation method (default reorientbot)"
+        "--method",
+        default="reorientbot",
+        help="reorientation method of rb.reorient_methods (default reorientbot): heuristic, heuristic_screen, "
+        "reorientbot or one of its ablations; an unknown name lists them all",
     )
     sp.add_argument(
         "--scorers",
@@ -366,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
         "dataset", help="summarise a labelled dataset: samples and positive rates per split and class, size on disk"
     )
     dp.add_argument("path", help="a dataset folder from `rb generate pickable|reorientable`")
-    dp.set_defaults(func=_dataset)
+    dp.set_defaults(func=_dataset, needs_mujoco=False)
 
     tp = sub.add_parser(
         "train",
@@ -379,12 +385,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="training config (default: the shipped configs/pickable.py; configs/reorientable.py for the other model)",
     )
     tp.add_argument("--workdir", required=True, help="output folder: checkpoints, metrics.jsonl, curves.png")
-    tp.set_defaults(func=_train, takes_overrides=True)
+    tp.set_defaults(func=_train, takes_overrides=True, needs_mujoco=False)
 
     ep = sub.add_parser("export", help="export a checkpoint to a scorer folder loadable without orbax or training code")
     ep.add_argument("checkpoint", help="a workdir (its best checkpoint), its checkpoints/ folder or a step folder")
     ep.add_argument("--out", required=True, help="output folder (scorer.json + weights.msgpack)")
-    ep.set_defaults(func=_export)
+    ep.set_defaults(func=_export, needs_mujoco=False)
 
     from rb.bench import listing
 
@@ -409,6 +415,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rest, overrides = split_overrides(argv)
         args = build_parser().parse_args(rest)
+        if getattr(args, "needs_mujoco", True) and not getattr(args, "list", False):
+            from sim import gl_backend_problem
+
+            problem = gl_backend_problem()
+            if problem:
+                raise RenderError(problem)
         if getattr(args, "takes_overrides", False):
             return args.func(args, overrides)
         if overrides:

@@ -3,23 +3,27 @@
 Rendering needs an OpenGL backend. Headless machines use EGL (``MUJOCO_GL=egl``, which :mod:`sim` picks when
 ``MUJOCO_GL`` is unset) or OSMesa (``MUJOCO_GL=osmesa``); without one, :func:`render_scene` raises RenderError
 that says how to install one. The ray-cast images (:mod:`sim.raycast`) need no OpenGL.
+
+MuJoCo is imported where a scene is rendered, not with this module: the ``rb`` parser lists :data:`VIEWS`, and
+``rb --help`` must work where MuJoCo cannot load (``MUJOCO_GL`` naming a backend that is not installed).
 """
+
+from __future__ import annotations
 
 import importlib
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 from PIL import Image
 
 from rbcore.errors import RenderError
 from rbcore.world import PILE_CENTER_XY
+from sim import INSTALL_HINT
 
-INSTALL_HINT = (
-    "install an OpenGL backend, e.g. `apt-get install libegl1 libgl1` (EGL, then MUJOCO_GL=egl) or "
-    "`apt-get install libosmesa6` (software, then MUJOCO_GL=osmesa); on a desktop, MUJOCO_GL=glfw"
-)
+if TYPE_CHECKING:
+    import mujoco
 
 # Named free-camera views: lookat (3,), distance, azimuth (deg), elevation (deg).
 VIEWS: dict[str, tuple[tuple[float, float, float], float, float, float]] = {
@@ -52,6 +56,8 @@ def render_scene(
     Visual geoms (group 2) and static scenery (group 0) are shown; robot geoms are group 3 and always shown,
     object collision hulls (also group 3) only with ``show_collision``.
     """
+    import mujoco
+
     if view not in VIEWS:
         raise RenderError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
     lookat, distance, azimuth, elevation = VIEWS[view]

@@ -205,3 +205,53 @@ def test_importing_mjx_prints_nothing_on_stdout():
         and ("from mujoco import mjx" in p.read_text() or "import mujoco.mjx" in p.read_text())
     ]
     assert direct == []
+
+
+def test_help_and_parsing_import_neither_mujoco_nor_jax():
+    # With MUJOCO_GL=osmesa and no libOSMesa, `import mujoco` itself fails: `rb --help` must not need it.
+    import os
+    import subprocess
+    import sys
+
+    from rbcore.paths import REPO_ROOT
+
+    code = """
+import sys
+from rb import cli
+helps = (["--help"], ["run", "--help"], ["demo", "--help"], ["show", "--help"], ["eval", "--help"],
+         ["generate", "piles", "--help"], ["train", "--help"], ["bench", "--help"], ["bench", "pipeline", "--help"])
+for argv in helps:
+    try:
+        cli.main(argv)
+    except SystemExit:
+        pass
+cli.build_parser().parse_args(["run", "--task", "1003:right", "--method", "heuristic", "--seed", "3"])
+print(sorted({"mujoco", "jax", "flax"} & set(sys.modules)))
+"""
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT), "MUJOCO_GL": "osmesa"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_missing_gl_backend_is_one_line_with_the_install_hint(tmp_path, monkeypatch, capsys):
+    import ctypes.util
+
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    assert cli.main(["run", "--no-pictures"]) == 2
+    err = capsys.readouterr().err
+    assert "MUJOCO_GL=osmesa" in err and "apt-get install libosmesa6" in err and len(err.strip().splitlines()) == 1
+    assert cli.main(["dataset", str(tmp_path)]) == 2  # needs no MuJoCo: its own error, not the GL one
+    assert "MUJOCO_GL" not in capsys.readouterr().err
+
+
+def test_an_unknown_method_gets_the_registrys_error(capsys):
+    from rb.reorient_methods import BASE_METHODS, METHODS
+
+    assert cli.main(["run", "--method", "nope", "--no-pictures"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown reorientation method 'nope'; known:" in err and all(m in err for m in METHODS)
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    text = capsys.readouterr().out
+    assert all(m in text for m in BASE_METHODS)
