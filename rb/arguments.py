@@ -1,4 +1,4 @@
-"""What the ``rb`` parsers share: bounds on numeric options and the parser class.
+"""What the ``rb`` parsers share: bounds on numeric options, the parser class, and ``--config-help``.
 
 A value out of its bounds is a :class:`rbcore.errors.ConfigError` raised while parsing, so that ``rb`` prints one
 line naming the option and what is valid, before any work starts (``rb run --seed -1`` used to fail deep inside
@@ -14,6 +14,8 @@ from collections.abc import Sequence
 from typing import Any
 
 from rbcore.errors import ConfigError
+
+CONFIG_HELP = "--config-help"
 
 
 class BoundedAction(argparse.Action):
@@ -48,7 +50,8 @@ def bounded(low: float, high: float | None = None, *, above: bool = False, below
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse, where a value read as an option gets a hint.
+    """argparse with two helps for the user: a value read as an option gets a hint, and ``--config-help`` asks for
+    none of the options a run requires.
 
     argparse reads a value that begins with '-' and is not a number (``--task -5:front``) as another option and
     says only "expected one argument"; the message then says to attach the value with '='. Subparsers are of this
@@ -58,9 +61,19 @@ class Parser(argparse.ArgumentParser):
     _argv: Sequence[str] = ()
 
     def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
-        """Parses as argparse does, keeping ``args`` for :meth:`error`."""
+        """Parses as argparse does, keeping ``args`` for :meth:`error`; with ``--config-help`` among them no option
+        is required (the config is printed and the command exits before any would be used)."""
         self._argv = list(sys.argv[1:] if args is None else args)
-        return super().parse_known_args(self._argv, namespace)
+        if CONFIG_HELP not in self._argv:
+            return super().parse_known_args(self._argv, namespace)
+        required = [a for a in self._actions if a.required and a.option_strings]
+        for a in required:
+            a.required = False
+        try:
+            return super().parse_known_args(self._argv, namespace)
+        finally:
+            for a in required:
+                a.required = True
 
     def error(self, message: str):  # type: ignore[override]
         """Exits with argparse's usage and message, and the '=' hint where a value was read as an option."""
@@ -72,3 +85,13 @@ class Parser(argparse.ArgumentParser):
             if value is not None:
                 message += f" ({value!r} begins with '-', so it was read as an option: write {flag}={value})"
         super().error(message)
+
+
+def add_config_help(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--config-help`` to a command that takes ``--config.FIELD=VALUE`` overrides."""
+    parser.add_argument(
+        CONFIG_HELP,
+        action="store_true",
+        dest="config_help",
+        help="print the config's fields and values (its defaults, with any --config.FIELD=VALUE applied) and exit",
+    )

@@ -13,8 +13,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rb.arguments import Parser, bounded
-from rb.config import apply_overrides, load_config, shipped_config, split_overrides
+from rb.arguments import Parser, add_config_help, bounded
+from rb.config import apply_overrides, describe, load_config, shipped_config, split_overrides
 from rbcore.errors import RbError, RenderError
 
 if TYPE_CHECKING:
@@ -61,10 +61,18 @@ def _assets_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_config(config, source: str) -> int:
+    """``--config-help``: the resolved config, its fields and values, on stdout."""
+    print(describe(config, source))
+    return 0
+
+
 def _generate_piles(args: argparse.Namespace, overrides: list[str]) -> int:
     from sim import pile_dataset
 
     config = apply_overrides(load_config(args.config or shipped_config("piles")), overrides)
+    if args.config_help:
+        return _print_config(config, args.config or "configs/piles.py")
     summary = pile_dataset.generate(
         Path(args.out), args.n, config, workers=args.workers, eval_fraction=args.eval_fraction
     )
@@ -76,6 +84,8 @@ def _generate_labels(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import datagen
 
     config = apply_overrides(load_config(args.config or shipped_config(f"{args.sub}_data")), overrides)
+    if args.config_help:
+        return _print_config(config, args.config or f"configs/{args.sub}_data.py")
     summary = datagen.generate(Path(args.out), args.sub, config, workers=args.workers)
     print(json.dumps(summary, indent=1))
     return 0
@@ -177,10 +187,12 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import evaluation, pipeline
     from sim import grippers
 
+    config = apply_overrides(pipeline.default_config(), overrides)
+    if args.config_help:
+        return _print_config(config, "rb.pipeline.default_config()")
     if args.report_only:
         print(f"wrote {evaluation.report_folder(Path(args.out))}")
         return 0
-    config = apply_overrides(pipeline.default_config(), overrides)
     spec = evaluation.EvalSpec(
         out=Path(args.out),
         grippers=tuple(grippers.gripper(g) for g in args.gripper),  # an unknown name: the registry's error
@@ -208,6 +220,8 @@ def _train(args: argparse.Namespace, overrides: list[str]) -> int:
     from learn import train
 
     config = apply_overrides(load_config(args.config or shipped_config("pickable")), overrides)
+    if args.config_help:
+        return _print_config(config, args.config or "configs/pickable.py")
     result = train.train_and_evaluate(config, Path(args.workdir), log=_log)
     print(
         json.dumps(
@@ -258,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rb`` (``--config.*`` overrides are split off before parsing)."""
     from sim.grippers import DEFAULT_GRIPPER, GRIPPERS
 
+    gripper_help = "suction gripper: " + "; ".join(f"{g.name}, {g.description}" for g in GRIPPERS.values())
+    gripper_help += f" (default {DEFAULT_GRIPPER})"
+
     p = Parser(prog="rb", description="reorientbot: learned reorientation for specific-posed placement")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -297,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=1 / 6,
         help="share of evaluation piles (default 1/6)",
     )
+    add_config_help(gp)
     gp.set_defaults(func=_generate_piles, takes_overrides=True)
     for kind, what in (
         ("pickable", "released reorientation candidates, settled and labelled by goal-grasp reachability"),
@@ -313,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         gl.add_argument("--out", required=True, help="dataset folder (new, or this run's to resume it)")
         gl.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
+        add_config_help(gl)
         gl.set_defaults(func=_generate_labels, takes_overrides=True)
 
     for name, helptext in (
@@ -323,13 +342,21 @@ def build_parser() -> argparse.ArgumentParser:
         # The demo's task needs a reorientation that the heuristic baseline manages (see README).
         default_task = DEMO_TASK if name == "demo" else "1000:front"
         sp.add_argument("--task", default=default_task, help=f"SEED:FACE[:INDEX] (default {default_task})")
-        sp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
+        sp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS), help=gripper_help)
         sp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
         sp.add_argument("--out", default=f"out/{name}", help=f"output folder (default out/{name})")
         if name == "show":
             from sim.render import VIEWS
 
-            sp.add_argument("--views", nargs="+", default=list(VIEWS), choices=list(VIEWS))
+            sp.add_argument(
+                "--views",
+                nargs="+",
+                default=list(VIEWS),
+                choices=list(VIEWS),
+                metavar="VIEW",
+                help=f"camera views of the scene to render, of {', '.join(VIEWS)} (default: all); the heightmap, "
+                "depth and mask images are always written",
+            )
         else:
             _pipeline_options(sp)
             sp.add_argument("--no-pipeline", action="store_true", help="only the summary and pictures of the task")
@@ -337,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("run", help="run the pick-(reorient-)place pipeline on one task and print the result table")
     rp.add_argument("--task", default="1000:front", help="SEED:FACE[:INDEX] (default 1000:front)")
-    rp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
+    rp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS), help=gripper_help)
     rp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
     rp.add_argument("--out", default="out/run", help="folder for pictures of the key states (default out/run)")
     rp.add_argument("--no-pictures", action="store_true", help="write no pictures")
@@ -366,6 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     evp.add_argument(
         "--report-only", action="store_true", help="only write the report of every record already in --out (no runs)"
     )
+    add_config_help(evp)
     evp.set_defaults(func=_eval, takes_overrides=True)
 
     dp = sub.add_parser(
@@ -385,6 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="training config (default: the shipped configs/pickable.py; configs/reorientable.py for the other model)",
     )
     tp.add_argument("--workdir", required=True, help="output folder: checkpoints, metrics.jsonl, curves.png")
+    add_config_help(tp)
     tp.set_defaults(func=_train, takes_overrides=True, needs_mujoco=False)
 
     ep = sub.add_parser("export", help="export a checkpoint to a scorer folder loadable without orbax or training code")

@@ -123,3 +123,23 @@ def split_overrides(argv: Sequence[str]) -> tuple[list[str], list[str]]:
         else:
             rest.append(arg)
     return rest, overrides
+
+
+def _fields(config: ConfigDict, prefix: str = "") -> list[tuple[str, object]]:
+    out: list[tuple[str, object]] = []
+    for key, value in config.items():
+        if isinstance(value, ConfigDict):
+            out += _fields(value, f"{prefix}{key}.")
+        else:
+            out.append((f"{prefix}{key}", value))
+    return out
+
+
+def describe(config: ConfigDict, source: str) -> str:
+    """Every field of a config as ``FIELD = VALUE`` lines under a header naming ``source``, for ``--config-help``:
+    the names ``--config.FIELD=VALUE`` accepts, found otherwise only through the unknown-field error."""
+    fields = _fields(config)
+    width = max((len(k) for k, _ in fields), default=0)
+    lines = [f"{source}: {len(fields)} fields (override with --config.FIELD=VALUE)"]
+    lines += [f"  {k:<{width}} = {v!r}" for k, v in fields]
+    return "\n".join(lines)

@@ -255,3 +255,57 @@ def test_an_unknown_method_gets_the_registrys_error(capsys):
         cli.main(["run", "--help"])
     text = capsys.readouterr().out
     assert all(m in text for m in BASE_METHODS)
+
+
+def _options(parser, prog="rb"):
+    """(command, option, action) of every option of the `rb` parser, its subcommands and every benchmark."""
+    import argparse
+
+    from rb import bench
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _options(sub, f"{prog} {name}")
+        elif action.option_strings:
+            yield prog, action.option_strings[-1], action
+    if prog == "rb":
+        for name, b in bench.BENCHMARKS.items():
+            yield from _options(b.parser(), f"rb bench {name}")
+
+
+def test_every_option_has_help_and_rb_bench_help_says_what_each_benchmark_does(capsys):
+    from rb import bench
+
+    missing = [f"{prog} {flag}" for prog, flag, a in _options(cli.build_parser()) if not (a.help or "").strip()]
+    assert missing == []
+    with pytest.raises(SystemExit):
+        cli.main(["bench", "--help"])
+    text = capsys.readouterr().out
+    assert all(f"  {name} " in text and b.help in text for name, b in bench.BENCHMARKS.items())
+
+
+@pytest.mark.parametrize(
+    ("argv", "source", "field"),
+    [
+        (["generate", "piles", "--config.n_objects=3"], "configs/piles.py", "n_objects"),
+        (["generate", "pickable"], "configs/pickable_data.py", "candidates_per_unit"),
+        (["train", "--config", "configs/reorientable.py"], "configs/reorientable.py", "model.grasp_world"),
+        (["eval", "--config.primitives.ik_restarts=4"], "rb.pipeline.default_config()", "primitives.ik_restarts"),
+        (["bench", "piles", "--config.n_objects=3"], "configs/piles.py", "n_objects"),
+        (["bench", "pipeline"], "rb.pipeline.default_config()", "primitives.ik_restarts"),
+    ],
+)
+def test_config_help_prints_the_resolved_config_and_exits(argv, source, field, capsys):
+    from rb.config import apply_overrides, load_config
+
+    assert cli.main([*argv, "--config-help"]) == 0  # the options a run requires (--out, --workdir) are not asked
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"{source}: ") and "--config.FIELD=VALUE" in lines[0]
+    values = {k.strip(): v for k, v in (line.split(" = ", 1) for line in lines[1:])}
+    assert field in values
+    if source == "configs/piles.py":
+        assert values["n_objects"] == "3" and values["drop_height"] == repr(load_config("piles").drop_height)
+    if argv[0] == "eval":
+        assert values["primitives.ik_restarts"] == "4"
+    apply_overrides(load_config("piles"), ["n_objects=3"])  # the names it lists are the override names

@@ -246,13 +246,18 @@ def run(name: str, argv: Sequence[str] = (), overrides: Sequence[str] = ()) -> t
 
 
 def main(name: str | None, argv: Sequence[str], overrides: Sequence[str], list_only: bool = False) -> int:
-    """``rb bench``: lists the benchmarks, or runs one and prints (and writes) its JSON."""
+    """``rb bench``: lists the benchmarks, prints a benchmark's config (``--config-help``), or runs one and prints
+    (and writes) its JSON."""
     if list_only:
         print(listing())
         return 0
     if name is None:
         known = ", ".join(BENCHMARKS)
         raise ConfigError(f"`rb bench` needs a benchmark name (`rb bench --list` describes them); known: {known}")
+    config_text = get(name).config_help(argv, overrides)
+    if config_text is not None:
+        print(config_text)
+        return 0
     result, json_path = run(name, argv, overrides)
     text = json.dumps(result, indent=1)
     print(text)

@@ -16,8 +16,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from rb.arguments import Parser
-from rb.config import apply_overrides, load_config, shipped_config
+from rb.arguments import Parser, add_config_help
+from rb.config import apply_overrides, describe, load_config, shipped_config
 from rbcore.errors import ConfigError
 
 
@@ -82,8 +82,28 @@ class Benchmark:
             p.add_argument(a.flag, help=a.help + shown, **a.kwargs)
         if self.config_file:
             p.add_argument("--config", default=self.config, help=f"config file (default {self.config})")
+        if self.config is not None:
+            add_config_help(p)
         p.add_argument("--json", default=None, help="also write the result to this file")
         return p
+
+    def _config(self, ns: argparse.Namespace, overrides: Sequence[str]) -> tuple[Any, str]:
+        """(The config with ``overrides`` applied, where it came from) of parsed options ``ns``."""
+        assert self.config is not None
+        if self.config_file:  # the default is the shipped file, wherever rb runs
+            base = load_config(shipped_config(ns.config) if ns.config == self.config else ns.config)
+            return apply_overrides(base, list(overrides)), ns.config
+        module, _, function = self.config.partition(":")
+        base = getattr(importlib.import_module(module), function)()
+        return apply_overrides(base, list(overrides)), f"{module}.{function}()"
+
+    def config_help(self, argv: Sequence[str], overrides: Sequence[str]) -> str | None:
+        """The resolved config as ``--config-help`` prints it (:func:`rb.config.describe`) where ``argv`` asks for
+        it; None otherwise."""
+        ns = self.parser().parse_args(list(argv))
+        if not getattr(ns, "config_help", False):
+            return None
+        return describe(*self._config(ns, overrides))
 
     def arguments(self, argv: Sequence[str], overrides: Sequence[str]) -> tuple[dict[str, Any], str | None]:
         """Parses ``argv`` (the options after the name) and loads the config: (the function's keyword arguments,
@@ -94,12 +114,7 @@ class Benchmark:
             if overrides:
                 raise ConfigError(f"`rb bench {self.name}` takes no --config overrides")
         else:
-            if self.config_file:  # the default is the shipped file, wherever rb runs
-                base = load_config(shipped_config(ns.config) if ns.config == self.config else ns.config)
-            else:
-                module, _, function = self.config.partition(":")
-                base = getattr(importlib.import_module(module), function)()
-            kwargs["config"] = apply_overrides(base, list(overrides))
+            kwargs["config"] = self._config(ns, overrides)[0]
         if "overrides" in inspect.signature(self.function).parameters:
             kwargs["overrides"] = list(overrides)
         return kwargs, ns.json
