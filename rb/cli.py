@@ -167,6 +167,7 @@ def _show(args: argparse.Namespace) -> int:
     from sim import pictures
 
     ts = _task_scene(args, _task(args), _gripper(args))
+    print(pictures.summary(ts))
     written, problems = pictures.write_task_pictures(ts, Path(args.out), views=args.views)
     for p in written:
         print(f"wrote {p}")

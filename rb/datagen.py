@@ -22,7 +22,7 @@ import numpy as np
 from ml_collections import ConfigDict
 from tqdm import tqdm
 
-from rbcore.dataset import DatasetWriter
+from rbcore.dataset import DatasetWriter, read_manifest
 from rbcore.errors import ConfigError, unknown
 from sim import objects, settle_engines, shelf
 from sim.grippers import DEFAULT_GRIPPER, GripperSpec, gripper
@@ -454,7 +454,12 @@ def _pickable_rounds(
 
 
 def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, progress: bool = True) -> dict:
-    """Generates (or resumes) a dataset of ``kind``; returns a summary (samples, positive rate per label, rate).
+    """Generates (or resumes) a dataset of ``kind``; returns a summary.
+
+    The summary says the dataset is complete (``complete``: every unit is on disk when this returns), with how many
+    ``units`` and ``samples`` in all, how many units this run ``generated`` and how many it ``kept_from_before``; a
+    run that generated units adds their positive rate per label, seconds and samples/s. (A rerun of a finished
+    dataset reported ``"units": 0, "samples": 0`` and a null rate, as if it held nothing.)
 
     Raises:
       ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper; DatasetError: ``out`` holds
@@ -466,7 +471,8 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     engine = settle_engine(c) if kind == "pickable" else None  # chosen once, before any work
     seeds = splits(c)
     writer = DatasetWriter(out, kind, identity(c), g.name, objects.TARGET_CLASSES, c.shard_size, seeds)
-    todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
+    every = list(units(c))
+    todo = [u for u in every if not writer.is_done(u.unit_id)]
     workers = workers or os.cpu_count() or 1
     cj = c.to_json()
     n_samples = 0
@@ -488,13 +494,22 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
             bar.set_postfix(samples=n_samples)
     bar.close()
     seconds = time.perf_counter() - t0
-    return {
+    counts = read_manifest(out)["counts"]
+    summary: dict = {
         "kind": kind,
         "out": str(out),
-        "units": len(todo),
-        "samples": n_samples,
-        "positive_rate": {k: round(v / n_samples, 4) if n_samples else None for k, v in positives.items()},
-        "seconds": round(seconds, 2),
-        "samples_per_s": round(n_samples / seconds, 2) if seconds > 0 else None,
-        "workers": workers,
+        "complete": True,
+        "units": len(every),
+        "samples": sum(counts[s]["samples"] for s in seeds),
+        "generated": len(todo),
+        "kept_from_before": len(every) - len(todo),
     }
+    if todo:
+        summary |= {
+            "generated_samples": n_samples,
+            "positive_rate": {k: round(v / n_samples, 4) if n_samples else None for k, v in positives.items()},
+            "seconds": round(seconds, 2),
+            "samples_per_s": round(n_samples / seconds, 2) if seconds > 0 else None,
+            "workers": workers,
+        }
+    return summary

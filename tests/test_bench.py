@@ -121,3 +121,34 @@ def test_progress_goes_to_stderr(capsys):
     progress("candidates", {"pile": 0})
     out = capsys.readouterr()
     assert out.out == "" and "candidates {'pile': 0}" in out.err
+
+
+def test_scorer_latency_total_is_never_below_its_parts(monkeypatch):
+    # A machine that gets busier while it is timed: each MLP pass costs more than the one before. Timed in separate
+    # loops (ConvNet + MLP first, MLP alone last), the MLP alone came out above the total.
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from rb.bench import scoring
+
+    now = [0.0]
+    monkeypatch.setattr(scoring, "time", SimpleNamespace(perf_counter=lambda: now[0]))
+
+    class BusierScorer:
+        kind = "pickable"
+        mlp_calls = 0
+
+        def encode_scene(self, heightmap):
+            now[0] += 0.001
+            return np.zeros(8, np.float32)
+
+        def score(self, scene, *args):
+            if np.ndim(scene) == 2:
+                self.encode_scene(scene)
+            self.mlp_calls += 1
+            now[0] += 0.010 * self.mlp_calls
+
+    r = scoring.scorer_latency(BusierScorer(), repeats=5)
+    assert r["total_ms"] >= r["score_only_ms"] and r["total_ms"] >= r["encode_scene_ms"]
+    assert r["encode_scene_ms"] == 1.0 and r["candidates"] == 40_960

@@ -309,3 +309,9 @@ def test_config_help_prints_the_resolved_config_and_exits(argv, source, field, c
     if argv[0] == "eval":
         assert values["primitives.ik_restarts"] == "4"
     apply_overrides(load_config("piles"), ["n_objects=3"])  # the names it lists are the override names
+
+
+def test_show_prints_the_task_summary(tmp_path, capsys):
+    assert cli.main(["show", "--task", "1000:front", "--views", "pile", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "task 1000:front:0 with gripper i_shape: pile seed 1000" in out and "<- target" in out and "goal:" in out

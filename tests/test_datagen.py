@@ -27,6 +27,7 @@ def dataset(tmp_path_factory, tiny_config):
 def test_generates_labelled_samples_per_split(dataset, tiny_config):
     out, summary = dataset
     assert summary["units"] == 3 and summary["samples"] == 3 * 8 * 2
+    assert summary["complete"] and summary["generated"] == 3 and summary["kept_from_before"] == 0
     assert 0.0 <= summary["positive_rate"]["pickable"] <= 1.0
     m = read_manifest(out)
     assert m["kind"] == "pickable" and m["counts"]["train"]["samples"] == 32 and m["counts"]["val"]["samples"] == 16
@@ -43,7 +44,8 @@ def test_generates_labelled_samples_per_split(dataset, tiny_config):
 def test_rerun_resumes_without_duplicates(dataset, tiny_config):
     out, _ = dataset
     again = datagen.generate(out, "pickable", tiny_config, workers=1, progress=False)
-    assert again["units"] == 0 and again["samples"] == 0
+    assert again["complete"] and again["generated"] == 0 and again["kept_from_before"] == 3
+    assert again["units"] == 3 and again["samples"] == 3 * 8 * 2 and "positive_rate" not in again
     assert read_manifest(out)["counts"]["train"]["samples"] == 32
 
 
@@ -98,6 +100,10 @@ def test_cli_generate_pickable_and_foreign_folder(tmp_path, capsys):
     assert cli.main(["generate", "pickable", "--out", str(out), "--workers", "1", *tiny]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["samples"] == 4 and "pickable" in summary["positive_rate"]
+    # A rerun of the finished dataset says so, with its size (it said "units": 0, "samples": 0, "pickable": null).
+    assert cli.main(["generate", "pickable", "--out", str(out), "--workers", "1", *tiny]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["complete"] and (again["units"], again["samples"], again["kept_from_before"]) == (1, 4, 1)
     other = [*tiny[:-1], "--config.grasps_per_candidate=2"]
     assert cli.main(["generate", "pickable", "--out", str(out), "--workers", "1", *other]) == 2
     assert "holds another run's data (differs in: config)" in capsys.readouterr().err

@@ -5,7 +5,6 @@ alone (random or exported weights) and the whole selection as the pipeline calls
 """
 
 import os
-import statistics
 import sys
 import tempfile
 import time
@@ -18,16 +17,6 @@ if TYPE_CHECKING:
     from sim.grippers import GripperSpec
 
 
-def _time_ms(fn, repeats: int) -> float:
-    fn()  # compile and warm up
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return round(1e3 * statistics.median(times), 2)
-
-
 _LATENCY_SIZES = {"pickable": (40_960, "pickable_40960"), "reorientable": (32 * 1000, "reorientable_32x1000")}
 
 
@@ -35,8 +24,12 @@ def scorer_latency(scorer, repeats: int = 5, seed: int = 0) -> dict:
     """Latency (ms, median of ``repeats`` after a warm-up) of one scene's candidates on a loaded scorer.
 
     Pickable: 40,960 candidates; reorientable: 32 grasps x 1,000 candidates; random poses and grasps in the
-    workspace, a random heightmap. Returns total (ConvNet + MLP), ConvNet-only and MLP-only times.
+    workspace, a random heightmap. Each timed call is the planner's: the ConvNet pass (``encode_scene_ms``), then
+    the MLP pass over the candidates (``score_only_ms``); ``total_ms`` is the median of their sums. The three come
+    from the same calls, so the total is never below a part: timed in separate loops, the MLP alone came out above
+    the whole on a busy CPU, the ConvNet's share being smaller than the noise between loops.
     """
+    import jax
     import numpy as np
 
     from rbcore.geometry import random_quat
@@ -50,12 +43,21 @@ def scorer_latency(scorer, repeats: int = 5, seed: int = 0) -> dict:
     cand = np.concatenate([pos, random_quat(rng, n)], -1).astype(np.float32)
     gp = rng.uniform(-0.05, 0.05, (n, 3)).astype(np.float32)
     ga = np.tile(np.array([0, 0, 1], np.float32), (n, 1))
-    emb = scorer.encode_scene(heightmap)
+
+    def one_call() -> tuple[float, float]:
+        t = time.perf_counter()
+        emb = jax.block_until_ready(scorer.encode_scene(heightmap))
+        encoded = time.perf_counter()
+        scorer.score(emb, 0, init, cand, gp, ga)  # returns numpy arrays: the device work is done
+        return encoded - t, time.perf_counter() - encoded
+
+    one_call()  # compile and warm up
+    times = np.array([one_call() for _ in range(repeats)])
     return {
         "candidates": n,
-        "total_ms": _time_ms(lambda: scorer.score(heightmap, 0, init, cand, gp, ga), repeats),
-        "encode_scene_ms": _time_ms(lambda: np.asarray(scorer.encode_scene(heightmap)), repeats),
-        "score_only_ms": _time_ms(lambda: scorer.score(emb, 0, init, cand, gp, ga), repeats),
+        "total_ms": round(1e3 * float(np.median(times.sum(axis=1))), 2),
+        "encode_scene_ms": round(1e3 * float(np.median(times[:, 0])), 2),
+        "score_only_ms": round(1e3 * float(np.median(times[:, 1])), 2),
     }
 
 
