@@ -1,4 +1,8 @@
-"""The ``rb`` command line: ``rb <command> [<subcommand>] [options]``; ``rb <command> --help`` documents each."""
+"""The ``rb`` command line: ``rb <command> [<subcommand>] [options]``; ``rb <command> --help`` documents each.
+
+Building the parser imports neither MuJoCo nor JAX (each command imports what it needs), so that ``rb --help``
+works where they cannot load; a command that needs MuJoCo first asks :func:`sim.gl_backend_problem`.
+"""
 
 import argparse
 import json
@@ -9,11 +13,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rb.config import apply_overrides, load_config, split_overrides
-from rbcore.errors import RbError
+from rb.arguments import Parser, add_config_help, bounded
+from rb.config import apply_overrides, describe, load_config, shipped_config, split_overrides
+from rbcore.errors import RbError, RenderError
 
 if TYPE_CHECKING:
     from sim.grippers import GripperSpec
+    from sim.task import Task
+
+
+def _log(line: str) -> None:
+    """A progress line of a command whose stdout is JSON: it goes to stderr."""
+    print(line, file=sys.stderr, flush=True)
 
 
 def _assets_build(args: argparse.Namespace) -> int:
@@ -50,10 +61,18 @@ def _assets_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_config(config, source: str) -> int:
+    """``--config-help``: the resolved config, its fields and values, on stdout."""
+    print(describe(config, source))
+    return 0
+
+
 def _generate_piles(args: argparse.Namespace, overrides: list[str]) -> int:
     from sim import pile_dataset
 
-    config = apply_overrides(load_config(args.config), overrides)
+    config = apply_overrides(load_config(args.config or shipped_config("piles")), overrides)
+    if args.config_help:
+        return _print_config(config, args.config or "configs/piles.py")
     summary = pile_dataset.generate(
         Path(args.out), args.n, config, workers=args.workers, eval_fraction=args.eval_fraction
     )
@@ -64,7 +83,9 @@ def _generate_piles(args: argparse.Namespace, overrides: list[str]) -> int:
 def _generate_labels(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import datagen
 
-    config = apply_overrides(load_config(args.config or f"configs/{args.sub}_data.py"), overrides)
+    config = apply_overrides(load_config(args.config or shipped_config(f"{args.sub}_data")), overrides)
+    if args.config_help:
+        return _print_config(config, args.config or f"configs/{args.sub}_data.py")
     summary = datagen.generate(Path(args.out), args.sub, config, workers=args.workers)
     print(json.dumps(summary, indent=1))
     return 0
@@ -77,11 +98,18 @@ def _gripper(args: argparse.Namespace) -> "GripperSpec":
     return grippers.gripper(args.gripper)
 
 
-def _task_scene(args: argparse.Namespace, gripper: "GripperSpec"):
+def _task(args: argparse.Namespace) -> "Task":
+    """The task of ``--task``, parsed before any other work, so that a bad one fails at once."""
+    from sim import task
+
+    return task.Task.parse(args.task)
+
+
+def _task_scene(args: argparse.Namespace, spec: "Task", gripper: "GripperSpec"):
     from sim import task
 
     pile_dir = Path(args.piles) if args.piles else None
-    return task.build_task_scene(task.Task.parse(args.task), gripper, pile_dir=pile_dir)
+    return task.build_task_scene(spec, gripper, pile_dir=pile_dir)
 
 
 def _pipeline_config(args: argparse.Namespace, gripper: "GripperSpec"):
@@ -89,6 +117,7 @@ def _pipeline_config(args: argparse.Namespace, gripper: "GripperSpec"):
     before any work."""
     from rb import pipeline, reorient_methods, selection
 
+    reorient_methods.method(args.method)  # an unknown name: the registry's error, listing the known ones
     config = pipeline.default_config()
     if args.scorers:
         config.methods.reorientbot.scorers = args.scorers
@@ -113,9 +142,9 @@ def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config) -> int
 def _demo(args: argparse.Namespace) -> int:
     from sim import pictures
 
-    gripper = _gripper(args)
+    spec, gripper = _task(args), _gripper(args)
     config = None if args.no_pipeline else _pipeline_config(args, gripper)
-    ts = _task_scene(args, gripper)
+    ts = _task_scene(args, spec, gripper)
     print(pictures.summary(ts))
     written, problems = pictures.write_task_pictures(ts, Path(args.out))
     for p in written:
@@ -128,16 +157,17 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    gripper = _gripper(args)
+    spec, gripper = _task(args), _gripper(args)
     config = _pipeline_config(args, gripper)
-    ts = _task_scene(args, gripper)
+    ts = _task_scene(args, spec, gripper)
     return _run_pipeline(ts, args, None if args.no_pictures else Path(args.out), config)
 
 
 def _show(args: argparse.Namespace) -> int:
     from sim import pictures
 
-    ts = _task_scene(args, _gripper(args))
+    ts = _task_scene(args, _task(args), _gripper(args))
+    print(pictures.summary(ts))
     written, problems = pictures.write_task_pictures(ts, Path(args.out), views=args.views)
     for p in written:
         print(f"wrote {p}")
@@ -158,10 +188,12 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
     from rb import eval_settings, eval_tasks, evaluation, pipeline
     from sim import grippers
 
+    config = apply_overrides(pipeline.default_config(), overrides)
+    if args.config_help:
+        return _print_config(config, "rb.pipeline.default_config()")
     if args.report_only:
         print(f"wrote {evaluation.report_folder(Path(args.out))}")
         return 0
-    config = apply_overrides(pipeline.default_config(), overrides)
     spec = eval_settings.EvalSpec(
         out=Path(args.out),
         grippers=tuple(grippers.gripper(g) for g in args.gripper),  # an unknown name: the registry's error
@@ -188,8 +220,10 @@ def _dataset(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace, overrides: list[str]) -> int:
     from learn import train
 
-    config = apply_overrides(load_config(args.config), overrides)
-    result = train.train_and_evaluate(config, Path(args.workdir))
+    config = apply_overrides(load_config(args.config or shipped_config("pickable")), overrides)
+    if args.config_help:
+        return _print_config(config, args.config or "configs/pickable.py")
+    result = train.train_and_evaluate(config, Path(args.workdir), log=_log)
     print(
         json.dumps(
             {
@@ -214,10 +248,11 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _pipeline_options(sp: argparse.ArgumentParser) -> None:
-    from rb.reorient_methods import METHODS
-
     sp.add_argument(
-        "--method", default="reorientbot", choices=list(METHODS), help="reorientation method (default reorientbot)"
+        "--method",
+        default="reorientbot",
+        help="reorientation method of rb.reorient_methods (default reorientbot): heuristic, heuristic_screen, "
+        "reorientbot or one of its ablations; an unknown name lists them all",
     )
     sp.add_argument(
         "--scorers",
@@ -225,7 +260,9 @@ def _pipeline_options(sp: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="reorientbot: folder with pickable_<gripper>/ and reorientable_<gripper>/ (default: assets/scorers)",
     )
-    sp.add_argument("--seed", type=int, default=0, help="seed of grasp sampling, IK restarts and the planner")
+    sp.add_argument(
+        "--seed", type=int, action=bounded(0), default=0, help="seed of grasp sampling, IK restarts and the planner"
+    )
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
 
 
@@ -236,9 +273,10 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rb`` (``--config.*`` overrides are split off before parsing)."""
     from sim.grippers import DEFAULT_GRIPPER, GRIPPERS
 
-    p = argparse.ArgumentParser(
-        prog="rb", description="reorientbot: learned reorientation for specific-posed placement"
-    )
+    gripper_help = "suction gripper: " + "; ".join(f"{g.name}, {g.description}" for g in GRIPPERS.values())
+    gripper_help += f" (default {DEFAULT_GRIPPER})"
+
+    p = Parser(prog="rb", description="reorientbot: learned reorientation for specific-posed placement")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     assets = sub.add_parser("assets", help="build and list object assets")
@@ -249,7 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--only", nargs="+", metavar="CLASS", help="YCB classes to build (default: all missing)")
     ab.add_argument("--force", action="store_true", help="rebuild classes that exist")
     ab.add_argument("--mesh", help="register a user mesh (obj/stl/ply) as a new class")
-    ab.add_argument("--name", help="class name for --mesh (letters, digits, _ and -)")
+    ab.add_argument(
+        "--name", help="class name for --mesh: 1-64 letters, digits or underscores, starting with a letter or digit"
+    )
     ab.add_argument("--mass", type=float, help="mass in kg for --mesh")
     ab.set_defaults(func=_assets_build)
     al = asub.add_parser("list", help="list registered object classes")
@@ -262,11 +302,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="settled piles: train and evaluation splits with disjoint seeds",
         description="Overrides: --config.FIELD=VALUE (fields of configs/piles.py).",
     )
-    gp.add_argument("--n", type=int, default=1200, help="piles in all (default 1200: 1000 train + 200 eval)")
+    gp.add_argument(
+        "--n", type=int, action=bounded(1), default=1200, help="piles in all (default 1200: 1000 train + 200 eval)"
+    )
     gp.add_argument("--out", default="data/piles", help="output folder (default data/piles)")
-    gp.add_argument("--config", default="configs/piles.py", help="pile config file")
-    gp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    gp.add_argument("--eval-fraction", type=float, default=1 / 6, help="share of evaluation piles (default 1/6)")
+    gp.add_argument("--config", default=None, help="pile config file (default: the shipped configs/piles.py)")
+    gp.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
+    gp.add_argument(
+        "--eval-fraction",
+        type=float,
+        action=bounded(0, 1, below=True),
+        default=1 / 6,
+        help="share of evaluation piles (default 1/6)",
+    )
+    add_config_help(gp)
     gp.set_defaults(func=_generate_piles, takes_overrides=True)
     for kind, what in (
         ("pickable", "released reorientation candidates, settled and labelled by goal-grasp reachability"),
@@ -278,9 +327,12 @@ def build_parser() -> argparse.ArgumentParser:
             description=f"Overrides: --config.FIELD=VALUE (fields of configs/{kind}_data.py). Resumable: rerun the "
             "same command after an interruption.",
         )
-        gl.add_argument("--config", default=None, help=f"data config file (default configs/{kind}_data.py)")
+        gl.add_argument(
+            "--config", default=None, help=f"data config file (default: the shipped configs/{kind}_data.py)"
+        )
         gl.add_argument("--out", required=True, help="dataset folder (new, or this run's to resume it)")
-        gl.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+        gl.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
+        add_config_help(gl)
         gl.set_defaults(func=_generate_labels, takes_overrides=True)
 
     for name, helptext in (
@@ -291,13 +343,21 @@ def build_parser() -> argparse.ArgumentParser:
         # The demo's task needs a reorientation that the heuristic baseline manages (see README).
         default_task = DEMO_TASK if name == "demo" else "1000:front"
         sp.add_argument("--task", default=default_task, help=f"SEED:FACE[:INDEX] (default {default_task})")
-        sp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
+        sp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS), help=gripper_help)
         sp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
         sp.add_argument("--out", default=f"out/{name}", help=f"output folder (default out/{name})")
         if name == "show":
             from sim.render import VIEWS
 
-            sp.add_argument("--views", nargs="+", default=list(VIEWS), choices=list(VIEWS))
+            sp.add_argument(
+                "--views",
+                nargs="+",
+                default=list(VIEWS),
+                choices=list(VIEWS),
+                metavar="VIEW",
+                help=f"camera views of the scene to render, of {', '.join(VIEWS)} (default: all); the heightmap, "
+                "depth and mask images are always written",
+            )
         else:
             _pipeline_options(sp)
             sp.add_argument("--no-pipeline", action="store_true", help="only the summary and pictures of the task")
@@ -305,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("run", help="run the pick-(reorient-)place pipeline on one task and print the result table")
     rp.add_argument("--task", default="1000:front", help="SEED:FACE[:INDEX] (default 1000:front)")
-    rp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
+    rp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS), help=gripper_help)
     rp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
     rp.add_argument("--out", default="out/run", help="folder for pictures of the key states (default out/run)")
     rp.add_argument("--no-pictures", action="store_true", help="write no pictures")
@@ -321,9 +381,11 @@ def build_parser() -> argparse.ArgumentParser:
     evp.add_argument("--gripper", nargs="+", default=[DEFAULT_GRIPPER], help=" and/or ".join(sorted(GRIPPERS)))
     evp.add_argument("--methods", default="heuristic", help="comma-separated reorientation methods")
     evp.add_argument("--tasks", default="0:200", help="task seeds A:B (default 0:200; 3 faces each)")
-    evp.add_argument("--seed", type=int, default=0, help="first run seed (default 0)")
-    evp.add_argument("--repeats", type=int, default=1, help="run seeds per method: seed .. seed+repeats-1")
-    evp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    evp.add_argument("--seed", type=int, action=bounded(0), default=0, help="first run seed (default 0)")
+    evp.add_argument(
+        "--repeats", type=int, action=bounded(0), default=1, help="run seeds per method: seed .. seed+repeats-1"
+    )
+    evp.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
     evp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate into OUT)")
     evp.add_argument("--layout", default="original", help="shelf layout: original (default) or compact")
     evp.add_argument("--out", required=True, help="output folder (new, or this run's to resume it)")
@@ -332,13 +394,14 @@ def build_parser() -> argparse.ArgumentParser:
     evp.add_argument(
         "--report-only", action="store_true", help="only write the report of every record already in --out (no runs)"
     )
+    add_config_help(evp)
     evp.set_defaults(func=_eval, takes_overrides=True)
 
     dp = sub.add_parser(
         "dataset", help="summarise a labelled dataset: samples and positive rates per split and class, size on disk"
     )
     dp.add_argument("path", help="a dataset folder from `rb generate pickable|reorientable`")
-    dp.set_defaults(func=_dataset)
+    dp.set_defaults(func=_dataset, needs_mujoco=False)
 
     tp = sub.add_parser(
         "train",
@@ -346,15 +409,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Overrides: --config.FIELD=VALUE (learn.train.default_config fields, e.g. --config.batch_size=8).",
     )
     tp.add_argument(
-        "--config", default="configs/pickable.py", help="training config (configs/pickable.py, configs/reorientable.py)"
+        "--config",
+        default=None,
+        help="training config (default: the shipped configs/pickable.py; configs/reorientable.py for the other model)",
     )
     tp.add_argument("--workdir", required=True, help="output folder: checkpoints, metrics.jsonl, curves.png")
-    tp.set_defaults(func=_train, takes_overrides=True)
+    add_config_help(tp)
+    tp.set_defaults(func=_train, takes_overrides=True, needs_mujoco=False)
 
     ep = sub.add_parser("export", help="export a checkpoint to a scorer folder loadable without orbax or training code")
     ep.add_argument("checkpoint", help="a workdir (its best checkpoint), its checkpoints/ folder or a step folder")
     ep.add_argument("--out", required=True, help="output folder (scorer.json + weights.msgpack)")
-    ep.set_defaults(func=_export)
+    ep.set_defaults(func=_export, needs_mujoco=False)
 
     from rb.bench import listing
 
@@ -379,6 +445,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rest, overrides = split_overrides(argv)
         args = build_parser().parse_args(rest)
+        if getattr(args, "needs_mujoco", True) and not getattr(args, "list", False):
+            from sim import gl_backend_problem
+
+            problem = gl_backend_problem()
+            if problem:
+                raise RenderError(problem)
         if getattr(args, "takes_overrides", False):
             return args.func(args, overrides)
         if overrides:

@@ -22,7 +22,7 @@ from ml_collections import ConfigDict
 from tqdm import tqdm
 
 from rbcore import folder_lock
-from rbcore.dataset import DatasetWriter
+from rbcore.dataset import DatasetWriter, read_manifest
 from rbcore.errors import ConfigError, unknown
 from rbcore.process_pool import spawn_pool
 from sim import objects, settle_engines, shelf
@@ -464,7 +464,11 @@ def _pickable_rounds(
 
 
 def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, progress: bool = True) -> dict:
-    """Generates (or resumes) a dataset of ``kind``; returns a summary (samples, positive rate per label, rate).
+    """Generates (or resumes) a dataset of ``kind``; returns a summary.
+
+    The summary says the dataset is complete (``complete``: every unit is on disk when this returns), with how many
+    ``units`` and ``samples`` in all, how many units this run ``generated`` and how many it ``kept_from_before``; a
+    run that generated units adds their positive rate per label, seconds and samples/s.
 
     Raises:
       ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper; DatasetError: ``out`` holds
@@ -485,7 +489,8 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     # unfinished shards of another run writing there.
     with folder_lock.locked(out, "`rb generate` run"):
         writer = DatasetWriter(out, kind, identity(c), g.name, objects.TARGET_CLASSES, c.shard_size, seeds)
-        todo = [u for u in units(c) if not writer.is_done(u.unit_id)]
+        every = list(units(c))
+        todo = [u for u in every if not writer.is_done(u.unit_id)]
         t0 = time.perf_counter()
         bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
         with writer, spawn_pool(workers) as pool:
@@ -503,13 +508,22 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
                 bar.set_postfix(samples=n_samples)
         bar.close()
     seconds = time.perf_counter() - t0
-    return {
+    counts = read_manifest(out)["counts"]
+    summary: dict = {
         "kind": kind,
         "out": str(out),
-        "units": len(todo),
-        "samples": n_samples,
-        "positive_rate": {k: round(v / n_samples, 4) if n_samples else None for k, v in positives.items()},
-        "seconds": round(seconds, 2),
-        "samples_per_s": round(n_samples / seconds, 2) if seconds > 0 else None,
-        "workers": workers,
+        "complete": True,
+        "units": len(every),
+        "samples": sum(counts[s]["samples"] for s in seeds),
+        "generated": len(todo),
+        "kept_from_before": len(every) - len(todo),
     }
+    if todo:
+        summary |= {
+            "generated_samples": n_samples,
+            "positive_rate": {k: round(v / n_samples, 4) if n_samples else None for k, v in positives.items()},
+            "seconds": round(seconds, 2),
+            "samples_per_s": round(n_samples / seconds, 2) if seconds > 0 else None,
+            "workers": workers,
+        }
+    return summary

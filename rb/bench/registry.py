@@ -10,14 +10,15 @@ import importlib
 import inspect
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from rb.config import apply_overrides, load_config
+from rb.arguments import Parser, add_config_help
+from rb.config import apply_overrides, describe, load_config, shipped_config
 from rbcore.errors import ConfigError
-from rbcore.paths import REPO_ROOT
 
 
 @dataclass(frozen=True)
@@ -36,8 +37,9 @@ class Arg:
 
 def arg(flag: str, help: str, **kwargs: Any) -> Arg:
     """An :class:`Arg` (``arg("--n", "piles", type=int, default=32)``); its metavar is the flag's name, also where
-    ``dest`` differs."""
-    if "dest" in kwargs and kwargs.get("action") is None:
+    ``dest`` differs (for an option that takes a value: no ``action``, or an action class such as
+    :func:`rb.arguments.bounded`'s)."""
+    if "dest" in kwargs and not isinstance(kwargs.get("action"), str):
         kwargs.setdefault("metavar", flag.lstrip("-").upper())
     return Arg(flag, help, kwargs)
 
@@ -73,15 +75,35 @@ class Benchmark:
             overrides = f"Overrides: --config.FIELD=VALUE (fields of {self.config.replace(':', '.')}())."
         else:
             overrides = "Takes no --config overrides."
-        p = argparse.ArgumentParser(prog=f"rb bench {self.name}", description=f"{self.help}. {overrides}")
+        p = Parser(prog=f"rb bench {self.name}", description=f"{self.help}. {overrides}")
         for a in self.args:
             default = a.kwargs.get("default")
             shown = f" (default {default})" if default not in (None, False, "", []) and "default" not in a.help else ""
             p.add_argument(a.flag, help=a.help + shown, **a.kwargs)
         if self.config_file:
             p.add_argument("--config", default=self.config, help=f"config file (default {self.config})")
+        if self.config is not None:
+            add_config_help(p)
         p.add_argument("--json", default=None, help="also write the result to this file")
         return p
+
+    def _config(self, ns: argparse.Namespace, overrides: Sequence[str]) -> tuple[Any, str]:
+        """(The config with ``overrides`` applied, where it came from) of parsed options ``ns``."""
+        assert self.config is not None
+        if self.config_file:  # the default is the shipped file, wherever rb runs
+            base = load_config(shipped_config(ns.config) if ns.config == self.config else ns.config)
+            return apply_overrides(base, list(overrides)), ns.config
+        module, _, function = self.config.partition(":")
+        base = getattr(importlib.import_module(module), function)()
+        return apply_overrides(base, list(overrides)), f"{module}.{function}()"
+
+    def config_help(self, argv: Sequence[str], overrides: Sequence[str]) -> str | None:
+        """The resolved config as ``--config-help`` prints it (:func:`rb.config.describe`) where ``argv`` asks for
+        it; None otherwise."""
+        ns = self.parser().parse_args(list(argv))
+        if not getattr(ns, "config_help", False):
+            return None
+        return describe(*self._config(ns, overrides))
 
     def arguments(self, argv: Sequence[str], overrides: Sequence[str]) -> tuple[dict[str, Any], str | None]:
         """Parses ``argv`` (the options after the name) and loads the config: (the function's keyword arguments,
@@ -92,12 +114,7 @@ class Benchmark:
             if overrides:
                 raise ConfigError(f"`rb bench {self.name}` takes no --config overrides")
         else:
-            if self.config_file:  # the default under the repository, from any folder
-                base = load_config(REPO_ROOT / ns.config if ns.config == self.config else ns.config)
-            else:
-                module, _, function = self.config.partition(":")
-                base = getattr(importlib.import_module(module), function)()
-            kwargs["config"] = apply_overrides(base, list(overrides))
+            kwargs["config"] = self._config(ns, overrides)[0]
         if "overrides" in inspect.signature(self.function).parameters:
             kwargs["overrides"] = list(overrides)
         return kwargs, ns.json
@@ -114,6 +131,11 @@ class Script:
 
     path: str
     help: str
+
+
+def progress(*parts: object) -> None:
+    """A benchmark's progress line, on stderr: stdout carries only the result's JSON (``rb bench NAME | jq``)."""
+    print(*parts, file=sys.stderr, flush=True)
 
 
 def machine() -> dict:
