@@ -155,4 +155,4 @@ def test_rb_bench_candidates_rejects_bad_sizes(capsys):
     from rb import cli
 
     assert cli.main(["bench", "candidates", "--n", "1", "--check", "0"]) != 0
-    assert "--check >= 1" in capsys.readouterr().err
+    assert "--check must be >= 1" in capsys.readouterr().err
