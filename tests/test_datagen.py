@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rb import datagen
+from rb import datagen, datagen_units
 from rbcore.dataset import read_manifest
 from rbcore.dataset_loader import ShardDataset
 from rbcore.errors import AssetError, ConfigError, SceneError
@@ -192,15 +192,15 @@ def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
 
     unit = next(u for u in datagen.units(tiny_config) if u.split == "val")
     g = grippers.gripper(tiny_config.gripper)
-    prep, _, _ = datagen.pickable_prepare(unit, tiny_config, g)
+    prep, _, _ = datagen_units.pickable_prepare(unit, tiny_config, g)
     assert prep is not None and prep.gripper is g
     settled = drops.settle_c(prep.class_name, prep.released)
     out = {}
     for check in ("approach", "regrasp", "regrasp_plan"):
         c = tiny_config.copy_and_resolve_references()
         c.labels.check = check
-        again, _, _ = datagen.pickable_prepare(unit, c, g)  # the same draws for every check
-        out[check] = datagen.pickable_label(again, settled, c)
+        again, _, _ = datagen_units.pickable_prepare(unit, c, g)  # the same draws for every check
+        out[check] = datagen_units.pickable_label(again, settled, c)
     assert all(np.array_equal(out[k]["candidate_pose"], out["approach"]["candidate_pose"]) for k in out)
     a, b = out["regrasp"], out["regrasp_plan"]
     assert np.array_equal(a["grasp_point"], b["grasp_point"])  # the same grasps drawn: the labels compare
@@ -208,7 +208,7 @@ def test_regrasp_checks_label_what_the_regrasp_needs(tiny_config):
     bad = tiny_config.copy_and_resolve_references()
     bad.labels.check = "teleport"
     with pytest.raises(ConfigError, match="unknown pickable check 'teleport'"):
-        datagen.pickable_label(prep, settled, bad)
+        datagen_units.pickable_label(prep, settled, bad)
 
 
 def _few_units():
