@@ -15,7 +15,7 @@ import json
 
 import numpy as np
 
-from rbcore.dataset import LABEL_FIELDS, SPLITS, read_manifest, shard_paths
+from rbcore.dataset import LABEL_FIELDS, SPLITS, load_npz, read_manifest, shard_paths
 
 
 def load_units(root: str) -> dict[str, dict[str, np.ndarray]]:
@@ -23,8 +23,7 @@ def load_units(root: str) -> dict[str, dict[str, np.ndarray]]:
     out: dict[str, dict[str, np.ndarray]] = {}
     for split in SPLITS:
         for path in shard_paths(root, split):
-            with np.load(path, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
+            d = load_npz(path)
             ids = d.pop("units")
             counts = d.pop("unit_rows", None)
             n = len(d["pile_seed"])

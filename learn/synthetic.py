@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rbcore.dataset import DatasetWriter, schema
+from rbcore.dataset import schema
+from rbcore.dataset_writer import DatasetWriter
 from rbcore.geometry import random_quat
 from rbcore.world import HEIGHTMAP_SHAPE
 from sim.grippers import DEFAULT_GRIPPER

@@ -213,7 +213,8 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
 def _dataset(args: argparse.Namespace) -> int:
     from rbcore import dataset
 
-    print(json.dumps(dataset.stats(args.path), indent=1))
+    verified = {"verified": dataset.verify(args.path)} if args.verify else {}
+    print(json.dumps(dataset.stats(args.path) | verified, indent=1))
     return 0
 
 
@@ -401,6 +402,12 @@ def build_parser() -> argparse.ArgumentParser:
         "dataset", help="summarise a labelled dataset: samples and positive rates per split and class, size on disk"
     )
     dp.add_argument("path", help="a dataset folder from `rb generate pickable|reorientable`")
+    dp.add_argument(
+        "--verify",
+        action="store_true",
+        help="first check every file against the checksums in the manifest (without it, only their sizes); a "
+        "damaged file is an error that lists them all",
+    )
     dp.set_defaults(func=_dataset, needs_mujoco=False)
 
     tp = sub.add_parser(

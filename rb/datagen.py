@@ -2,7 +2,8 @@
 
 The units of a config (:func:`units`: pile seed, target slot, goal face) are computed by :mod:`rb.datagen_units`
 in the workers, or for a batched settle engine in rounds whose drops this process settles together, and written
-whole by :class:`rbcore.dataset.DatasetWriter`, so a killed run resumes where it stopped.
+whole by :class:`rbcore.dataset_writer.DatasetWriter`, so a killed run resumes where it stopped and a resumed run
+regenerates the units of files found damaged.
 """
 
 import os
@@ -17,7 +18,8 @@ from tqdm import tqdm
 
 from rb.datagen_units import Unit, empty_samples, pickable_label, pickable_prepare, pickable_unit, reorientable_unit
 from rbcore import folder_lock
-from rbcore.dataset import DatasetWriter, read_manifest
+from rbcore.dataset import read_manifest
+from rbcore.dataset_writer import DatasetWriter
 from rbcore.errors import ConfigError, unknown
 from rbcore.process_pool import spawn_pool
 from sim import objects, settle_engines, shelf
@@ -219,7 +221,8 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
 
     The summary says the dataset is complete (``complete``: every unit is on disk when this returns), with how many
     ``units`` and ``samples`` in all, how many units this run ``generated`` and how many it ``kept_from_before``; a
-    run that generated units adds their positive rate per label, seconds and samples/s.
+    run that generated units adds their positive rate per label, seconds and samples/s, and a run that found
+    damaged files (``replaced_damaged``: each with what was wrong) regenerated their units.
 
     Raises:
       ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper; DatasetError: ``out`` holds
@@ -269,6 +272,8 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
         "generated": len(todo),
         "kept_from_before": len(every) - len(todo),
     }
+    if writer.replaced:  # deleted on opening; their units are among those generated
+        summary["replaced_damaged"] = [f"{p.path.relative_to(out)}: {p.reason}" for p in writer.replaced]
     if todo:
         summary |= {
             "generated_samples": n_samples,

@@ -1,13 +1,15 @@
-"""Labelled datasets of the learned scorers: the on-disk format and a resumable writer.
+"""Labelled datasets of the learned scorers: the on-disk format, its reading and its checks.
 
-The streaming loader that ``learn/`` trains from is :mod:`rbcore.dataset_loader`.
+The resumable writer is :mod:`rbcore.dataset_writer`; the streaming loader that ``learn/`` trains from is
+:mod:`rbcore.dataset_loader`.
 
 numpy only (no JAX): the data generators in ``sim/`` and ``plan/`` write with it and ``learn/`` reads with it.
 
 A dataset folder::
 
     manifest.json                    kind, schema, gripper, classes, generating config, pile seeds per split,
-                                     code version, shard size, counts
+                                     code version, shard size, counts, and ``files``: the sha256 and size of
+                                     every data file below (folders written before ``files`` lack it)
     scenes/scene_<pile_seed>.npz     heightmap: float32 (128, 128), stored once per pile (compressed)
     shards/<split>/shard_<k>.npz     per-sample arrays (k: 5 digits) + ``units``: the work units it holds, in
                                      order, and ``unit_rows``: each unit's sample count (compressed; folders
@@ -39,20 +41,25 @@ length                float32   ()      kind ``reorientable``: trajectory length
 Resumability: the writer works in *units* (e.g. one (pile, target) pair). Units are buffered and written as whole
 shards, each listing its units, with an atomic rename; the shards on disk are the record of which units are done,
 so a run killed at any point and restarted with the same settings continues without duplicated or lost samples.
+
+Integrity: a file that was cut short, emptied or overwritten after it was written is found by :func:`check_files`
+against the manifest's ``files`` (or, for a file it does not record, by reading it in full), and every reader
+names a damaged file and how to get it back (:func:`damaged`). Readers check sizes only, which costs a ``stat``
+a file; ``rb dataset DIR --verify`` and a resuming writer compare checksums.
 """
 
+import hashlib
 import json
-import os
 import re
-from collections.abc import Mapping, Sequence
+import zipfile
+import zlib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from rbcore.errors import DatasetError, unknown
-from rbcore.folder_lock import LOCK_FILE
-from rbcore.version import code_version
 from rbcore.world import HEIGHTMAP_SHAPE
 
 FORMAT_VERSION = 1
@@ -77,9 +84,15 @@ LABEL_FIELDS: dict[str, dict[str, tuple[str, tuple[int, ...]]]] = {
     },
 }
 MANIFEST = "manifest.json"
-_SHARD_RE = re.compile(r"^shard_(\d{5})\.npz$")
+SHARD_RE = re.compile(r"^shard_(\d{5})\.npz$")
+_SCENE_RE = re.compile(r"^scene_(\d+)\.npz$")
+_ZIP_MAGIC = b"PK\x03\x04"  # an .npz is a zip archive
 # Fields that must agree between a folder's manifest and a writer that reopens it.
-_IDENTITY = ("format_version", "kind", "schema", "gripper", "classes", "config", "seeds", "shard_size")
+IDENTITY = ("format_version", "kind", "schema", "gripper", "classes", "config", "seeds", "shard_size")
+REGENERATE = (
+    "rerun the `rb generate pickable|reorientable` command that wrote this dataset, with the same --out and config "
+    "(the config is in its manifest.json): the resumed run replaces damaged files and regenerates their units"
+)
 
 
 def _check_kind(kind: str) -> None:
@@ -93,29 +106,9 @@ def schema(kind: str) -> dict[str, tuple[str, tuple[int, ...]]]:
     return {**INPUT_FIELDS, **LABEL_FIELDS[kind]}
 
 
-def _schema_json(kind: str) -> dict[str, Any]:
+def schema_json(kind: str) -> dict[str, Any]:
+    """The schema of a kind as the manifest records it: ``field -> {"dtype", "shape"}``."""
     return {k: {"dtype": d, "shape": list(s)} for k, (d, s) in schema(kind).items()}
-
-
-def _atomic_write_bytes(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    _atomic_write_bytes(path, lambda f: f.write((json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()))
-
-
-def _to_json(obj: Any) -> Any:
-    """A JSON-normal copy (tuples to lists, via a dump/load round trip)."""
-    try:
-        return json.loads(json.dumps(obj, sort_keys=True))
-    except TypeError as e:
-        raise DatasetError(f"the generating config is not JSON-serialisable: {e}") from None
 
 
 def read_manifest(root: str | Path) -> dict[str, Any]:
@@ -127,7 +120,7 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
         manifest = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise DatasetError(f"{path} is not valid JSON: {e}") from None
-    missing = [k for k in (*_IDENTITY, "counts") if k not in manifest]
+    missing = [k for k in (*IDENTITY, "counts") if k not in manifest]
     if missing:
         raise DatasetError(f"{path} lacks fields: {', '.join(missing)}")
     _check_kind(manifest["kind"])
@@ -144,220 +137,164 @@ def shard_paths(root: str | Path, split: str) -> list[Path]:
     folder = Path(root) / "shards" / split
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.iterdir() if _SHARD_RE.match(p.name))
+    return sorted(p for p in folder.iterdir() if SHARD_RE.match(p.name))
 
 
-def load_npz(path: Path) -> dict[str, np.ndarray]:
-    """Every array of an .npz file (a shard or a scene), read whole; an unreadable file is a :class:`DatasetError`."""
+def data_files(root: str | Path) -> list[Path]:
+    """Every scene and shard file of a folder (not the manifest, temporary files or the writers' lock)."""
+    scenes = Path(root) / "scenes"
+    found = sorted(p for p in scenes.iterdir() if _SCENE_RE.match(p.name)) if scenes.is_dir() else []
+    return found + [p for s in SPLITS for p in shard_paths(root, s)]
+
+
+class FileProblem(NamedTuple):
+    """A damaged file of a dataset folder and what is wrong with it."""
+
+    path: Path
+    reason: str
+
+
+def damaged(problems: Sequence[FileProblem]) -> DatasetError:
+    """The error of damaged dataset files: which, what is wrong with each, and how to get them back."""
+    listed = "; ".join(f"{p.path} ({p.reason})" for p in problems)
+    if len(problems) == 1:
+        return DatasetError(f"{problems[0].path} is damaged ({problems[0].reason}); {REGENERATE}")
+    return DatasetError(f"{len(problems)} dataset files need regenerating: {listed}; {REGENERATE}")
+
+
+class _Unreadable(Exception):
+    """Why an .npz file cannot be read; :func:`load_npz` turns it into a :class:`DatasetError`."""
+
+
+def _read_npz(path: Path, fields: Sequence[str] | None) -> dict[str, np.ndarray]:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(_ZIP_MAGIC))
+    except OSError as e:
+        raise _Unreadable("missing" if isinstance(e, FileNotFoundError) else f"cannot be opened: {e}") from None
+    if head != _ZIP_MAGIC:
+        raise _Unreadable("empty (0 bytes)" if not head else "not an .npz file: it does not start as a zip archive")
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as e:
-        raise DatasetError(f"cannot read {path}: {e}") from None
+            missing = [k for k in fields or () if k not in z.files]
+            if missing:
+                raise _Unreadable(f"lacks the arrays {', '.join(missing)}")
+            return {k: z[k] for k in (z.files if fields is None else fields)}
+    # What numpy and zipfile raise for a cut or overwritten archive (NotImplementedError: a header's garbled flags).
+    except (OSError, ValueError, EOFError, NotImplementedError, zipfile.BadZipFile, zlib.error) as e:
+        raise _Unreadable(f"truncated or corrupt: {type(e).__name__}: {e}") from None
+
+
+def load_npz(path: Path, fields: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """Arrays of an .npz file (a shard or a scene), each read whole: ``fields`` or, by default, all of them.
+
+    Raises:
+      DatasetError: The file is missing, cut short, not an .npz file, or lacks one of ``fields``; the message names
+        it and says how to regenerate it.
+    """
+    try:
+        return _read_npz(path, fields)
+    except _Unreadable as e:
+        raise damaged([FileProblem(path, str(e))]) from None
 
 
 def load_heightmap(root: str | Path, pile_seed: int) -> np.ndarray:
     """The (128, 128) float32 heightmap of one pile."""
     path = scene_path(root, pile_seed)
-    if not path.is_file():
-        raise DatasetError(f"scene of pile {pile_seed} missing: {path}")
-    hm = load_npz(path).get("heightmap")
-    if hm is None or hm.shape != HEIGHTMAP_SHAPE:
-        raise DatasetError(f"{path}: expected heightmap {HEIGHTMAP_SHAPE}, got {None if hm is None else hm.shape}")
+    hm = load_npz(path, ["heightmap"])["heightmap"]
+    if hm.shape != HEIGHTMAP_SHAPE:
+        raise damaged([FileProblem(path, f"heightmap of shape {hm.shape}, expected {HEIGHTMAP_SHAPE}")])
     return hm.astype(np.float32, copy=False)
 
 
-class DatasetWriter:
-    """Writes a labelled dataset folder unit by unit; resumable after a kill.
+def file_record(path: Path) -> dict[str, Any]:
+    """What the manifest records of a data file: ``{"sha256": hex digest, "bytes": size}``."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return {"sha256": digest.hexdigest(), "bytes": path.stat().st_size}
 
-    Opening a folder that already holds this run (same kind, schema, gripper, classes, config, seeds, shard size)
-    resumes it: :meth:`is_done` tells which units are on disk; leftover temporary files are removed. A folder that
-    holds anything else raises :class:`DatasetError`. Use as a context manager, or call :meth:`close` to write the
-    last, partial shard.
+
+def _record_problem(path: Path, record: dict[str, Any], full: bool) -> str | None:
+    if not path.is_file():
+        return "missing"
+    size = path.stat().st_size
+    if size != record["bytes"]:
+        return f"{size} bytes; the manifest records {record['bytes']}"
+    if full and file_record(path)["sha256"] != record["sha256"]:
+        return "its sha256 differs from the manifest's: changed after it was written"
+    return None
+
+
+def check_files(root: str | Path, manifest: dict[str, Any], full: bool = True) -> list[FileProblem]:
+    """The damaged files of a dataset folder.
+
+    Every file that ``manifest["files"]`` records is checked for its presence and size, and with ``full`` for its
+    sha256. With ``full``, every data file it does not record (a whole folder written before checksums were
+    recorded, or files a killed writer wrote after its last manifest) is read in full instead, which finds cut and
+    unreadable files; and a shard that holds samples of a pile whose scene is damaged or missing counts as damaged
+    too, since regenerating its units is what writes the scene again.
 
     Args:
-      out_dir: The dataset folder (created if missing).
-      kind: ``"pickable"`` or ``"reorientable"``.
-      config: The generating config (JSON-serialisable mapping), recorded and compared on resume.
-      gripper: Gripper name.
-      classes: Class list; ``class_id`` indexes it.
-      shard_size: Samples per shard (a shard holds whole units, so it may hold more).
-      splits: Pile seeds of each split (a subset of ``train``, ``val``, ``test``); disjoint.
+      root: The dataset folder.
+      manifest: Its manifest (:func:`read_manifest`).
+      full: Compare checksums and read unrecorded files; else only the recorded sizes (a ``stat`` per file).
+
+    Returns:
+      One :class:`FileProblem` per damaged file, scenes first.
     """
+    root = Path(root)
+    records: dict[str, Any] = manifest.get("files", {})
+    problems: dict[Path, str] = {}
+    for rel, record in records.items():
+        reason = _record_problem(root / rel, record, full)
+        if reason:
+            problems[root / rel] = reason
+    if full:
+        for path in data_files(root):
+            if path.relative_to(root).as_posix() not in records:
+                try:
+                    arrays = _read_npz(path, None)
+                    if path.parent.name == "scenes" and np.shape(arrays.get("heightmap", ())) != HEIGHTMAP_SHAPE:
+                        raise _Unreadable(f"holds no heightmap of shape {HEIGHTMAP_SHAPE}")
+                except _Unreadable as e:
+                    problems[path] = str(e)
+        for path in (p for s in SPLITS for p in shard_paths(root, s) if p not in problems):
+            for seed in np.unique(load_npz(path, ["pile_seed"])["pile_seed"]):
+                scene = scene_path(root, seed)
+                if scene in problems or not scene.is_file():
+                    problems[path] = f"holds samples of pile {seed}, whose scene {scene.name} is damaged or missing"
+                    break
+    return sorted((FileProblem(p, r) for p, r in problems.items()), key=lambda p: (p.path.parent.name != "scenes", p))
 
-    def __init__(
-        self,
-        out_dir: str | Path,
-        kind: str,
-        config: Mapping[str, Any],
-        gripper: str,
-        classes: Sequence[str],
-        shard_size: int,
-        splits: Mapping[str, Sequence[int]],
-    ):
-        _check_kind(kind)
-        if shard_size < 1:
-            raise DatasetError(f"shard_size must be >= 1, got {shard_size}")
-        for s in splits:
-            if s not in SPLITS:
-                raise DatasetError(unknown("split", s, SPLITS))
-        seen: dict[int, str] = {}
-        for s, seeds in splits.items():
-            for seed in seeds:
-                if int(seed) in seen:
-                    raise DatasetError(f"pile seed {seed} is in both splits {seen[int(seed)]!r} and {s!r}")
-                seen[int(seed)] = s
-        self.root = Path(out_dir)
-        self.kind = kind
-        self.schema = schema(kind)
-        self._split_of = seen
-        self.shard_size = int(shard_size)
-        self.classes = tuple(classes)
-        identity = {
-            "format_version": FORMAT_VERSION,
-            "kind": kind,
-            "schema": _schema_json(kind),
-            "gripper": gripper,
-            "classes": list(self.classes),
-            "config": _to_json(dict(config)),
-            "seeds": {s: sorted(int(x) for x in splits[s]) for s in SPLITS if s in splits},
-            "shard_size": self.shard_size,
-        }
-        self._manifest = self._open(identity)
-        self._buffers: dict[str, list[tuple[str, dict[str, np.ndarray]]]] = {s: [] for s in identity["seeds"]}
-        self._done: set[str] = set()
-        self._next_shard: dict[str, int] = {}
-        self._counts: dict[str, dict[str, int]] = {}
-        for s in identity["seeds"]:
-            paths = shard_paths(self.root, s)
-            n = 0
-            for p in paths:
-                z = load_npz(p)
-                self._done.update(str(u) for u in z["units"])
-                n += len(z["pile_seed"])
-            self._next_shard[s] = int(_SHARD_RE.match(paths[-1].name).group(1)) + 1 if paths else 0  # type: ignore[union-attr]
-            self._counts[s] = {"samples": n, "shards": len(paths)}
-        self._write_manifest()
 
-    def _open(self, identity: dict[str, Any]) -> dict[str, Any]:
-        if (self.root / MANIFEST).exists():
-            old = read_manifest(self.root)
-            diff = [k for k in _IDENTITY if old.get(k) != identity[k]]
-            if diff:
-                raise DatasetError(
-                    f"{self.root} holds another run's data (differs in: {', '.join(diff)}); "
-                    "use a new folder or delete this one"
-                )
-            for tmp in self.root.rglob("*.tmp"):
-                tmp.unlink()
-            return old
-        if self.root.exists() and any(p.name != LOCK_FILE for p in self.root.iterdir()):
-            raise DatasetError(f"{self.root} is not empty and has no {MANIFEST}; use an empty or new folder")
-        (self.root / "scenes").mkdir(parents=True, exist_ok=True)
-        for s in identity["seeds"]:
-            (self.root / "shards" / s).mkdir(parents=True, exist_ok=True)
-        return {**identity, "code_version": code_version()}
+def verify(root: str | Path) -> dict[str, Any]:
+    """Checks every data file of a dataset folder (:func:`check_files`, in full) for ``rb dataset --verify``.
 
-    def _write_manifest(self) -> None:
-        self._manifest["counts"] = {
-            **self._counts,
-            "units_done": len(self._done) + sum(len(b) for b in self._buffers.values()),
-        }
-        _write_json(self.root / MANIFEST, self._manifest)
+    Returns:
+      What was checked: ``files`` in all, how many ``by_checksum`` and how many ``by_reading``, and a ``note`` for
+      a folder whose manifest records no checksums.
 
-    def is_done(self, unit_id: str) -> bool:
-        """Whether a unit was written (on disk, or buffered by this writer)."""
-        return unit_id in self._done or any(u == unit_id for b in self._buffers.values() for u, _ in b)
-
-    def _validate(self, samples: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        missing = sorted(set(self.schema) - set(samples))
-        extra = sorted(set(samples) - set(self.schema))
-        if missing or extra:
-            raise DatasetError(
-                f"samples of kind {self.kind!r}: missing {missing}, unexpected {extra}; "
-                f"fields: {', '.join(self.schema)}"
-            )
-        n = len(np.asarray(samples["pile_seed"]).reshape(-1))
-        out = {}
-        for k, (dtype, shape) in self.schema.items():
-            a = np.asarray(samples[k])
-            if a.shape != (n, *shape):
-                raise DatasetError(f"field {k!r}: expected shape {(n, *shape)}, got {a.shape}")
-            if dtype == "bool" and a.dtype != np.bool_:
-                raise DatasetError(f"field {k!r}: expected bool, got {a.dtype}")
-            out[k] = a.astype(dtype, copy=False)
-        bad = (out["class_id"] < 0) | (out["class_id"] >= len(self.classes))
-        if bad.any():
-            raise DatasetError(f"class_id {out['class_id'][bad][0]} out of range; {len(self.classes)} classes")
-        return out
-
-    def write_unit(
-        self,
-        unit_id: str,
-        split: str,
-        samples: Mapping[str, np.ndarray],
-        heightmaps: Mapping[int, np.ndarray] | None = None,
-    ) -> None:
-        """Adds one work unit's samples.
-
-        Args:
-          unit_id: Unique name of the unit (e.g. ``"pile1003_target0"``); a unit already written is an error.
-          split: Split of the unit; every sample's ``pile_seed`` must be one of its seeds.
-          samples: ``field -> (n, *shape)`` arrays of :func:`schema` (n may be 0).
-          heightmaps: ``pile_seed -> (128, 128)`` heightmaps of piles whose scene file is not written yet.
-        """
-        if split not in self._buffers:
-            raise DatasetError(unknown("split", split, self._buffers))
-        if self.is_done(unit_id):
-            raise DatasetError(f"unit {unit_id!r} is already written")
-        arrays = self._validate(samples)
-        for seed, hm in (heightmaps or {}).items():
-            path = scene_path(self.root, seed)
-            if path.exists():
-                continue
-            hm = np.asarray(hm, dtype=np.float32)
-            if hm.shape != HEIGHTMAP_SHAPE:
-                raise DatasetError(f"heightmap of pile {seed}: expected {HEIGHTMAP_SHAPE}, got {hm.shape}")
-            _atomic_write_bytes(path, lambda f, hm=hm: np.savez_compressed(f, heightmap=hm))
-        for seed in np.unique(arrays["pile_seed"]):
-            if self._split_of.get(int(seed)) != split:
-                raise DatasetError(
-                    f"pile seed {seed} is not a {split!r} seed (its split: {self._split_of.get(int(seed))})"
-                )
-            if not scene_path(self.root, seed).exists():
-                raise DatasetError(f"unit {unit_id!r}: no heightmap given or stored for pile {seed}")
-        self._buffers[split].append((unit_id, arrays))
-        if sum(len(a["pile_seed"]) for _, a in self._buffers[split]) >= self.shard_size:
-            self._flush(split)
-
-    def _flush(self, split: str) -> None:
-        units = self._buffers[split]
-        if not units:
-            return
-        arrays = {k: np.concatenate([a[k] for _, a in units]) for k in self.schema}
-        names = np.array([u for u, _ in units], dtype=str)
-        path = self.root / "shards" / split / f"shard_{self._next_shard[split]:05d}.npz"
-        rows = np.array([len(a["pile_seed"]) for _, a in units], dtype=np.int64)
-        payload: dict[str, Any] = {"units": names, "unit_rows": rows, **arrays}
-        _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **payload))
-        self._next_shard[split] += 1
-        self._done.update(names.tolist())
-        self._counts[split]["samples"] += len(arrays["pile_seed"])
-        self._counts[split]["shards"] += 1
-        self._buffers[split] = []
-        self._write_manifest()
-
-    def close(self) -> None:
-        """Writes the buffered units as a last shard per split and updates the manifest."""
-        for s in self._buffers:
-            self._flush(s)
-
-    def __enter__(self) -> "DatasetWriter":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if exc[0] is None:
-            self.close()
+    Raises:
+      DatasetError: Some file is damaged; the message lists every one and says how to regenerate them.
+    """
+    manifest = read_manifest(root)
+    problems = check_files(root, manifest, full=True)
+    if problems:
+        raise damaged(problems)
+    files = data_files(root)
+    recorded = manifest.get("files", {})
+    out: dict[str, Any] = {"files": len(files)}
+    out["by_checksum"] = sum(p.relative_to(root).as_posix() in recorded for p in files)
+    out["by_reading"] = len(files) - out["by_checksum"]
+    if "files" not in manifest:
+        out["note"] = (
+            "this manifest records no checksums (the dataset was written before they were recorded): every file was "
+            "read in full instead, which finds cut and unreadable files but not every changed byte; resuming the "
+            "`rb generate` run that wrote it records them"
+        )
+    return out
 
 
 def stats(root: str | Path) -> dict[str, Any]:
@@ -365,15 +302,19 @@ def stats(root: str | Path) -> dict[str, Any]:
     the median trajectory length of reorientable positives, and the size on disk. Reads one shard at a time."""
     root = Path(root)
     m = read_manifest(root)
+    problems = check_files(root, m, full=False)
+    if problems:
+        raise damaged(problems)
     kind, classes = m["kind"], list(m["classes"])
     labels = [f for f, (t, _) in LABEL_FIELDS[kind].items() if t == "bool"]
+    fields = ["class_id", *labels, *(["length"] if kind == "reorientable" else [])]
     out: dict[str, Any] = {"kind": kind, "gripper": m["gripper"], "code_version": m["code_version"]}
     for split in SPLITS:
         n, pos = 0, dict.fromkeys(labels, 0)
         per_class = np.zeros((len(classes), 2))  # per class: samples, positives of the last label
         lengths: list[np.ndarray] = []
         for path in shard_paths(root, split):
-            z = load_npz(path)
+            z = load_npz(path, fields)
             n += len(z["class_id"])
             for label in labels:
                 pos[label] += int(z[label].sum())

@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rbcore.dataset import SPLITS, load_heightmap, load_npz, read_manifest, schema, shard_paths
+from rbcore.dataset import SPLITS, check_files, damaged, load_heightmap, load_npz, read_manifest, schema, shard_paths
 from rbcore.errors import DatasetError, unknown
 from rbcore.world import HEIGHTMAP_SHAPE
 
@@ -93,11 +93,24 @@ class ShardDataset:
     @property
     def num_samples(self) -> int:
         """Samples in the split (from the shards on disk)."""
-        n = 0
+        return sum(len(load_npz(p, ["pile_seed"])["pile_seed"]) for p in self.shards)
+
+    def check(self) -> None:
+        """Checks the files of the split up front, so that a damaged one stops a run before it starts.
+
+        Checks every recorded file's size (:func:`rbcore.dataset.check_files`, a ``stat`` each), every shard's
+        sample list, and every heightmap those samples need (read whole, and kept in the cache that iterating fills
+        anyway). Shard arrays are read only when iterating; ``rb dataset --verify`` checks their checksums.
+
+        Raises:
+          DatasetError: A file is damaged; the message names it and says how to regenerate it.
+        """
+        problems = check_files(self.root, self.manifest, full=False)
+        if problems:
+            raise damaged(problems)
         for p in self.shards:
-            with np.load(p, allow_pickle=False) as z:
-                n += z["pile_seed"].shape[0]
-        return n
+            for seed in np.unique(load_npz(p, ["pile_seed"])["pile_seed"]):
+                self.heightmap(seed)
 
     def num_batches(self) -> int:
         """Batches per epoch."""
@@ -111,13 +124,6 @@ class ShardDataset:
             self._heightmaps[seed] = load_heightmap(self.root, seed)
         return self._heightmaps[seed]
 
-    def _load_shard(self, path: Path) -> dict[str, np.ndarray]:
-        z = load_npz(path)
-        missing = [f for f in self.fields if f not in z]
-        if missing:
-            raise DatasetError(f"{path} lacks fields {missing}")
-        return {f: z[f] for f in self.fields}
-
     def _batch(self, arrays: dict[str, np.ndarray]) -> Batch:
         hm = np.stack([self.heightmap(s) for s in arrays["pile_seed"]]) if len(arrays["pile_seed"]) else None
         if hm is None:
@@ -130,7 +136,7 @@ class ShardDataset:
             order = self.rng.permutation(order)
         pending: dict[str, np.ndarray] | None = None
         for start in range(0, len(order), self.buffer_shards):
-            loaded = [self._load_shard(self.shards[i]) for i in order[start : start + self.buffer_shards]]
+            loaded = [load_npz(self.shards[i], self.fields) for i in order[start : start + self.buffer_shards]]
             if pending is not None:
                 loaded.insert(0, pending)
             buf = {f: np.concatenate([s[f] for s in loaded]) for f in self.fields}

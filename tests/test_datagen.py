@@ -56,6 +56,46 @@ def test_rerun_resumes_without_duplicates(dataset, tiny_config):
     assert read_manifest(out)["counts"]["train"]["samples"] == 32
 
 
+def _rows_by_unit(root):
+    from rbcore.dataset import load_npz, shard_paths
+
+    out = {}
+    for split in ("train", "val", "test"):
+        for path in shard_paths(root, split):
+            z = load_npz(path)
+            ends = np.cumsum(z["unit_rows"])
+            for unit, a, b in zip(z["units"], ends - z["unit_rows"], ends, strict=True):
+                out[str(unit)] = {k: v[a:b] for k, v in z.items() if k not in ("units", "unit_rows")}
+    return out
+
+
+def test_a_resumed_run_regenerates_the_units_of_damaged_files(dataset, tiny_config, tmp_path):
+    import shutil
+
+    from rbcore import dataset as files
+
+    src, _ = dataset
+    out = tmp_path / "d"
+    shutil.copytree(src, out)
+    shard = files.shard_paths(out, "train")[0]
+    shard.write_bytes(shard.read_bytes()[:100])
+    scene = files.scene_path(out, 2)  # the val pile: its shard is sound, but regenerating its unit rewrites the scene
+    scene.write_bytes(scene.read_bytes()[:100])
+    again = datagen.generate(out, "pickable", tiny_config, workers=1, progress=False)
+    assert again["complete"] and (again["generated"], again["kept_from_before"]) == (2, 1)
+    replaced = again["replaced_damaged"]
+    damaged = ["scenes/scene_2.npz", "shards/train/shard_00000.npz", "shards/val/shard_00000.npz"]
+    assert [r.split(":")[0] for r in replaced] == damaged
+    assert "holds samples of pile 2" in replaced[2]
+    want, got = _rows_by_unit(src), _rows_by_unit(out)
+    assert sorted(got) == sorted(want)
+    for unit, rows in want.items():
+        for field, a in rows.items():
+            np.testing.assert_array_equal(got[unit][field], a, err_msg=f"{unit} {field}")
+    assert scene.read_bytes() == (src / "scenes" / "scene_2.npz").read_bytes()
+    assert files.verify(out)["by_checksum"] == len(files.data_files(out)) == 6
+
+
 def test_units_are_deterministic_and_splits_checked(tiny_config):
     a = list(datagen.units(tiny_config))
     assert a == list(datagen.units(tiny_config)) and [u.split for u in a] == ["train", "train", "val"]

@@ -1,6 +1,7 @@
 """The labelled dataset format: round trip, resume after SIGKILL, folder identity, split disjointness, streaming."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import pytest
 from learn import synthetic
 from rbcore import dataset
 from rbcore.dataset_loader import ShardDataset
+from rbcore.dataset_writer import DatasetWriter
 from rbcore.errors import DatasetError
 
 SEEDS = {"train": [1, 2, 3, 4, 5], "val": [10, 11], "test": [20]}
@@ -94,7 +96,7 @@ def test_a_folder_of_another_run_is_refused(tmp_path):
     with pytest.raises(DatasetError, match="differs in: config"):
         synthetic.write_synthetic(tmp_path, "pickable", SEEDS, samples_per_unit=5)
     with pytest.raises(DatasetError, match="differs in: gripper"):
-        dataset.DatasetWriter(
+        DatasetWriter(
             tmp_path,
             "pickable",
             {"generator": "learn.synthetic", "samples_per_unit": 4, "targets_per_pile": 2},
@@ -114,18 +116,18 @@ def test_a_folder_of_another_run_is_refused(tmp_path):
 
 def test_splits_are_disjoint_by_pile(tmp_path):
     with pytest.raises(DatasetError, match="pile seed 3 is in both splits"):
-        dataset.DatasetWriter(tmp_path / "a", "pickable", {}, "i_shape", ["a"], 8, {"train": [1, 3], "val": [3]})
+        DatasetWriter(tmp_path / "a", "pickable", {}, "i_shape", ["a"], 8, {"train": [1, 3], "val": [3]})
     synthetic.write_synthetic(tmp_path / "b", "pickable", SEEDS, samples_per_unit=4)
     piles = {s: {int(x) for b in ShardDataset(tmp_path / "b", s, 16) for x in b.pile_seed} for s in SEEDS}
     assert piles == {s: set(v) for s, v in SEEDS.items()}
-    w = dataset.DatasetWriter(tmp_path / "c", "pickable", {}, "i_shape", synthetic.CLASSES, 8, SEEDS)
+    w = DatasetWriter(tmp_path / "c", "pickable", {}, "i_shape", synthetic.CLASSES, 8, SEEDS)
     unit = synthetic.synthetic_unit(np.random.default_rng(0), "pickable", 10, 4)
     with pytest.raises(DatasetError, match="pile seed 10 is not a 'train' seed"):
         w.write_unit("u", "train", unit, {10: np.zeros((128, 128))})
 
 
 def test_bad_samples_are_refused_with_the_valid_fields(tmp_path):
-    w = dataset.DatasetWriter(tmp_path, "pickable", {}, "i_shape", synthetic.CLASSES, 8, SEEDS)
+    w = DatasetWriter(tmp_path, "pickable", {}, "i_shape", synthetic.CLASSES, 8, SEEDS)
     unit = synthetic.synthetic_unit(np.random.default_rng(0), "pickable", 1, 4)
     with pytest.raises(DatasetError, match="no heightmap"):
         w.write_unit("u0", "train", unit)
@@ -180,7 +182,7 @@ def test_stats_count_samples_and_positives_per_split(tmp_path, capsys):
 def _write_units(root, sizes, flip=()):
     """pile 1's units u0, u1, ... with sizes[i] synthetic rows each; labels of units in ``flip`` inverted."""
     hm = np.zeros((128, 128), np.float32)
-    with dataset.DatasetWriter(root, "pickable", {"t": 1}, "i_shape", synthetic.CLASSES, 1000, SEEDS) as w:
+    with DatasetWriter(root, "pickable", {"t": 1}, "i_shape", synthetic.CLASSES, 1000, SEEDS) as w:
         for i, n in enumerate(sizes):
             u = synthetic.synthetic_unit(np.random.default_rng([1, i]), "pickable", 1, n)
             if i in flip:
@@ -204,3 +206,135 @@ def test_shards_record_each_units_rows_and_two_datasets_compare_by_unit(tmp_path
     r = mod.compare(str(tmp_path / "a"), str(tmp_path / "b"))
     assert r["matched_units"] == 4 and r["samples"] == 12 and r["same_input_fraction"] == 1.0
     assert r["labels"]["pickable"]["same_label"] == round(7 / 12, 4)
+
+
+def _cut(path):
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _overwrite(path):
+    path.write_bytes(np.random.default_rng(0).bytes(path.stat().st_size))  # same size: only a checksum tells
+
+
+DAMAGE = {
+    "truncated shard": (lambda root: dataset.shard_paths(root, "train")[0], _cut),
+    "empty shard": (lambda root: dataset.shard_paths(root, "val")[0], lambda p: p.write_bytes(b"")),
+    "garbage shard": (lambda root: dataset.shard_paths(root, "train")[-1], _overwrite),
+    "truncated scene": (lambda root: dataset.scene_path(root, 2), _cut),
+}
+
+
+@pytest.mark.parametrize("case", DAMAGE)
+def test_every_reader_names_a_damaged_file_and_how_to_regenerate_it(tmp_path, capsys, case):
+    from rb import cli
+
+    root = synthetic.write_synthetic(tmp_path / "d", "pickable", SEEDS, samples_per_unit=8, shard_size=20)
+    where, damage = DAMAGE[case]
+    path = where(root)
+    damage(path)
+    named = rf"{path} is damaged \(.+\); rerun the `rb generate pickable\|reorientable` command that wrote"
+    for args in (["dataset", str(root)], ["dataset", str(root), "--verify"]):
+        assert cli.main(args) == 2
+        err = capsys.readouterr().err
+        assert re.search(named, err) or re.search(rf"need regenerating: .*{path} \(", err), err
+    with pytest.raises(DatasetError, match=named):
+        ShardDataset(root, "val" if "empty" in case else "train", 8).check()
+    with pytest.raises(DatasetError, match=named):
+        list(ShardDataset(root, "val" if "empty" in case else "train", 8))
+
+
+def test_the_manifest_records_a_checksum_per_file_and_verify_checks_them(tmp_path, capsys):
+    import hashlib
+    import json
+
+    from rb import cli
+    from rbcore import folder_lock
+
+    root = synthetic.write_synthetic(tmp_path / "d", "pickable", SEEDS, samples_per_unit=8, shard_size=20)
+    with folder_lock.locked(root):  # the writers' lock file is not a data file
+        pass
+    files = dataset.read_manifest(root)["files"]
+    data = dataset.data_files(root)
+    assert len(data) == len(SEEDS["train"] + SEEDS["val"] + SEEDS["test"]) + sum(
+        len(dataset.shard_paths(root, s)) for s in SEEDS
+    )
+    assert sorted(files) == sorted(p.relative_to(root).as_posix() for p in data)
+    for p in data:
+        rel = p.relative_to(root).as_posix()
+        assert files[rel] == {"sha256": hashlib.sha256(p.read_bytes()).hexdigest(), "bytes": p.stat().st_size}
+    assert cli.main(["dataset", str(root), "--verify"]) == 0
+    verified = json.loads(capsys.readouterr().out)["verified"]
+    assert verified == {"files": len(data), "by_checksum": len(data), "by_reading": 0}
+    # One changed byte keeps the size, which is all that readers check: the checksum finds it.
+    shard = dataset.shard_paths(root, "test")[0]
+    b = bytearray(shard.read_bytes())
+    b[len(b) // 2] ^= 1
+    shard.write_bytes(bytes(b))
+    with pytest.raises(DatasetError, match=rf"{shard} is damaged \(its sha256 differs"):
+        dataset.verify(root)
+
+
+def test_a_folder_written_before_checksums_still_loads_and_verifies_by_reading(tmp_path, capsys):
+    import json
+
+    from rb import cli
+
+    root = synthetic.write_synthetic(tmp_path / "d", "reorientable", SEEDS, samples_per_unit=8, shard_size=20)
+    manifest = dataset.read_manifest(root)
+    manifest.pop("files", None)
+    (root / dataset.MANIFEST).write_text(json.dumps(manifest))
+    ShardDataset(root, "train", 8).check()
+    assert sum(len(b.pile_seed) for b in ShardDataset(root, "train", 8)) == 5 * 2 * 8
+    assert cli.main(["dataset", str(root), "--verify"]) == 0
+    verified = json.loads(capsys.readouterr().out)["verified"]
+    assert verified["by_checksum"] == 0 and verified["by_reading"] == verified["files"] > 0
+    assert "records no checksums" in verified["note"] and "read in full instead" in verified["note"]
+    _cut(dataset.scene_path(root, 4))
+    named = rf"{dataset.scene_path(root, 4)} is damaged \(truncated or corrupt"
+    with pytest.raises(DatasetError, match=named):
+        ShardDataset(root, "train", 8).check()
+    with pytest.raises(DatasetError, match=r"need regenerating: .*scene_4.npz \(truncated or corrupt.*pile 4"):
+        dataset.verify(root)
+
+
+@pytest.mark.parametrize("checksums", [True, False])
+def test_a_resumed_writer_replaces_damaged_files_and_regenerates_their_units(tmp_path, checksums):
+    import json
+
+    root = synthetic.write_synthetic(tmp_path / "d", "pickable", SEEDS, samples_per_unit=8, shard_size=20)
+    scene = dataset.load_heightmap(root, 3)
+    if not checksums:  # a folder of an older writer: damage is found by reading every file
+        manifest = dataset.read_manifest(root)
+        manifest.pop("files", None)
+        (root / dataset.MANIFEST).write_text(json.dumps(manifest))
+    _cut(dataset.shard_paths(root, "train")[0])
+    dataset.shard_paths(root, "val")[0].write_bytes(b"")
+    _cut(dataset.scene_path(root, 3))
+    writer = DatasetWriter(
+        root,
+        "pickable",
+        {"generator": "learn.synthetic", "samples_per_unit": 8, "targets_per_pile": 2},
+        synthetic.DEFAULT_GRIPPER,
+        synthetic.CLASSES,
+        20,
+        SEEDS,
+    )
+    replaced = {p.path.relative_to(root).as_posix(): p.reason for p in writer.replaced}
+    # Train shard 1 is sound but holds pile 3's samples: regenerating them is what writes the scene again.
+    assert set(replaced) == {
+        "scenes/scene_3.npz",
+        "shards/train/shard_00000.npz",
+        "shards/train/shard_00001.npz",
+        "shards/val/shard_00000.npz",
+    }
+    assert "holds samples of pile 3" in replaced["shards/train/shard_00001.npz"]
+    assert not any(writer.is_done(u) for u in ("pile1_target0", "pile3_target1", "pile10_target0"))
+    assert writer.is_done("pile4_target0") and writer.is_done("pile11_target1") and writer.is_done("pile20_target0")
+    writer.close()
+    synthetic.write_synthetic(root, "pickable", SEEDS, samples_per_unit=8, shard_size=20)
+    want = _expected("pickable", SEEDS, 8, 2)
+    for split in SEEDS:
+        n = sum(len(dataset.load_npz(p, ["pile_seed"])["pile_seed"]) for p in dataset.shard_paths(root, split))
+        assert _all_samples(root, split) == want[split] and n == len(want[split])
+    np.testing.assert_array_equal(dataset.load_heightmap(root, 3), scene)
+    assert dataset.verify(root)["by_checksum"] == len(dataset.data_files(root))

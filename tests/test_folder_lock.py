@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from rbcore import folder_lock
-from rbcore.dataset import DatasetWriter
+from rbcore.dataset_writer import DatasetWriter
 from rbcore.errors import FolderBusyError
 
 HOLD = textwrap.dedent(
