@@ -2,7 +2,8 @@
 
 Workdir layout::
 
-    config.json                      the training config of the run
+    config.json                      the training config of the run (written once training starts: a start that
+                                     fails on its config or data leaves no workdir behind)
     checkpoints/<step>/state/        orbax checkpoint of the TrainState
     checkpoints/<step>/config/       JSON: model spec, class list, kind, gripper, training config, code version
     best.json                        {"step", "metric", "value"}: the best checkpoint by the validation metric
@@ -263,6 +264,42 @@ class _Checkpoints:
         return restored.state
 
 
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict keyed by dotted names (``model.channels``)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out |= _flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v}
+    return out
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any], fields: list[str]) -> list[str]:
+    """``field: old -> new`` of each dotted field whose values differ; a field the old config lacks has its default."""
+    old = {**_flat(json.loads(default_config().to_json())), **_flat(old)}
+    new = _flat(new)
+    return [f"{f}: {json.dumps(old.get(f))} -> {json.dumps(new[f])}" for f in fields if old.get(f) != new[f]]
+
+
+def _refuse_another_run(workdir: Path, config: ConfigDict, scheduled: bool) -> None:
+    """Raises ModelError if ``workdir`` holds checkpoints that ``config`` cannot resume (another model, or another
+    optimizer, whose state would not restore), naming each field that differs. Without a checkpoint there is
+    nothing to resume, so any config may start there."""
+    path = workdir / "config.json"
+    root = workdir / "checkpoints"
+    if not path.is_file() or not (root.is_dir() and any(p.name.isdigit() for p in root.iterdir())):
+        return
+    old, new = json.loads(path.read_text()), json.loads(config.to_json())
+    model = _differences(old, new, ["kind", *(f for f in _flat(new) if f.startswith("model."))])
+    if model:
+        raise ModelError(f"{workdir} holds a run of another model ({'; '.join(model)}); use a new workdir")
+    schedule = ["num_epochs", "batch_size"] if scheduled else []  # the length of a scheduled rate
+    optimizer = _differences(old, new, ["lr_schedule", "weight_decay", *schedule])
+    if optimizer:
+        raise ModelError(
+            f"{workdir} holds a run of another optimizer ({'; '.join(optimizer)}), whose checkpoints cannot resume "
+            "with this one; use a new workdir"
+        )
+
+
 def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> TrainResult:
     """Trains a scorer on ``config.data_dir``, evaluating on its validation split every epoch; resumes a killed run.
 
@@ -284,16 +321,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     scheduled = config.lr_schedule != "constant"  # its length is all epochs' steps
     spec = model_spec(config, len(manifest["classes"]))
     metric = config.best_metric or f"val/{spec.heads[-1]}/auroc"
-    workdir.mkdir(parents=True, exist_ok=True)
-    config_path = workdir / "config.json"
-    if config_path.exists():
-        old = json.loads(config_path.read_text())
-        if old.get("kind") != config.kind or old.get("model") != json.loads(config.model.to_json()):
-            raise ModelError(f"{workdir} holds a run of another model (kind/model config differ); use a new workdir")
-        optimizer = ("lr_schedule", "weight_decay") + (("num_epochs", "batch_size") if scheduled else ())
-        if any(old.get(k, default_config()[k]) != config[k] for k in optimizer):
-            raise ModelError(f"{workdir} has another optimizer ({', '.join(optimizer)}); use a new workdir")
-    config_path.write_text(config.to_json(indent=1) + "\n")
+    _refuse_another_run(workdir, config, scheduled)
 
     def make_train(epoch: int) -> ShardDataset:
         return ShardDataset(
@@ -305,10 +333,15 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
             drop_remainder=True,
         )
 
-    steps_per_epoch = make_train(0).num_batches()
+    first = make_train(0)
+    val = ShardDataset(data_dir, "val", config.eval_batch_size)
+    first.check()
+    val.check()
+    steps_per_epoch = first.num_batches()
     if steps_per_epoch == 0:
         raise ConfigError(f"the train split of {data_dir} has fewer samples than batch_size={config.batch_size}")
-    val = ShardDataset(data_dir, "val", config.eval_batch_size)
+    if val.num_samples == 0:
+        raise ConfigError(f"the validation split of {data_dir} is empty")
     total = steps_per_epoch * config.num_epochs
     if config.num_train_steps > 0:
         total = min(total, config.num_train_steps)
@@ -322,6 +355,9 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     )
     params = init_params(spec, jax.random.key(config.seed))
     state = TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params))
+    # Training starts: only now is the workdir written, so that a start that failed leaves nothing to refuse.
+    workdir.mkdir(parents=True, exist_ok=True)
+    (workdir / "config.json").write_text(config.to_json(indent=1) + "\n")
     ckpt = _Checkpoints(workdir, config.max_checkpoints)
     restored = ckpt.restore_latest(state)
     if restored is not None:

@@ -5,6 +5,7 @@ Tiny sizes on CPU: 4-channel ConvNet on the format's 128 x 128 heightmaps, a few
 
 import hashlib
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -16,6 +17,7 @@ from learn import export, metrics, synthetic, train
 from learn.models import ModelSpec, ScorerNet
 from learn.scorer import Scorer, Scores
 from rb import cli
+from rbcore import dataset
 from rbcore.dataset_loader import ShardDataset
 from rbcore.errors import AssetError, ConfigError, ModelError
 from sim.grippers import GRIPPERS
@@ -161,9 +163,9 @@ def test_rb_train_parses_config_overrides(trained, tmp_path, capsys):
     assert saved["batch_size"] == 16 and saved["model"]["channels"] == [4] * 6 and saved["learning_rate"] == 0.01
     assert cli.main(["train", "--workdir", str(tmp_path), "--config.batch_sise=8"]) == 2
     assert "unknown config field 'batch_sise'" in capsys.readouterr().err
-    # Another model in the same workdir is refused.
-    assert cli.main([*args[:-4], "--config.model.mlp_features=(16,16)"]) == 2
-    assert "holds a run of another model" in capsys.readouterr().err
+    # Another model in the same workdir is refused, naming only the field that differs.
+    assert cli.main([*args[:-3], "--config.model.mlp_features=(16,16)"]) == 2
+    assert "holds a run of another model (model.mlp_features: [32, 32] -> [16, 16]);" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="is a 'pickable' dataset"):
         train.train_and_evaluate(tiny_config("reorientable", data), tmp_path / "x")
 
@@ -343,17 +345,46 @@ def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
     data, _, _ = trained
     with pytest.raises(ConfigError, match="lr_schedule"):
         train.train_and_evaluate(tiny_config("pickable", data, lr_schedule="step"), tmp_path / "x", log=print)
-    # A workdir of a constant-rate run refuses to resume with another optimizer (its state would not restore).
+    # A workdir of a constant-rate run refuses to resume with another optimizer (its state would not restore),
+    # naming what changed and only that.
     work = tmp_path / "w"
-    work.mkdir()
-    (work / "config.json").write_text(tiny_config("pickable", data).to_json())
-    for change in ({"lr_schedule": "cosine"}, {"weight_decay": 0.01}):
-        with pytest.raises(ModelError, match="another optimizer"):
-            train.train_and_evaluate(tiny_config("pickable", data, **change), work, log=print)
+    train.train_and_evaluate(tiny_config("pickable", data, num_train_steps=1), work, log=print)
+    changes = (("lr_schedule", "cosine", '"constant" -> "cosine"'), ("weight_decay", 0.01, "0.0 -> 0.01"))
+    for field, value, said in changes:
+        with pytest.raises(ModelError) as e:
+            train.train_and_evaluate(tiny_config("pickable", data, **{field: value}), work, log=print)
+        assert f"holds a run of another optimizer ({field}: {said})," in str(e.value)
     # A cosine run's schedule length depends on the epochs and the batch size: they must stay on resume.
-    (work / "config.json").write_text(tiny_config("pickable", data, lr_schedule="cosine", num_epochs=2).to_json())
-    with pytest.raises(ModelError, match="another optimizer"):
-        train.train_and_evaluate(tiny_config("pickable", data, lr_schedule="cosine", num_epochs=3), work, log=print)
+    cosine = tmp_path / "c"
+    two_epochs = tiny_config("pickable", data, lr_schedule="cosine", num_epochs=2, num_train_steps=1)
+    train.train_and_evaluate(two_epochs, cosine, log=print)
+    with pytest.raises(ModelError, match=r"another optimizer \(num_epochs: 2 -> 3\)"):
+        train.train_and_evaluate(tiny_config("pickable", data, lr_schedule="cosine", num_epochs=3), cosine, log=print)
+
+
+def test_a_failed_start_writes_no_workdir_and_the_corrected_retry_trains(trained, tmp_path, capsys):
+    data, _, _ = trained
+    work = tmp_path / "w"
+    cosine = {"lr_schedule": "cosine", "num_train_steps": 1}
+    with pytest.raises(ConfigError, match="fewer samples than batch_size=100000"):
+        train.train_and_evaluate(tiny_config("pickable", data, batch_size=100_000, **cosine), work, log=print)
+    assert not work.exists()
+    assert train.train_and_evaluate(tiny_config("pickable", data, **cosine), work, log=print).step == 1
+    # A config.json without checkpoints (a failed start of an older version) holds nothing to resume.
+    stale = tmp_path / "stale"
+    stale.mkdir()
+    (stale / "config.json").write_text(tiny_config("pickable", data, batch_size=100_000, **cosine).to_json())
+    assert train.train_and_evaluate(tiny_config("pickable", data, **cosine), stale, log=print).step == 1
+    # Damaged data stops `rb train` before it writes anything, naming the file.
+    broken = tmp_path / "broken"
+    shutil.copytree(data, broken)
+    scene = dataset.scene_path(broken, 101)
+    scene.write_bytes(scene.read_bytes()[:100])
+    args = ["train", "--workdir", str(tmp_path / "x"), f"--config.data_dir={broken}", "--config.batch_size=16"]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert f"rb: error: {scene} is damaged (" in err and "rerun the `rb generate" in err
+    assert not (tmp_path / "x").exists()
 
 
 SHIPPED = [("pickable", "i_shape"), ("pickable", "l_shape"), ("reorientable", "i_shape"), ("reorientable", "l_shape")]
