@@ -31,10 +31,20 @@ def _assets_build(args: argparse.Namespace) -> int:
     from sim import assets_build, objects
 
     t0 = time.perf_counter()
+    max_faces = args.max_faces or assets_build.MAX_FACES
     if args.mesh is not None:
         if args.name is None or args.mass is None:
             raise RbError("registering a mesh needs --name and --mass (kg)")
-        reports = [assets_build.register_mesh(Path(args.mesh), args.name, args.mass, force=args.force)]
+        reports = [
+            assets_build.register_mesh(
+                Path(args.mesh),
+                args.name,
+                args.mass,
+                force=args.force,
+                replace_shipped=args.replace_shipped,
+                max_faces=max_faces,
+            )
+        ]
     else:
         names = args.only or list(objects.YCB_CLASSES)
         if not args.force:
@@ -43,7 +53,11 @@ def _assets_build(args: argparse.Namespace) -> int:
             if skipped:
                 print(f"already built (use --force to rebuild): {', '.join(skipped)}")
             names = [n for n in names if n not in existing]
-        reports = assets_build.build_ycb(names, force=args.force) if names else []
+        reports = (
+            assets_build.build_ycb(names, force=args.force, replace_shipped=args.replace_shipped, max_faces=max_faces)
+            if names
+            else []
+        )
     print(f"{'class':<22} {'hulls':>5} {'max verts':>9} {'repaired':>8} {'s':>6}")
     for r in reports:
         print(f"{r.name:<22} {r.n_hulls:>5} {r.max_hull_vertices:>9} {r.repaired!s:>8} {r.seconds:>6.1f}")
@@ -285,12 +299,28 @@ def build_parser() -> argparse.ArgumentParser:
         "build", help="mesh -> clean -> coacd hulls -> MJCF under assets/objects/ (YCB or a user mesh)"
     )
     ab.add_argument("--only", nargs="+", metavar="CLASS", help="YCB classes to build (default: all missing)")
-    ab.add_argument("--force", action="store_true", help="rebuild classes that exist")
+    ab.add_argument(
+        "--force", action="store_true", help="rebuild classes that exist (a shipped one needs --replace-shipped too)"
+    )
+    ab.add_argument(
+        "--replace-shipped",
+        action="store_true",
+        help="with --force, replace the shipped YCB classes too (003_cracker_box, ...); refused without it",
+    )
     ab.add_argument("--mesh", help="register a user mesh (obj/stl/ply) as a new class")
     ab.add_argument(
-        "--name", help="class name for --mesh: 1-64 letters, digits or underscores, starting with a letter or digit"
+        "--name",
+        help="class name for --mesh: 1-64 letters, digits, underscores or hyphens, starting with a letter or digit",
     )
     ab.add_argument("--mass", type=float, help="mass in kg for --mesh")
+    ab.add_argument(
+        "--max-faces",
+        type=int,
+        action=bounded(4),
+        metavar="N",
+        help="decimate a mesh of more faces to N before convex decomposition, whose time grows with the face "
+        "count (default 20000; the YCB meshes have 16384)",
+    )
     ab.set_defaults(func=_assets_build)
     al = asub.add_parser("list", help="list registered object classes")
     al.set_defaults(func=_assets_list)

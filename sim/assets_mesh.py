@@ -1,10 +1,13 @@
-"""The asset pipeline's input side: read a mesh file, validate it, clean it and close it if it is open.
+"""The asset pipeline's input side: read a mesh file, validate it, clean it, bound its size and close it if it is
+open.
 
-Scanned and user meshes arrive with duplicate vertices, degenerate faces, fins and holes; everything the later
-steps (convex decomposition, mass properties) need is a clean, closed triangle mesh, and this module either
-makes one in place or says why the file cannot be used. :mod:`sim.assets_build` runs these steps.
+Scanned and user meshes arrive with duplicate vertices, degenerate faces, fins, holes and, at times, millions of
+faces; everything the later steps (convex decomposition, mass properties) need is a clean, closed triangle mesh of
+bounded size, and this module either makes one or says why the file cannot be used. :mod:`sim.assets_build` runs
+these steps.
 """
 
+import importlib.util
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -60,6 +63,27 @@ def clean(mesh: trimesh.Trimesh, note: Callable[[str], None]) -> None:
     if len(mesh.faces) == 0:
         raise AssetError("mesh contains only degenerate triangles (empty after cleaning)")
     note(f"clean: {nv} -> {len(mesh.vertices)} vertices, {nf} -> {len(mesh.faces)} faces")
+
+
+def decimate(mesh: trimesh.Trimesh, max_faces: int, note: Callable[[str], None]) -> trimesh.Trimesh:
+    """The mesh itself if it has at most ``max_faces`` faces, else its quadric decimation to about that many.
+
+    Convex decomposition's time and memory grow with the face count (1.3 M faces ran over 300 s at 2.2 GB inside
+    coacd); its hulls, cut to a few dozen vertices each, lose nothing at a few ten thousand faces.
+    """
+    n = len(mesh.faces)
+    if n <= max_faces:
+        return mesh
+    if importlib.util.find_spec("fast_simplification") is None:  # trimesh's decimation backend
+        raise AssetError(
+            f"the mesh has {n} faces, more than max_faces {max_faces}; decimating it needs the fast-simplification "
+            "package (pip install fast-simplification), or raise max_faces"
+        )
+    out = mesh.simplify_quadric_decimation(face_count=max_faces)
+    out.update_faces(out.nondegenerate_faces())
+    out.remove_unreferenced_vertices()
+    note(f"decimate: {n} -> {len(out.faces)} faces (more than max_faces {max_faces}; quadric edge collapse)")
+    return out
 
 
 def _edge_counts(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:

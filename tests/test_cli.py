@@ -177,7 +177,7 @@ def test_a_value_that_begins_with_a_dash_gets_the_equals_hint(capsys):
 
 
 def test_the_name_rule_in_the_help_is_the_one_enforced(capsys):
-    assert cli.main(["assets", "build", "--mesh", "/no/such/part.stl", "--name", "my-part", "--mass", "0.1"]) == 2
+    assert cli.main(["assets", "build", "--mesh", "/no/such/part.stl", "--name", "my.part", "--mass", "0.1"]) == 2
     err = capsys.readouterr().err
     rule = err.split("use ", 1)[1].strip()
     with pytest.raises(SystemExit):
