@@ -29,6 +29,7 @@ import optax
 import orbax.checkpoint as ocp
 from flax import struct
 from ml_collections import ConfigDict
+from tqdm import tqdm
 
 from learn.metrics import EvalMetrics, HeadMetrics, binary_metrics, plot_curves, read_metrics
 from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
@@ -339,7 +340,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     # Host loop: data loading, evaluation, logging and checkpoints; the jitted step does the arithmetic.
     step = start_step
     losses: list[jax.Array] = []
-    t0 = time.perf_counter()
+    train_s = 0.0  # seconds of the epoch's steps after its first, checkpoints left out
     while True:
         if step > 0 and step % steps_per_epoch == 0 and not (rows and rows[-1]["step"] == step):
             # An epoch ended (in this call, or in a killed one before its evaluation was logged).
@@ -359,26 +360,39 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
             with metrics_path.open("a") as f:
                 f.write(json.dumps(row) + "\n")
             plot_curves(rows, workdir / "curves.png")
-            rate = len(losses) * config.batch_size / (time.perf_counter() - t0)
+            # Without the first step (it compiles on a first epoch), evaluation and checkpoints: on tiny data they
+            # took nearly all of the time, and the rate read 2 samples/s.
+            rate = f" ({(len(losses) - 1) * config.batch_size / train_s:.0f} samples/s)" if len(losses) > 1 else ""
             log(
                 f"epoch {m.epoch} step {step}: train loss {train_loss:.4f} val loss {val_loss:.4f} "
-                f"{metric} {value:.4f} ({rate:.0f} samples/s)"
+                f"{metric} {value:.4f}{rate}"
             )
         if step >= total:
             break
         epoch, skip = divmod(step, steps_per_epoch)
-        losses, t0 = [], time.perf_counter()
+        losses = []
+        bar = tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}", unit="step", leave=False)
         for i, batch in enumerate(make_train(epoch)):
             if i < skip:
                 continue
             state, loss = train_step(state, batch_inputs(batch), batch_targets(batch, spec.kind))
             losses.append(loss)
+            if len(losses) == 1:  # the rate's clock starts when the first step is done
+                jax.block_until_ready(loss)
+                t0 = time.perf_counter()
+            bar.update()
             step += 1
             every = config.checkpoint_every_steps
             if (every > 0 and step % every == 0) or step == total:
+                jax.block_until_ready(loss)
+                t_save = time.perf_counter()
                 ckpt.save(state, _checkpoint_config(config, spec, manifest, step))
+                t0 += time.perf_counter() - t_save  # the rate leaves checkpoints out
             if step >= total:
                 break
+        bar.close()
+        jax.block_until_ready(losses)
+        train_s = time.perf_counter() - t0
     return TrainResult(start_step, step, best_step, best_value, history)
 
 

@@ -152,3 +152,56 @@ def test_scorer_latency_total_is_never_below_its_parts(monkeypatch):
     r = scoring.scorer_latency(BusierScorer(), repeats=5)
     assert r["total_ms"] >= r["score_only_ms"] and r["total_ms"] >= r["encode_scene_ms"]
     assert r["encode_scene_ms"] == 1.0 and r["candidates"] == 40_960
+
+
+def test_rb_bench_assets_shows_each_class_as_it_builds(monkeypatch, capsys):
+    # It ran silent for 200 s and more: one build of every class, its log dropped.
+    from types import SimpleNamespace
+
+    from sim import assets_build, objects
+
+    built: list[str] = []
+
+    def build_ycb(names, out_root, log):
+        assert f"[{names[0]}] building" in capsys.readouterr().err  # named before it builds
+        log(f"[{names[0]}] coacd: 3 hulls")
+        built.extend(names)
+        return [SimpleNamespace(name=n, seconds=1.0, n_hulls=3, max_hull_vertices=40) for n in names]
+
+    monkeypatch.setattr(assets_build, "build_ycb", build_ycb)
+    result = bench.get("assets").function()
+    assert built == list(objects.YCB_CLASSES) and set(result["per_class"]) == set(built)
+    err = capsys.readouterr().err
+    assert f"[{built[-1]}] coacd: 3 hulls" in err and f"{len(built)}/{len(built)}" in err
+
+
+def test_rb_bench_piles_mjx_names_each_stage_while_it_runs(monkeypatch, capsys):
+    # Compilation takes minutes; only a line after it was printed, none during it or the two batches.
+    from types import SimpleNamespace
+
+    from rb.config import load_config
+    from sim import pile_mjx
+
+    seen: list[str] = []
+
+    def stage_shown(word):
+        err = capsys.readouterr().err
+        assert word in err, f"no progress naming {word!r} while it runs: {err!r}"
+        seen.append(word)
+
+    class FakeSimulator:
+        def __init__(self, classes, config):
+            stage_shown("model")
+
+        def compile(self, batch):
+            stage_shown(f"compile for batch {batch}")
+            return 0.5
+
+        def simulate_batch(self, seeds):
+            stage_shown("first batch" if seeds[0] == 0 else "timed batch")
+            return [SimpleNamespace(sim_time=2.0, settled=True) for _ in seeds]
+
+    monkeypatch.setattr(pile_mjx, "MjxPileSimulator", FakeSimulator)
+    result = bench.get("piles-mjx").function(batch=2, config=load_config("piles"))
+    assert seen == ["model", "compile for batch 2", "first batch", "timed batch"] and result["unsettled"] == 0
+    assert "4/4" in capsys.readouterr().err

@@ -5,6 +5,7 @@ Tiny sizes on CPU: 4-channel ConvNet on the format's 128 x 128 heightmaps, a few
 
 import hashlib
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -58,6 +59,38 @@ def test_a_tiny_run_learns_the_separable_problem(trained):
     assert (work / "curves.png").read_bytes()[:4] == b"\x89PNG"
     info = json.loads((work / "checkpoints" / "48" / "config" / "metadata").read_text())
     assert info["model"]["channels"] == [4] * 6 and info["classes"] == list(synthetic.CLASSES)
+
+
+def test_training_shows_progress_within_the_epoch_and_its_rate_counts_only_the_steps(tmp_path, monkeypatch, capsys):
+    # On tiny data the rate read 2 samples/s: it was timed from the epoch's start to after its evaluation,
+    # checkpoint and plot, the first step's compilation included. Here a clock that only the steps and the
+    # checkpoints move: the first step takes 100 s (a compilation), the others 10 ms each, a checkpoint 50 s.
+    from types import SimpleNamespace
+
+    now = [0.0]
+    real_steps, real_save = train.make_steps, train._Checkpoints.save
+
+    def timed_steps(*args):
+        tx, train_step, eval_step = real_steps(*args)
+
+        def step(*a):
+            now[0] += 100.0 if now[0] == 0.0 else 0.01
+            return train_step(*a)
+
+        return tx, step, eval_step
+
+    def slow_save(self, *a):
+        now[0] += 50.0
+        return real_save(self, *a)
+
+    monkeypatch.setattr(train, "make_steps", timed_steps)
+    monkeypatch.setattr(train._Checkpoints, "save", slow_save)
+    monkeypatch.setattr(train, "time", SimpleNamespace(perf_counter=lambda: now[0]))
+    data = synthetic.write_synthetic(tmp_path / "data", "pickable", {"train": [0, 1, 2, 3], "val": [100]})
+    logs: list[str] = []
+    train.train_and_evaluate(tiny_config("pickable", data, num_epochs=1), tmp_path / "work", log=logs.append)
+    assert re.search(r"epoch 1: .*\| 1/8 ", capsys.readouterr().err)  # a bar over the epoch's steps, on stderr
+    assert logs[-1].endswith(f"({7 * 32 / 0.07:.0f} samples/s)")  # the 7 steps after the first, 10 ms each
 
 
 def test_checkpoint_round_trip_export_and_identical_scores(trained, tmp_path):

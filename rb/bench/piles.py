@@ -7,7 +7,7 @@ import os
 import statistics
 import time
 
-from rb.bench.registry import progress
+from rb.bench.registry import Stages
 
 
 def bench_piles(n: int, workers: int | None, config) -> dict:
@@ -62,15 +62,19 @@ def bench_piles_mjx(batch: int, config) -> dict:
     from sim import pile, pile_mjx
 
     classes = pile.draw(0, config).classes
+    stages = Stages("piles-mjx", 4)
     t = time.perf_counter()
-    sim = pile_mjx.MjxPileSimulator(classes, config)
-    compile_s = sim.compile(batch)
-    progress(f"piles-mjx: compiled for batch {batch} in {compile_s:.1f} s")
-    sim.simulate_batch(list(range(batch)))
+    with stages.stage("model"):
+        sim = pile_mjx.MjxPileSimulator(classes, config)
+    with stages.stage(f"compile for batch {batch}"):
+        compile_s = sim.compile(batch)
+    with stages.stage("first batch"):
+        sim.simulate_batch(list(range(batch)))
     first = time.perf_counter() - t
-    t = time.perf_counter()
-    piles = sim.simulate_batch(list(range(batch, 2 * batch)))
-    steady = time.perf_counter() - t
+    with stages.stage("timed batch"):
+        t = time.perf_counter()
+        piles = sim.simulate_batch(list(range(batch, 2 * batch)))
+        steady = time.perf_counter() - t
     return {
         "engine": "mjx, vmapped over piles of one composition",
         "device": str(jax.devices()[0]),

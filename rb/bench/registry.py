@@ -6,13 +6,14 @@ MuJoCo: the ``rb`` parser lists the benchmarks on every start.
 """
 
 import argparse
+import contextlib
 import importlib
 import inspect
 import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -136,6 +137,25 @@ class Script:
 def progress(*parts: object) -> None:
     """A benchmark's progress line, on stderr: stdout carries only the result's JSON (``rb bench NAME | jq``)."""
     print(*parts, file=sys.stderr, flush=True)
+
+
+class Stages:
+    """A benchmark's progress through a few long stages, as a tqdm bar on stderr naming the stage under way, so that
+    minutes of compilation are not silent: ``with stages.stage("compile"): ...``, once per stage, in order."""
+
+    def __init__(self, name: str, total: int):
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc=name, unit="stage", file=sys.stderr)
+
+    @contextlib.contextmanager
+    def stage(self, what: str) -> Iterator[None]:
+        """Shows ``what`` while the block runs, and counts it done after; the bar closes after the last stage."""
+        self._bar.set_postfix_str(what)
+        yield
+        self._bar.update()
+        if self._bar.n >= self._bar.total:
+            self._bar.close()
 
 
 def machine() -> dict:
