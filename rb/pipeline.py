@@ -24,6 +24,7 @@ length of the reorientation carry (post-grasp -> pre-place -> place: the lift, t
 from __future__ import annotations
 
 import dataclasses
+import textwrap
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -434,22 +435,52 @@ def result_to_json(result: TaskResult) -> dict:
     return raw
 
 
+# The result table's columns: (heading, width (< 0: left-aligned), what it shows); the legend under the table is
+# made from the same entries, so that a column and its explanation cannot drift apart.
+RESULT_COLUMNS: tuple[tuple[str, int, str], ...] = (
+    ("task", -16, "SEED:FACE:INDEX"),
+    ("gripper", -8, ""),
+    ("target", -20, ""),
+    ("direct", 6, "direct pick-and-place planned"),
+    ("reor.", 5, "after the reorientation a goal grasp planned (-: no reorientation executed)"),
+    ("placed", 6, "a place motion was executed"),
+    ("AUC", 5, "ADD-S AUC of the final pose against the goal over 0-10 cm"),
+    ("ok", 3, f"success (AUC > {metric.SUCCESS_AUC:g} and no robot contact)"),
+    ("plan s", 6, "planning wall time"),
+    ("exec s", 6, "simulated execution time of the motions and of settling"),
+    ("traj rad", 8, "joint-space length of the executed motions (sum |dq|)"),
+)
+
+
+def _row(cells: tuple[str, ...]) -> str:
+    """One line of the result table: the cells at their columns' widths."""
+    return " ".join(f"{c:<{-w}}" if w < 0 else f"{c:>{w}}" for c, (_, w, _) in zip(cells, RESULT_COLUMNS, strict=True))
+
+
 def format_results(results: list[TaskResult]) -> str:
-    """A plain-text table of task results with a summary line."""
-    head = (
-        f"{'task':<16} {'gripper':<8} {'target':<20} {'direct':>6} {'reor.':>5} {'placed':>6} {'AUC':>5} "
-        f"{'ok':>3} {'plan s':>6} {'exec s':>6} {'traj rad':>8}  failure"
-    )
+    """A plain-text table of task results, a summary line, and a legend of the columns."""
+    head = _row(tuple(h for h, _, _ in RESULT_COLUMNS)) + "  failure"
     lines = [head, "-" * len(head)]
     for r in results:
         reo = "-" if r.reorient_success is None else ("yes" if r.reorient_success else "no")
-        lines.append(
-            f"{r.task:<16} {r.gripper:<8} {r.target_class:<20} {r.direct!s:>6} {reo:>5} {r.placed!s:>6} "
-            f"{r.adds_auc:>5.3f} {'yes' if r.success else 'no':>3} {r.planning_time:>6.2f} {r.execution_time:>6.2f} "
-            f"{r.trajectory_length:>8.2f}  {r.failure}"
+        cells = (
+            r.task,
+            r.gripper,
+            r.target_class,
+            str(r.direct),
+            reo,
+            str(r.placed),
+            f"{r.adds_auc:.3f}",
+            "yes" if r.success else "no",
+            f"{r.planning_time:.2f}",
+            f"{r.execution_time:.2f}",
+            f"{r.trajectory_length:.2f}",
         )
+        lines.append(f"{_row(cells)}  {r.failure}")
     n = len(results)
     if n:
         ok = sum(r.success for r in results)
         lines.append(f"success {ok}/{n}; direct {sum(r.direct for r in results)}/{n}")
+    legend = "; ".join(f"{h}: {what}" for h, _, what in RESULT_COLUMNS if what)
+    lines += textwrap.wrap(f"columns: {legend}", width=len(head), subsequent_indent="  ")
     return "\n".join(lines)

@@ -222,3 +222,45 @@ def test_centroid_grasp_is_the_goal_grasp_nearest_the_centroid():
     assert reorient_methods.centroid_grasp(g) == 1  # centroid of the points: (0.137, 0.023, 0)
     with pytest.raises(ConfigError):
         reorient_methods.centroid_grasp(grasps_lib.GraspSet(*(a[:0] for a in g)))
+
+
+def test_the_result_table_explains_its_columns():
+    # `rb run` / `rb demo` printed AUC, exec s, traj rad and the rest without saying what they are.
+    r = pipeline.TaskResult(
+        task="1003:right:3",
+        gripper="i_shape",
+        method="reorientbot",
+        target_class="004_sugar_box",
+        direct=False,
+        direct_stage="reachable",
+        reoriented=True,
+        reorient_success=True,
+        placed=True,
+        adds=0.004,
+        adds_auc=0.977,
+        success=True,
+        adds_success=True,
+        planning_time=13.6,
+        execution_time=23.1,
+        trajectory_length=25.5,
+        reorient_planning_time=12.0,
+        reorient_execution_time=3.5,
+        reorient_trajectory_length=2.8,
+        reorient_screened=True,
+        rest=None,
+        robot_contacts=0,
+        contact_pairs="",
+        n_checks=1000,
+        arm_motion_times=(),
+        motions=(),
+        failure_stage="",
+        failure="",
+    )
+    lines = pipeline.format_results([r]).splitlines()
+    head = lines[0]
+    assert lines[2].startswith("1003:right:3") and "0.977" in lines[2] and lines[3] == "success 1/1; direct 0/1"
+    legend = " ".join(line.strip() for line in lines[4:])
+    assert legend.startswith("columns: ") and max(len(line) for line in lines[4:]) <= len(head)
+    for column in ("direct", "reor.", "placed", "AUC", "ok", "plan s", "exec s", "traj rad"):
+        assert column in head and f"{column}: " in legend, column
+    assert f"AUC > {SUCCESS_AUC:g}" in legend and "sum |dq|" in legend
