@@ -13,7 +13,7 @@ from __future__ import annotations
 import importlib
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from PIL import Image
@@ -25,11 +25,25 @@ from sim import INSTALL_HINT
 if TYPE_CHECKING:
     import mujoco
 
-# Named free-camera views: lookat (3,), distance, azimuth (deg), elevation (deg).
-VIEWS: dict[str, tuple[tuple[float, float, float], float, float, float]] = {
-    "overview": ((0.3, 0.15, 0.3), 2.4, 130.0, -30.0),
-    "pile": ((*PILE_CENTER_XY, 0.05), 0.9, -90.0, -55.0),
-    "shelf": ((0.2, 0.55, 0.72), 1.3, 145.0, -15.0),
+
+class View(NamedTuple):
+    """A named free camera: what it looks at and from where, and whether the robot is drawn."""
+
+    lookat: tuple[float, float, float]  # m, world
+    distance: float  # m
+    azimuth: float  # deg
+    elevation: float  # deg
+    robot: bool = True
+
+
+VIEWS: dict[str, View] = {
+    "overview": View((0.3, 0.15, 0.3), 2.4, 130.0, -30.0),
+    # The pile close-up looks down from the side away from the robot and stays within the table; the robot is left
+    # out. Seen from beside the pile, the robot's base stood at the picture's edge, the space past the table's far
+    # corner showed black, and the arm (at home, or above the pile at the pipeline's start) threw its shadows over
+    # the table and the pile.
+    "pile": View((*PILE_CENTER_XY, 0.05), 0.8, 180.0, -75.0, robot=False),
+    "shelf": View((0.2, 0.55, 0.72), 1.3, 145.0, -15.0),
 }
 
 
@@ -53,18 +67,20 @@ def render_scene(
 ) -> np.ndarray:
     """Renders the scene from a named view to an (height, width, 3) uint8 image.
 
-    Visual geoms (group 2) and static scenery (group 0) are shown; robot geoms are group 3 and always shown,
-    object collision hulls (also group 3) only with ``show_collision``.
+    Visual geoms (group 2) and static scenery (group 0) are shown; robot geoms are group 3 and shown where the view
+    draws the robot, object collision hulls (also group 3) only with ``show_collision``.
     """
     import mujoco
 
+    from sim.robot import OBJECT_BITS, ROBOT_BITS
+
     if view not in VIEWS:
         raise RenderError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
-    lookat, distance, azimuth, elevation = VIEWS[view]
+    v = VIEWS[view]
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.lookat[:] = lookat
-    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    cam.lookat[:] = v.lookat
+    cam.distance, cam.azimuth, cam.elevation = v.distance, v.azimuth, v.elevation
     opt = mujoco.MjvOption()
     opt.geomgroup[:] = [1, 0, 1, 1, 0, 0]
     _sync_gl_backend()
@@ -74,8 +90,12 @@ def render_scene(
         raise RenderError(
             f"no OpenGL backend for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}; {INSTALL_HINT}"
         ) from e
-    # Object hulls share group 3 with the robot; they are made transparent for the picture only.
-    hidden = np.zeros(0, dtype=int) if show_collision else np.flatnonzero((m.geom_group == 3) & (m.geom_contype == 2))
+    # Object hulls and the robot share group 3; what is not shown is made transparent for the picture only (a geom
+    # of alpha 0 is not drawn and casts no shadow).
+    group3 = m.geom_group == 3
+    hide = group3 & (m.geom_contype == OBJECT_BITS[0]) & (not show_collision)
+    hide |= group3 & (m.geom_contype == ROBOT_BITS[0]) & (not v.robot)
+    hidden = np.flatnonzero(hide)
     saved = m.geom_rgba[hidden].copy()
     m.geom_rgba[hidden, 3] = 0.0
     try:
