@@ -26,7 +26,7 @@ from plan.planning_scene import (
     build_planning_spec,
     pile_field,
 )
-from rbcore.errors import SceneError
+from rbcore.errors import SceneError, require_finite
 from rbcore.geometry import pose_mul
 from sim import objects as object_registry
 from sim import raycast
@@ -189,6 +189,7 @@ class CollisionChecker:
             self._enable(self._target_geoms, False)
             return
         T = np.asarray(T_world_target, dtype=float)
+        require_finite("the target pose", T)
         self.data.mocap_pos[self._target_mocap] = T[:3]
         self.data.mocap_quat[self._target_mocap] = T[3:]
         self._enable(self._target_geoms, True)
@@ -215,7 +216,8 @@ class CollisionChecker:
     def is_valid(self, q: np.ndarray, margin: float | None = None) -> bool:
         """Whether q (7,) is within the limits and collision-free with ``margin`` (default: the checker's)."""
         q = np.asarray(q, dtype=float)
-        if np.any(q < JOINT_LIMITS[:, 0]) or np.any(q > JOINT_LIMITS[:, 1]):
+        # Written so that NaN fails it: a NaN configuration is not valid (the collision test would pass it).
+        if not (np.all(q >= JOINT_LIMITS[:, 0]) and np.all(q <= JOINT_LIMITS[:, 1])):
             return False
         return self._collide(q, margin) == 0
 
@@ -224,8 +226,11 @@ class CollisionChecker:
         return self._collide(q, margin) == 0
 
     def check(self, q: np.ndarray, margin: float | None = None) -> CollisionReport:
-        """Full report for q (7,): colliding pairs by name, smallest contact distance, joints off limits."""
+        """Full report for q (7,): colliding pairs by name, smallest contact distance, joints off limits.
+
+        Raises PlanError for non-finite joint values."""
         q = np.asarray(q, dtype=float)
+        require_finite("joint values", q)
         used = self.margin if margin is None else float(margin)
         out = tuple(int(i) for i in np.flatnonzero((q < JOINT_LIMITS[:, 0]) | (q > JOINT_LIMITS[:, 1])))
         n_close = self._collide(q, used)

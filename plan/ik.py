@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
+from rbcore.errors import require_finite
 from rbcore.geometry import quat_to_mat
 from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
 from sim.robot import JOINT_LIMITS, N_JOINTS, joint_dof_adr, joint_qpos_adr, robot_spec
@@ -233,6 +234,9 @@ class IKSolver:
         T = np.asarray(T_world_tcp, dtype=float)
         if T.shape != (7,):
             raise ValueError(f"T_world_tcp must have shape (7,), got {T.shape}")
+        require_finite("the target TCP pose", T)
+        if q_init is not None:
+            require_finite("the IK seed q_init", q_init)
         c = self.config
         restarts_allowed = c.max_restarts if max_restarts is None else int(max_restarts)
         p_t, R_t = T[:3], quat_to_mat(T[3:] / np.linalg.norm(T[3:]))

@@ -28,6 +28,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from plan.collision import CollisionChecker, CollisionReport
+from rbcore.errors import require_finite
 from sim.robot import JOINT_LIMITS, N_JOINTS
 
 ou.setLogLevel(ou.LOG_WARN)
@@ -200,6 +201,8 @@ class MotionPlanner:
         for q in (q_start, q_goal):
             if q.shape != (N_JOINTS,):
                 raise ValueError(f"configurations must have shape (7,), got {q.shape}")
+        require_finite("the start configuration", q_start)
+        require_finite("the goal configuration", q_goal)
 
         def done(status: PlanStatus, reason: str, path: np.ndarray | None = None) -> PlanResult:
             return PlanResult(

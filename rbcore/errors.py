@@ -40,5 +40,19 @@ class ModelError(RbError):
     """Model weights or their description are missing, corrupt, or do not match."""
 
 
+class PlanError(RbError):
+    """Input the motion planner cannot use: non-finite joint values, poses or grasps."""
+
+
+def require_finite(what: str, values) -> None:
+    """Raises :class:`PlanError` naming ``what`` when any of ``values`` is NaN or infinite (MuJoCo would not
+    notice: a NaN configuration collides with nothing, and newer versions crash on it)."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(v)):
+        raise PlanError(f"{what} must be finite, got {np.array2string(v, precision=4)}")
+
+
 class FolderBusyError(RbError):
     """An output folder is in use by another running process."""

@@ -225,3 +225,27 @@ def test_pile_objects_collide_and_can_be_left_out(ik):
     assert cc.is_valid(q, margin=0.0)
     cc.ignore_pile(False)
     assert not cc.is_valid(q, margin=0.0)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_input_is_refused_by_every_planning_entry(ik, bad):
+    from rbcore.errors import PlanError
+
+    cc = CollisionChecker(
+        PlanningScene(target_class="004_sugar_box", T_world_target=np.array([0.5, 0, 0.1, 1, 0, 0, 0]))
+    )
+    q = HOME_Q.copy()
+    q[2] = bad
+    assert not cc.is_valid(q)  # a NaN configuration used to pass the limit test and collide with nothing
+    with pytest.raises(PlanError, match="joint values must be finite"):
+        cc.check(q)
+    with pytest.raises(PlanError, match="start configuration must be finite"):
+        MotionPlanner(cc).plan(q, HOME_Q)
+    with pytest.raises(PlanError, match="goal configuration must be finite"):
+        MotionPlanner(cc).plan(HOME_Q, q)
+    with pytest.raises(PlanError, match="target TCP pose must be finite"):
+        ik.solve(np.array([0.5, 0.0, bad, *DOWN]), q_init=HOME_Q)
+    with pytest.raises(PlanError, match="IK seed q_init must be finite"):
+        ik.solve(np.array([0.5, 0.0, 0.3, *DOWN]), q_init=q)
+    with pytest.raises(PlanError, match="target pose must be finite"):
+        cc.set_target_pose(np.array([0.5, 0.0, bad, 1.0, 0.0, 0.0, 0.0]))
