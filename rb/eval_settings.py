@@ -85,8 +85,27 @@ def _settings(spec: EvalSpec) -> dict[str, Any]:
         "pile_dir": str(spec.pile_dir) if spec.pile_dir else None,
         "pile_config": pile_config(),
         "config": config,
-        "methods": {m: reorient_methods.method_settings(m, methods) for m in spec.methods},
+        "methods": {m: _method_block(spec, m, methods) for m in spec.methods},
     }
+
+
+def _method_block(spec: EvalSpec, name: str, methods: dict[str, Any]) -> dict[str, Any]:
+    """A method's settings; for the learned ones, with the checksums of the scorer weights it loads (per gripper and
+    kind), so that a resume after the weights changed (a retraining, other shipped scorers) is refused."""
+    from rb import reorient_methods
+
+    block = reorient_methods.method_settings(name, methods)
+    if reorient_methods.base_method(name) == "reorientbot":
+        from learn.scorer import META_FILE, default_dir
+
+        def checksum(kind: str, g: GripperSpec) -> str:  # read afresh: the loaded scorers are cached per folder
+            d = Path(block["scorers"]) / f"{kind}_{g.name}" if block["scorers"] else default_dir(kind, g)
+            return str(json.loads((d / META_FILE).read_text())["weights_sha256"])
+
+        block["scorer_weights"] = {
+            g.name: {k: checksum(k, g) for k in ("pickable", "reorientable")} for g in spec.grippers
+        }
+    return block
 
 
 def check_settings(spec: EvalSpec) -> None:

@@ -148,6 +148,39 @@ def test_a_folder_gains_methods_but_a_method_keeps_its_settings(tmp_path):
         eval_settings.check_settings(replace(spec, config=changed))
 
 
+def test_a_resume_with_other_scorer_weights_is_refused(tmp_path):
+    """Retrained weights in the same folder give other results: the settings hold the weights' checksums."""
+    import hashlib
+    import shutil
+    from dataclasses import replace
+
+    import jax
+    from flax import serialization
+
+    from learn.scorer import default_dir
+
+    folder = tmp_path / "scorers"
+    g = grippers.gripper("i_shape")
+    for kind in ("pickable", "reorientable"):
+        shutil.copytree(default_dir(kind, g), folder / f"{kind}_i_shape")
+    config = pipeline.default_config()
+    config.methods.reorientbot.scorers = str(folder)
+    spec = replace(_spec(tmp_path / "ev"), methods=("reorientbot",), config=config)
+    spec.out.mkdir()
+    eval_settings.check_settings(spec)
+    saved = json.loads((spec.out / "settings.json").read_text())["methods"]["reorientbot"]["scorer_weights"]
+    meta = json.loads((folder / "pickable_i_shape" / "scorer.json").read_text())
+    assert saved == {"i_shape": {"pickable": meta["weights_sha256"], "reorientable": saved["i_shape"]["reorientable"]}}
+    eval_settings.check_settings(spec)  # the same weights resume
+    params = serialization.msgpack_restore((folder / "pickable_i_shape" / "weights.msgpack").read_bytes())
+    blob = serialization.msgpack_serialize(jax.tree.map(lambda x: np.asarray(x) * 1.01, params))
+    (folder / "pickable_i_shape" / "weights.msgpack").write_bytes(blob)
+    meta["weights_sha256"] = hashlib.sha256(blob).hexdigest()
+    (folder / "pickable_i_shape" / "scorer.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match=r"methods\.reorientbot differ"):
+        eval_settings.check_settings(spec)
+
+
 def test_settings_of_the_first_format_are_upgraded(tmp_path):
     from dataclasses import replace
 
