@@ -99,7 +99,7 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--json", default=None)
     a = p.parse_args()
-    seeds = eval_tasks.parse_task_range(a.tasks)
+    seeds = eval_tasks.parse_task_seeds(a.tasks)
     t0 = time.perf_counter()
     jobs = [(s, gripper(a.gripper), a.work, a.piles) for s in seeds]
     with spawn_pool(a.workers) as pool:

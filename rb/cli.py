@@ -212,7 +212,7 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
         out=Path(args.out),
         grippers=tuple(grippers.gripper(g) for g in args.gripper),  # an unknown name: the registry's error
         methods=() if args.direct_only else tuple(m for m in args.methods.split(",") if m),
-        tasks=eval_tasks.parse_task_range(args.tasks),
+        tasks=eval_tasks.parse_task_seeds(args.tasks),
         seeds=tuple(range(args.seed, args.seed + args.repeats)) if args.repeats >= 1 else (),
         pile_dir=Path(args.piles) if args.piles else None,
         layout=args.layout,
@@ -411,7 +411,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evp.add_argument("--gripper", nargs="+", default=[DEFAULT_GRIPPER], help=" and/or ".join(sorted(GRIPPERS)))
     evp.add_argument("--methods", default="heuristic", help="comma-separated reorientation methods")
-    evp.add_argument("--tasks", default="0:200", help="task seeds A:B (default 0:200; 3 faces each)")
+    evp.add_argument(
+        "--tasks",
+        default="0:200",
+        help="task seeds: A:B, A, or a comma-separated list of them, e.g. 3,17,40:45 (default 0:200; 3 faces each)",
+    )
     evp.add_argument("--seed", type=int, action=bounded(0), default=0, help="first run seed (default 0)")
     evp.add_argument(
         "--repeats", type=int, action=bounded(0), default=1, help="run seeds per method: seed .. seed+repeats-1"

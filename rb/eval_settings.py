@@ -29,7 +29,7 @@ class EvalSpec:
       out: Output folder.
       grippers: The grippers (resolved where the names come in: ``rb eval --gripper``).
       methods: Reorientation method names (none: the direct filter alone).
-      tasks: Task seeds.
+      tasks: Task seeds (:func:`rb.eval_tasks.parse_task_seeds`).
       seeds: Run seeds of the methods.
       pile_dir: A pile folder (``rb generate piles``), or None to simulate the evaluation piles into ``out/piles``.
       layout: Shelf layout (:data:`sim.shelf.LAYOUTS`).
@@ -40,7 +40,7 @@ class EvalSpec:
     out: Path
     grippers: tuple[GripperSpec, ...]
     methods: tuple[str, ...]
-    tasks: range
+    tasks: tuple[int, ...]
     seeds: tuple[int, ...]
     pile_dir: Path | None
     layout: str
@@ -56,8 +56,8 @@ def validate(spec: EvalSpec) -> None:
     for m in spec.methods:
         if m not in reorient_methods.METHODS:
             raise ConfigError(unknown("method", m, reorient_methods.METHODS))
-    if spec.tasks.start < 0 or spec.tasks.stop > N_TASK_SEEDS or len(spec.tasks) == 0:
-        raise ConfigError(f"task seeds must lie in 0-{N_TASK_SEEDS - 1}, got {spec.tasks.start}:{spec.tasks.stop}")
+    if not spec.tasks or min(spec.tasks) < 0 or max(spec.tasks) >= N_TASK_SEEDS:
+        raise ConfigError(f"task seeds must lie in 0-{N_TASK_SEEDS - 1}, got {list(spec.tasks)[:10]}")
     if spec.pile_dir is not None and not spec.pile_dir.is_dir():
         raise SceneError(f"pile folder {spec.pile_dir} does not exist; make it with `rb generate piles --out DIR`")
     if spec.workers < 1:
@@ -76,7 +76,6 @@ def validate(spec: EvalSpec) -> None:
 def _settings(spec: EvalSpec) -> dict[str, Any]:
     """What the results depend on: the shared settings, and each method's own config block (its variant's, with the
     variant's overrides applied)."""
-    from rb import reorient_methods
 
     config = json.loads(spec.config.to_json())
     methods = config.pop("methods")

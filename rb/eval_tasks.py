@@ -42,21 +42,39 @@ class EvalTask:
         return f"{self.task_seed}:{self.face}"
 
 
-def parse_task_range(text: str) -> range:
-    """``A:B`` (task seeds A .. B-1) or ``A`` (one seed), within 0-199; raises ConfigError otherwise."""
-    parts = text.split(":")
-    try:
-        if len(parts) == 1:
-            lo, hi = int(parts[0]), int(parts[0]) + 1
-        elif len(parts) == 2:
-            lo, hi = int(parts[0]), int(parts[1])
+def parse_task_seeds(text: str) -> tuple[int, ...]:
+    """Task seeds from ``A:B`` (seeds A .. B-1), ``A`` (one seed) or a comma-separated list of both (``0:50,120,133``),
+    within 0-199, sorted and each once; raises ConfigError otherwise."""
+    seeds: set[int] = set()
+    for item in text.split(","):
+        parts = item.strip().split(":")
+        try:
+            if len(parts) == 1:
+                lo, hi = int(parts[0]), int(parts[0]) + 1
+            elif len(parts) == 2:
+                lo, hi = int(parts[0]), int(parts[1])
+            else:
+                raise ValueError
+        except ValueError:
+            raise ConfigError(
+                f"bad task seeds {text!r}: expected A:B (seeds A..B-1), A, or a comma-separated list of them, "
+                "e.g. 0:200 or 3,17,40:45"
+            ) from None
+        if not 0 <= lo < hi <= N_TASK_SEEDS:
+            raise ConfigError(f"task range {item!r} is outside 0:{N_TASK_SEEDS} (task seeds 0-{N_TASK_SEEDS - 1})")
+        seeds.update(range(lo, hi))
+    return tuple(sorted(seeds))
+
+
+def describe_task_seeds(seeds: tuple[int, ...]) -> str:
+    """Runs of consecutive seeds as ``A-B``, comma-separated (``0-49, 120, 133-134``)."""
+    runs: list[list[int]] = []
+    for s in seeds:
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
         else:
-            raise ValueError
-    except ValueError:
-        raise ConfigError(f"bad task range {text!r}: expected A:B with task seeds A..B-1, e.g. 0:200") from None
-    if not 0 <= lo < hi <= N_TASK_SEEDS:
-        raise ConfigError(f"task range {text!r} is outside 0:{N_TASK_SEEDS} (task seeds 0-{N_TASK_SEEDS - 1})")
-    return range(lo, hi)
+            runs.append([s, s])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
 def _pile_path(folder: Path, seed: int) -> Path:

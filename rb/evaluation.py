@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from rb.eval_records import DIRECT
 from rb.eval_settings import EvalSpec, check_settings, validate
-from rb.eval_tasks import EvalTask, task_worker
+from rb.eval_tasks import EvalTask, describe_task_seeds, task_worker
 from rb.eval_units import RESULTS_FILE, Unit, init_worker, read_results, unit_worker
 from rbcore.errors import ConfigError
 from rbcore.process_pool import spawn_pool
@@ -183,7 +183,7 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
     if report:
         records = [done[u.key] for u in mine]
         seeds = ", ".join(str(s) for s in spec.seeds)
-        tasks_line = f"task seeds {spec.tasks.start}-{spec.tasks.stop - 1} x 3 faces = {len(tasks)} tasks"
+        tasks_line = f"task seeds {describe_task_seeds(spec.tasks)} x 3 faces = {len(tasks)} tasks"
         report_path = _write_report(spec.out, records, {"tasks": tasks_line, "run seeds": seeds})
     return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
 

@@ -11,12 +11,14 @@ from rbcore.errors import ConfigError, RbError
 from sim import grippers
 
 
-def test_task_ranges():
-    assert eval_tasks.parse_task_range("0:200") == range(0, 200)
-    assert eval_tasks.parse_task_range("17") == range(17, 18)
-    for bad in ("0:201", "5:5", "-1:3", "a:b", "1:2:3", "200"):
+def test_task_seeds():
+    assert eval_tasks.parse_task_seeds("0:200") == tuple(range(0, 200))
+    assert eval_tasks.parse_task_seeds("17") == (17,)
+    assert eval_tasks.parse_task_seeds("40:43, 3,17,41") == (3, 17, 40, 41, 42)
+    assert eval_tasks.describe_task_seeds((3, 17, 40, 41, 42)) == "3, 17, 40-42"
+    for bad in ("0:201", "5:5", "-1:3", "a:b", "1:2:3", "200", "3,", "3,,4"):
         with pytest.raises(ConfigError):
-            eval_tasks.parse_task_range(bad)
+            eval_tasks.parse_task_seeds(bad)
 
 
 @pytest.mark.parametrize(
@@ -119,7 +121,7 @@ def _spec(out):
         out=out,
         grippers=(grippers.gripper("i_shape"),),
         methods=("heuristic",),
-        tasks=range(0, 1),
+        tasks=(0,),
         seeds=(0,),
         pile_dir=None,
         layout="original",
