@@ -28,11 +28,11 @@ match execution.
 
 import argparse
 import json
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+
+from rbcore.process_pool import spawn_pool
 
 WORLDS = ("label", "label_pieces", "batched", "batched_pieces", "task_world")
 
@@ -131,7 +131,7 @@ def offline(recs: list[dict], workers: int) -> dict:
                 if idx:
                     jobs.append((w, cls, np.array([recs[i][f"rest_{start}_pose"] for i in idx])))
                     keys.append((w, start, idx))
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    with spawn_pool(workers) as pool:
         rests = list(pool.map(_settle_world, jobs))
     out: dict = {"reorientations": len(recs)}
     for w in worlds:
@@ -170,7 +170,7 @@ def offline_task_world(recs: list[dict], layout: str, workers: int) -> dict:
     row; the arm parked at home, no cup), from the planned release and from the pose at release; and of those the
     labels' drop got wrong, how many the task world gets right (if few: the cup, not the world, moved them)."""
     recs = [r for r in recs if r.get("rest_released_pose") is not None]
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    with spawn_pool(workers) as pool:
         rows = list(pool.map(_task_world_rest, [(r, layout) for r in recs], chunksize=4))
     wrong = [r for r in rows if not r["label"]]
     out: dict = {"n": len(rows), "labels_same_face_pct": round(100.0 * float(np.mean([r["label"] for r in rows])), 1)}
@@ -262,7 +262,7 @@ def main() -> None:
         and r["run_seed"] == args.seed
         and r["reoriented"]
     ][: args.n]
-    with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+    with spawn_pool(args.workers) as pool:
         rows = list(pool.map(one, [(r, layout) for r in recs]))
     done = [r for r in rows if r["reoriented"]]
     summary = {
