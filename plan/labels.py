@@ -24,8 +24,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from ml_collections import ConfigDict
 
-from plan.collision import CollisionChecker
-from plan.ik import IKSolver
 from plan.planning_scene import PlanningScene
 from sim.grippers import GripperSpec
 
@@ -92,6 +90,8 @@ class PickableLabeller:
         config: ConfigDict | None = None,
         shelf_config: ConfigDict | None = None,
     ):
+        from plan.primitives import MotionContext
+
         self.config = config or default_config()
         scene = PlanningScene(
             gripper=gripper,
@@ -100,8 +100,9 @@ class PickableLabeller:
             T_world_target=np.array(_AWAY),
             shelf_config=shelf_config,
         )
-        self.checker = CollisionChecker(scene, margin=self.config.margin)
-        self.ik = IKSolver(gripper, model=self.checker.model)
+        # The scene's motion stack; only its checker and IK are used, with the generator each label() call brings.
+        ctx = MotionContext.for_scene(scene, np.random.default_rng(0), margin=self.config.margin)
+        self.checker, self.ik = ctx.checker, ctx.ik
         self._pose = np.zeros(7)
 
     def waypoints(self, T_world_tcp: np.ndarray) -> np.ndarray:
