@@ -29,8 +29,11 @@ SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
 
 
 def default_pickable_config() -> ConfigDict:
-    """Where the piles come from, how many units and samples, and the labelling geometry."""
-    from plan import labels
+    """Where the piles come from, how many units and samples, and the labelling geometry: the labels' test, the
+    grasp sampling (its cameras) and the primitives the regrasp checks plan with, so that all of it is part of a
+    dataset's identity (its manifest)."""
+    from plan import labels, primitives
+    from rb import pipeline
 
     c = ConfigDict()
     c.seed = 0
@@ -53,19 +56,18 @@ def default_pickable_config() -> ConfigDict:
     c.mjx_queue = mjx.queue  # drops per compiled MJX call: one compilation per class serves any count (mjx)
     c.shard_size = 4096
     c.labels = labels.default_config()
+    c.grasps = pipeline.grasp_config()  # goal grasps (pickable) and pile grasps (reorientable), as the pipeline's
+    c.primitives = primitives.default_config()  # the regrasp checks (pickable) and the labels' plans (reorientable)
     return c
 
 
 def default_reorientable_config() -> ConfigDict:
     """As the pickable config, with (grasp in the pile, candidate) pairs per unit instead of drops."""
-    from plan import primitives
-
     c = default_pickable_config()
     del c.candidates_per_unit, c.grasps_per_candidate, c.labels
     del c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue
     c.pairs_per_unit = 32
     c.preput = 0.10
-    c.primitives = primitives.default_config()  # the labels plan on the pile heightmap
     c.primitives.ik_restarts = 8  # labels search harder than the online pipeline (fewer false negatives)
     return c
 

@@ -98,7 +98,7 @@ def pickable_prepare(unit: Unit, c: ConfigDict, g: GripperSpec) -> tuple[Pickabl
     cls = ts.target_class
     scene_hm = raycast.heightmap(ts.world.model, d)
     hm = pile_heightmap(ts.world, d, exclude=(ts.target,))
-    goal = pipeline.goal_grasps(ts, d, rng, pipeline.default_config().grasps)
+    goal = pipeline.goal_grasps(ts, d, rng, c.grasps)
     stats["goal_grasps"] = len(goal)
     if len(goal) == 0:
         return None, scene_hm, stats
@@ -188,9 +188,8 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
         static_objects=prep.row,
         shelf_config=prep.shelf_config,
     )
-    config = primitives.default_config()
-    ctx = primitives.MotionContext.for_scene(scene, rng, config)
-    return ctx, shelf.OPENING_DIRECTION * config.preplace_distance
+    ctx = primitives.MotionContext.for_scene(scene, rng, c.primitives)
+    return ctx, shelf.OPENING_DIRECTION * c.primitives.preplace_distance
 
 
 def pickable_unit(
@@ -236,7 +235,7 @@ def reorientable_unit(
     T_init = ts.pile.poses[ts.target]
     scene_hm = raycast.heightmap(ts.world.model, d)
     hm = pile_heightmap(ts.world, d, exclude=(ts.target,))
-    grasps = pipeline.pick_grasps(ts, d, rng, pipeline.default_config().grasps)
+    grasps = pipeline.pick_grasps(ts, d, rng, c.grasps)
     cands = cand_lib.reorientation_candidates(cls, hm)
     stats.update(pick_grasps=len(grasps), candidates=len(cands))
     if len(grasps) == 0 or len(cands) == 0:

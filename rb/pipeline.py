@@ -56,17 +56,24 @@ CARRY_MOTIONS = ("reorient/lift", "reorient/transfer", "reorient/insert")
 CARRY_LENGTH_MOTIONS = ("reorient/transfer", "reorient/insert")
 
 
+def grasp_config() -> ConfigDict:
+    """The grasp sampling of the pipeline and of the labels (:func:`rb.datagen.default_pickable_config`): a
+    160 x 120 virtual camera, whose pixels are twice as large as the default's, with the stencils halved to match."""
+    c = grasps_lib.default_config()
+    c.width = 160
+    c.height = 120
+    c.edge_px = 2
+    c.normal_px = 1
+    return c
+
+
 def default_config() -> ConfigDict:
     """Pipeline settings (each part's config is nested)."""
     c = ConfigDict()
     c.scene = "geometry"  # see SCENES and the module docstring
     c.start = "camera"  # "camera": TCP at camera_tcp pointing down (the original's start); "home": HOME_Q
     c.camera_tcp = (*PILE_CENTER_XY, 0.6)  # m, above the pile centre
-    c.grasps = grasps_lib.default_config()
-    c.grasps.width = 160
-    c.grasps.height = 120
-    c.grasps.edge_px = 2
-    c.grasps.normal_px = 1
+    c.grasps = grasp_config()
     c.primitives = primitives.default_config()
     c.execute = execute_lib.default_config()
     c.methods = reorient_methods.default_config()
