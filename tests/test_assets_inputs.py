@@ -1,4 +1,4 @@
-"""The asset pipeline on inputs it must bound, warn about or refuse (issue 17): dense meshes, implausible masses and
+"""The asset pipeline on inputs it must bound, warn about or refuse: dense meshes, implausible masses and
 poses, shipped classes and class names; through sim.assets_build and `rb assets build`."""
 
 import json
