@@ -85,13 +85,19 @@ def default_config() -> ConfigDict:
 
 
 def validate_config(c: ConfigDict) -> None:
-    """Raises ConfigError for an unknown scene, start or pick-check mode."""
+    """Raises ConfigError for an unknown scene, start or pick-check mode, or a screen pool out of order."""
     if c.scene not in SCENES:
         raise ConfigError(unknown("planning scene", c.scene, SCENES))
     if c.start not in STARTS:
         raise ConfigError(unknown("start configuration", c.start, STARTS))
     if c.primitives.pick_checks not in primitives.PICK_CHECKS:
         raise ConfigError(unknown("pick check mode", c.primitives.pick_checks, primitives.PICK_CHECKS))
+    r = c.methods.reorientbot
+    if not 1 <= r.screen_pool <= r.screen_pool_max:
+        raise ConfigError(
+            "methods.reorientbot: need 1 <= screen_pool <= screen_pool_max, "
+            f"got {r.screen_pool} and {r.screen_pool_max}"
+        )
 
 
 def start_configuration(gripper: GripperSpec, config: ConfigDict | None = None) -> np.ndarray:

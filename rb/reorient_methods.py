@@ -281,7 +281,10 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
     screened: bool | None = None
     if c.screen_regrasp:
         passed: dict[int, int] = {}  # row -> the goal grasp that passed
+        block = int(c.screen_pool)
         for k, R in enumerate(sel.poses):
+            if k >= block and k % block == 0 and passed:
+                break  # beyond the first block only while none has passed
             fit = regrasp_screen(ctx, job, R, [int(i) for i in sel.goal_order[k][: int(c.screen_goal_grasps)]])
             if fit is not None:
                 passed[k] = fit
@@ -350,6 +353,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "reorientbot_no_pickable": ("reorientbot", {"use_pickable": False}),
     "reorientbot_no_screen": ("reorientbot", {"screen_regrasp": False}),
     "reorientbot_no_fallback": ("reorientbot", {"screen_fallback": False}),
+    "reorientbot_wide_screen": ("reorientbot", {"screen_pool_max": 480}),
 }
 
 

@@ -56,6 +56,11 @@ def default_config() -> ConfigDict:
     c.screen_regrasp = True
     c.screen_goal_grasps = 8
     c.screen_pool = 96
+    # While none of a block of screen_pool has passed, the next block is screened, up to screen_pool_max in all
+    # (a class with few regrasp-feasible rests, the drill, has none in its first 96 on many tasks). Off by default
+    # (= screen_pool): 480 (the variant reorientbot_wide_screen) turned few fallbacks into successes at more than
+    # twice the search time on those tasks (docs/BENCHMARKS.md, "The drill's regrasps").
+    c.screen_pool_max = 96
     # When no pose of the pool passes the screen: plan the top_k best by validity unscreened (the paper's rule)
     # rather than give up; the screen's 8 goal grasps and predicted rest are not the regrasp's 20 and real rest.
     c.screen_fallback = True
@@ -193,7 +198,7 @@ def select(
     L = np.asarray(s.length).reshape(n, m)
     best = V.argmax(axis=1)
     v_best = V[np.arange(n), best]
-    top = np.argsort(-v_best, kind="stable")[: int(c.screen_pool if c.screen_regrasp else c.top_k)]
+    top = np.argsort(-v_best, kind="stable")[: int(c.screen_pool_max if c.screen_regrasp else c.top_k)]
     scoring = time.perf_counter() - t0
     rows = keep[top]
     sel = Selection(

@@ -6,6 +6,7 @@ import pytest
 from plan import candidates as cand_lib
 from plan.planning_scene import pile_heightmap
 from rb import pipeline, selection
+from rbcore.errors import ConfigError
 from rbcore.geometry import quat_angle
 from sim import raycast, task
 from sim.grippers import GRIPPERS
@@ -48,7 +49,11 @@ def test_select_keeps_the_top_candidates_in_order(scene, use_length, screen):
     c.top_pickable = 200
     s = selection.select(ts.gripper, ts.target_class, scene_hm, pile_hm, T0, goal, picks, np.random.default_rng(1), c)
     # With the regrasp screen, the pool to screen comes back in validity order; the method orders what passes.
-    assert s is not None and len(s.poses) == (c.screen_pool if screen else c.top_k) and s.scoring_time > 0
+    assert (
+        s is not None
+        and len(s.poses) == (min(c.screen_pool_max, c.top_pickable) if screen else c.top_k)
+        and s.scoring_time > 0
+    )
     assert len(s.all_poses) == len(s.all_pickable) > c.top_pickable
     # The chosen ones are among the best pickable ones, and the best validities of those.
     assert s.pickable.min() >= np.sort(s.all_pickable)[-c.top_pickable] - 1e-6
@@ -169,10 +174,11 @@ def test_bench_selection_times_the_real_selection():
     assert r["scoring_s_median"] == pytest.approx(row["scoring_s"], abs=1e-4)
 
 
-def _screen_job(monkeypatch, fallback, passes, plans):
+def _screen_job(monkeypatch, fallback, passes, plans, **overrides):
     """plan_reorientbot on a 12-pose pool (validity order, lengths decreasing) with the pile grasps, the selection,
     the screen (``passes(pose index)``: a goal grasp or None) and the transport (``plans``: its plan or None)
-    stubbed. Returns (the method's result, the poses screened, the poses planned, the config)."""
+    stubbed; ``overrides``: of the reorientbot config. Returns (the method's result, the poses screened, the poses
+    planned, the config)."""
     from dataclasses import fields
     from types import SimpleNamespace
 
@@ -206,6 +212,7 @@ def _screen_job(monkeypatch, fallback, passes, plans):
     monkeypatch.setattr(rm.transport_lib, "plan_transport", transport)
     c = rm.default_config()
     c.reorientbot.screen_fallback = fallback
+    c.reorientbot.update(overrides)
     job = rm.ReorientJob(
         **{f.name: None for f in fields(rm.ReorientJob)}
         | {
@@ -238,3 +245,22 @@ def test_the_choice_says_whether_its_pose_passed_the_screen(monkeypatch, passing
     out, _, planned, _ = _screen_job(monkeypatch, True, lambda i: 0 if passing and i == 5 else None, object())
     assert isinstance(out, rm.ReorientChoice) and out.screened is passing
     assert planned == ([5] if passing else [9])  # the fallback's first by predicted length: the 10th of the pool
+
+
+def test_the_next_block_is_screened_only_while_none_has_passed(monkeypatch):
+    def run(passing):
+        _, screened, planned, _ = _screen_job(
+            monkeypatch, True, lambda i: 0 if i in passing else None, None, screen_pool=4
+        )
+        return screened, planned
+
+    assert run({2})[0] == [0, 1, 2, 3]  # one passed in the first block: no further block
+    assert run({6, 10}) == ([0, 1, 2, 3, 4, 5, 6, 7], [6])  # the second block's pass; the third is not screened
+    assert run(set())[0] == list(range(12))  # none: the whole pool, then the fallback
+
+
+def test_a_screen_pool_out_of_order_is_refused():
+    c = pipeline.default_config()
+    c.methods.reorientbot.screen_pool_max = c.methods.reorientbot.screen_pool - 1
+    with pytest.raises(ConfigError, match="screen_pool <= screen_pool_max"):
+        pipeline.validate_config(c)
