@@ -141,8 +141,8 @@ class TaskResult:
       reorient_execution_time: Simulated seconds of the reorientation carry (None when not reoriented).
       reorient_trajectory_length: Sum |dq| (rad) of the reorientation carry from the post-grasp on (None when not
         reoriented).
-      reorient_screened: Whether the reorientation's pose passed its method's regrasp screen (False: planned
-        unscreened after no pose passed; None: no reorientation planned, or a method without the screen).
+      reorient_screened: Whether the poses the method planned had passed its regrasp screen (False: planned
+        unscreened after no pose passed; None: a method without the screen, or one that planned no pose).
       rest: The reorientation's actual rest pose against the drop that labels its release
         (:func:`sim.drops.rest_agreement`; None when not reoriented).
       robot_contacts: Simulation steps with a robot contact other than the suction cup's with the target.
@@ -348,7 +348,7 @@ def run_task(
             choice = plan_method(ctx, job)
         reorient_planning = time.perf_counter() - t0
         if isinstance(choice, reorient_methods.NoReorientation):
-            failure, stage = choice.reason, choice.stage
+            failure, stage, screened = choice.reason, choice.stage, choice.screened
             choice = None
         elif choice is not None and choice.selection is not None and run.out is not None:
             from rb import selection

@@ -129,10 +129,12 @@ class NoReorientation:
     Attributes:
       stage: The pipeline's failure stage (``rb.pipeline.FAILURE_STAGES``).
       reason: One line for the task's failure message.
+      screened: Whether the poses it tried had passed the regrasp screen (as :attr:`ReorientChoice.screened`).
     """
 
     stage: str
     reason: str
+    screened: bool | None = None
 
 
 Method = Callable[[primitives.MotionContext, ReorientJob], "ReorientChoice | NoReorientation | None"]
@@ -316,7 +318,10 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
             rated = set(goal_order)
             rest = [i for i in range(len(job.goal)) if i not in rated]
             return ReorientChoice(plan, R, (*goal_order, *rest), k + 1, sel, screened)
-    return None
+    how = {True: "that passed the regrasp screen", False: "planned unscreened: none passed the screen", None: ""}
+    return NoReorientation(
+        "reorient_plan", f"none of the {len(sel.poses)} poses {how[screened]} could be reached and put down", screened
+    )
 
 
 def regrasp_screen(

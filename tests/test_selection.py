@@ -233,7 +233,9 @@ def test_screen_fallback_plans_the_unscreened_top_k_when_none_passes(monkeypatch
     out, screened, planned, c = _screen_job(monkeypatch, fallback, lambda i: None, None)
     assert screened == list(range(12))  # the whole pool was screened, and none passed
     if fallback:  # the paper's rule: the top_k by validity, planned by predicted length
-        assert out is None and planned == list(range(c.reorientbot.top_k))[::-1]
+        assert isinstance(out, rm.NoReorientation) and out.stage == "reorient_plan" and out.screened is False
+        assert planned == list(range(c.reorientbot.top_k))[::-1]
+        assert "planned unscreened" in out.reason
     else:
         assert isinstance(out, rm.NoReorientation) and out.stage == "reorient_plan" and planned == []
 
@@ -264,3 +266,11 @@ def test_a_screen_pool_out_of_order_is_refused():
     c.methods.reorientbot.screen_pool_max = c.methods.reorientbot.screen_pool - 1
     with pytest.raises(ConfigError, match="screen_pool <= screen_pool_max"):
         pipeline.validate_config(c)
+
+
+def test_screened_poses_that_do_not_plan_say_so(monkeypatch):
+    from rb import reorient_methods as rm
+
+    out, _, planned, _ = _screen_job(monkeypatch, True, lambda i: 0, None)
+    assert isinstance(out, rm.NoReorientation) and out.screened is True and "passed the regrasp screen" in out.reason
+    assert len(planned) == 10
