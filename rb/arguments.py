@@ -95,3 +95,22 @@ def add_config_help(parser: argparse.ArgumentParser) -> None:
         dest="config_help",
         help="print the config's fields and values (its defaults, with any --config.FIELD=VALUE applied) and exit",
     )
+
+
+def add_executor_options(parser: argparse.ArgumentParser) -> None:
+    """``--executor`` and ``--ray-address`` of a command whose units run on :mod:`rb.executors` (named here, so that
+    building the parser imports no executor)."""
+    parser.add_argument(
+        "--executor",
+        default="local",
+        metavar="NAME",
+        help="where the units run: local (default: a process pool of --workers) or ray (a Ray cluster; "
+        "pip install 'reorientbot[ray]')",
+    )
+    parser.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="with --executor ray: the cluster's head, HOST:PORT or auto (the one `ray start` began on this node); "
+        "default: a cluster of this machine for this run",
+    )

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rb.arguments import Parser, add_config_help, bounded
+from rb.arguments import Parser, add_config_help, add_executor_options, bounded
 from rb.config import apply_overrides, describe, load_config, shipped_config, split_overrides
 from rbcore.errors import RbError, RenderError
 
@@ -100,9 +100,16 @@ def _generate_labels(args: argparse.Namespace, overrides: list[str]) -> int:
     config = apply_overrides(load_config(args.config or shipped_config(f"{args.sub}_data")), overrides)
     if args.config_help:
         return _print_config(config, args.config or f"configs/{args.sub}_data.py")
-    summary = datagen.generate(Path(args.out), args.sub, config, workers=args.workers)
+    summary = datagen.generate(Path(args.out), args.sub, config, executor=_executor(args))
     print(json.dumps(summary, indent=1))
     return 0
+
+
+def _executor(args: argparse.Namespace):
+    """The :class:`rb.executors.Executor` of ``--executor``, ``--workers`` and ``--ray-address``."""
+    from rb import executors
+
+    return executors.make(args.executor, args.workers, args.ray_address)
 
 
 def _gripper(args: argparse.Namespace) -> "GripperSpec":
@@ -218,6 +225,7 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
         layout=args.layout,
         config=config,
         workers=args.workers or os.cpu_count() or 1,
+        executor=_executor(args),
     )
     summary = evaluation.evaluate(spec, report=not args.no_report)
     print(json.dumps(summary, indent=1))
@@ -363,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         gl.add_argument("--out", required=True, help="dataset folder (new, or this run's to resume it)")
         gl.add_argument("--workers", type=int, action=bounded(1), default=None, help="processes (default: all cores)")
+        add_executor_options(gl)
         add_config_help(gl)
         gl.set_defaults(func=_generate_labels, takes_overrides=True)
 
@@ -429,6 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
     evp.add_argument(
         "--report-only", action="store_true", help="only write the report of every record already in --out (no runs)"
     )
+    add_executor_options(evp)
     add_config_help(evp)
     evp.set_defaults(func=_eval, takes_overrides=True)
 

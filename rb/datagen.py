@@ -1,15 +1,18 @@
-"""Labelled data for the learned scorers, generated unit by unit in a process pool (``rb generate``).
+"""Labelled data for the learned scorers, generated unit by unit in a process pool or on a Ray cluster
+(``rb generate``; :mod:`rb.executors`).
 
 The units of a config (:func:`units`: pile seed, target slot, goal face) are computed by :mod:`rb.datagen_units`
 in the workers, or for a batched settle engine in rounds whose drops this process settles together, and written
-whole by :class:`rbcore.dataset_writer.DatasetWriter`, so a killed run resumes where it stopped and a resumed run
-regenerates the units of files found damaged.
+whole, in the units' order, by :class:`rbcore.dataset_writer.DatasetWriter` in this process, so a killed run
+resumes where it stopped, a resumed run regenerates the units of files found damaged, and the dataset is the same
+byte for byte whichever executor and however many workers made it. Piles of ``config.piles`` are read here and
+sent to the workers, which need no access to this machine's files.
 """
 
 import os
 import time
 from collections.abc import Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +20,11 @@ from ml_collections import ConfigDict
 from tqdm import tqdm
 
 from rb.datagen_units import Unit, empty_samples, pickable_label, pickable_prepare, pickable_unit, reorientable_unit
+from rb.executors import Executor, LocalExecutor, Pool
 from rbcore import folder_lock
 from rbcore.dataset import read_manifest
 from rbcore.dataset_writer import DatasetWriter
 from rbcore.errors import ConfigError, unknown
-from rbcore.process_pool import spawn_pool
 from sim import objects, settle_engines, shelf
 from sim.grippers import DEFAULT_GRIPPER, GripperSpec, gripper
 
@@ -112,16 +115,27 @@ _LABELS = {"pickable": ("pickable",), "reorientable": ("graspable", "placable", 
 KINDS = tuple(_LABELS)
 
 
+def driver_piles(c: ConfigDict, todo: list[Unit]) -> dict[int, object]:
+    """The piles of ``c.piles`` that the units to do need, read in this process (empty without a pile folder)."""
+    if not c.piles:
+        return {}
+    from sim import task
+
+    return {s: task.load_or_make_pile(s, Path(c.piles)) for s in sorted({u.pile_seed for u in todo})}
+
+
 def _work(
-    args: tuple[Unit, str, GripperSpec, settle_engines.Engine | None],
+    unit: Unit, cj: str, g: GripperSpec, engine: settle_engines.Engine | None, pile
 ) -> tuple[Unit, dict[str, np.ndarray], np.ndarray | None, dict, float]:
     """One unit in a worker: pickable with the settle engine, reorientable without one."""
     import json
 
-    unit, cj, g, engine = args
     t = time.perf_counter()
     c = ConfigDict(json.loads(cj))
-    samples, hm, stats = pickable_unit(unit, c, g, engine) if engine is not None else reorientable_unit(unit, c, g)
+    if engine is not None:
+        samples, hm, stats = pickable_unit(unit, c, g, engine, pile)
+    else:
+        samples, hm, stats = reorientable_unit(unit, c, g, pile)
     return unit, samples, hm, stats, time.perf_counter() - t
 
 
@@ -158,27 +172,26 @@ def settle_engine(c: ConfigDict) -> settle_engines.Engine:
         raise ConfigError(f"{where}: {e}") from e
 
 
-def _prepare_work(args: tuple[Unit, str, GripperSpec]):
+def _prepare_work(unit: Unit, cj: str, g: GripperSpec, pile):
     import json
 
-    unit, cj, g = args
-    return pickable_prepare(unit, ConfigDict(json.loads(cj)), g)
+    return pickable_prepare(unit, ConfigDict(json.loads(cj)), g, pile)
 
 
-def _label_work(args) -> dict[str, np.ndarray]:
+def _label_work(prep, settled, cj: str) -> dict[str, np.ndarray]:
     import json
 
-    prep, settled, cj = args
     return pickable_label(prep, settled, ConfigDict(json.loads(cj)))
 
 
 def _pickable_rounds(
-    pool: ProcessPoolExecutor,
+    pool: Pool,
     todo: list[Unit],
     c: ConfigDict,
-    cj: str,
+    cj,
     g: GripperSpec,
     engine: settle_engines.Engine,
+    piles: dict[int, object],
 ) -> Iterator[tuple[Unit, dict[str, np.ndarray], np.ndarray | None]]:
     """Pickable units in rounds of ``mjx_units_per_round`` for a batched engine (MJX on the default JAX device):
     scenes and candidates in the pool, every round's drops settled by class in this process, labels in the pool.
@@ -190,7 +203,7 @@ def _pickable_rounds(
     rounds = [todo[start : start + step] for start in range(0, len(todo), step)]
 
     def prepare(chunk: list[Unit]) -> list[Future]:
-        return [pool.submit(_prepare_work, (u, cj, g)) for u in chunk]
+        return [pool.submit(_prepare_work, u, cj, g, piles.get(u.pile_seed)) for u in chunk]
 
     def finish(chunk: list[Unit], preps: list, labels: dict[int, Future]):
         for i, unit in enumerate(chunk):
@@ -210,7 +223,7 @@ def _pickable_rounds(
             ends = np.cumsum([len(preps[i][0].released) for i in mine])
             for i, a, b in zip(mine, np.concatenate([[0], ends[:-1]]), ends, strict=True):
                 settled[i] = result[a:b]
-        labels = {i: pool.submit(_label_work, (preps[i][0], settled[i], cj)) for i in ready}
+        labels = {i: pool.submit(_label_work, preps[i][0], settled[i], cj) for i in ready}
         if previous is not None:
             yield from finish(*previous)
         previous = (chunk, preps, labels)
@@ -218,8 +231,16 @@ def _pickable_rounds(
         yield from finish(*previous)
 
 
-def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, progress: bool = True) -> dict:
-    """Generates (or resumes) a dataset of ``kind``; returns a summary.
+def generate(
+    out: Path,
+    kind: str,
+    c: ConfigDict,
+    workers: int | None = None,
+    progress: bool = True,
+    executor: Executor | None = None,
+) -> dict:
+    """Generates (or resumes) a dataset of ``kind`` on ``executor`` (default: a process pool of ``workers``, all
+    cores if None); returns a summary.
 
     The summary says the dataset is complete (``complete``: every unit is on disk when this returns), with how many
     ``units`` and ``samples`` in all, how many units this run ``generated`` and how many it ``kept_from_before``; a
@@ -237,7 +258,7 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
     engine = settle_engine(c) if kind == "pickable" else None  # chosen once, before any work
     seeds = splits(c)
     check_piles(c)
-    workers = workers or os.cpu_count() or 1
+    executor = executor or LocalExecutor(workers or os.cpu_count() or 1)
     cj = c.to_json()
     n_samples = 0
     positives = dict.fromkeys(_LABELS[kind], 0)
@@ -249,12 +270,15 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
         todo = [u for u in every if not writer.is_done(u.unit_id)]
         t0 = time.perf_counter()
         bar = tqdm(total=len(todo), desc=f"{kind} units", unit="unit", disable=not progress)
-        with writer, spawn_pool(workers) as pool:
+        with writer, executor.pool() as pool:
+            shared_cj = pool.share(cj)
+            piles = {s: pool.share(p) for s, p in driver_piles(c, todo).items()}
             if engine is not None and engine.batched:
-                results = _pickable_rounds(pool, todo, c, cj, g, engine)
+                results = _pickable_rounds(pool, todo, c, shared_cj, g, engine, piles)
             else:
-                work = [(u, cj, g, engine) for u in todo]
-                results = ((u, s, hm) for u, s, hm, _, _ in pool.map(_work, work, chunksize=1))
+                shared_engine = pool.share(engine)
+                futures = [pool.submit(_work, u, shared_cj, g, shared_engine, piles.get(u.pile_seed)) for u in todo]
+                results = ((u, s, hm) for u, s, hm, _, _ in (f.result() for f in futures))
             for unit, samples, hm in results:
                 writer.write_unit(unit.unit_id, unit.split, samples, {} if hm is None else {unit.pile_seed: hm})
                 n_samples += len(samples["pile_seed"])
@@ -282,6 +306,7 @@ def generate(out: Path, kind: str, c: ConfigDict, workers: int | None = None, pr
             "positive_rate": {k: round(v / n_samples, 4) if n_samples else None for k, v in positives.items()},
             "seconds": round(seconds, 2),
             "samples_per_s": round(n_samples / seconds, 2) if seconds > 0 else None,
-            "workers": workers,
+            "workers": executor.workers,
+            "executor": executor.name,
         }
     return summary

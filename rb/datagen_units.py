@@ -47,9 +47,12 @@ class Unit:
         return f"pile{self.pile_seed}_slot{self.slot}_{self.face}"
 
 
-def _pile(seed: int, c: ConfigDict):
+def _pile(seed: int, c: ConfigDict, pile):
+    """The unit's pile: the one the driver read from ``c.piles`` and sent, else simulated here from its seed."""
     from sim import task
 
+    if pile is not None:
+        return pile
     return task.load_or_make_pile(seed, Path(c.piles) if c.piles else None)
 
 
@@ -79,9 +82,11 @@ class PickablePrep:
     row: tuple[tuple[str, np.ndarray], ...]  # the shelf row's objects (class, pose)
 
 
-def pickable_prepare(unit: Unit, c: ConfigDict, g: GripperSpec) -> tuple[PickablePrep | None, np.ndarray | None, dict]:
-    """Phase 1 of a pickable unit (in a worker) with gripper ``g``: (prep, or None if nothing to release; pile
-    heightmap; stats)."""
+def pickable_prepare(
+    unit: Unit, c: ConfigDict, g: GripperSpec, pile=None
+) -> tuple[PickablePrep | None, np.ndarray | None, dict]:
+    """Phase 1 of a pickable unit (in a worker) with gripper ``g`` and its ``pile`` (None: read or simulated here):
+    (prep, or None if nothing to release; pile heightmap; stats)."""
     from plan import candidates as cand_lib
     from plan.planning_scene import pile_heightmap
     from rb import pipeline
@@ -89,7 +94,7 @@ def pickable_prepare(unit: Unit, c: ConfigDict, g: GripperSpec) -> tuple[Pickabl
 
     rng = np.random.default_rng([c.seed, unit.pile_seed, unit.slot, shelf.FACES.index(unit.face)])
     stats = {"goal_grasps": 0, "candidates": 0, "settled": 0}
-    pile = _pile(unit.pile_seed, c)
+    pile = _pile(unit.pile_seed, c, pile)
     target = unit_target(unit, pile, c)
     if target is None:
         return None, None, stats
@@ -193,11 +198,11 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
 
 
 def pickable_unit(
-    unit: Unit, c: ConfigDict, g: GripperSpec, engine: settle_engines.Engine
+    unit: Unit, c: ConfigDict, g: GripperSpec, engine: settle_engines.Engine, pile=None
 ) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
     """Samples, the pile heightmap (None for a unit without a target) and stats of one unit with gripper ``g``, its
     drops settled in this process by ``engine`` (:func:`rb.datagen.settle_engine`)."""
-    prep, scene_hm, stats = pickable_prepare(unit, c, g)
+    prep, scene_hm, stats = pickable_prepare(unit, c, g, pile)
     if prep is None:
         return empty_samples("pickable"), scene_hm, stats
     settled = engine.settle(prep.class_name, prep.released)
@@ -211,7 +216,7 @@ def empty_samples(kind: str) -> dict[str, np.ndarray]:
 
 
 def reorientable_unit(
-    unit: Unit, c: ConfigDict, g: GripperSpec
+    unit: Unit, c: ConfigDict, g: GripperSpec, pile=None
 ) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict]:
     """Samples, the pile heightmap (None without a target) and stats of one reorientable unit with gripper ``g`` (in
     a worker)."""
@@ -225,7 +230,7 @@ def reorientable_unit(
 
     rng = np.random.default_rng([c.seed, unit.pile_seed, unit.slot, shelf.FACES.index(unit.face), 2])
     stats = {"pick_grasps": 0, "candidates": 0}
-    pile = _pile(unit.pile_seed, c)
+    pile = _pile(unit.pile_seed, c, pile)
     target = unit_target(unit, pile, c)
     if target is None:
         return empty_samples("reorientable"), None, stats

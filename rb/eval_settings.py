@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ml_collections import ConfigDict
 
@@ -17,6 +17,9 @@ from rb.eval_tasks import N_TASK_SEEDS, pile_config
 from rb.eval_units import RESULTS_FILE, read_results
 from rbcore.errors import ConfigError, SceneError, unknown
 from sim.grippers import GripperSpec
+
+if TYPE_CHECKING:
+    from rb.executors import Executor
 
 SETTINGS_FILE = "settings.json"  # what the results depend on besides the units: a resume must match it
 
@@ -34,7 +37,8 @@ class EvalSpec:
       pile_dir: A pile folder (``rb generate piles``), or None to simulate the evaluation piles into ``out/piles``.
       layout: Shelf layout (:data:`sim.shelf.LAYOUTS`).
       config: The pipeline config (:func:`rb.pipeline.default_config` with overrides).
-      workers: Processes.
+      workers: Processes (of the default executor).
+      executor: Where the units run (:mod:`rb.executors`); None: a process pool of ``workers``.
     """
 
     out: Path
@@ -46,6 +50,7 @@ class EvalSpec:
     layout: str
     config: ConfigDict
     workers: int
+    executor: Executor | None = None
 
 
 def validate(spec: EvalSpec) -> None:

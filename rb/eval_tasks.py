@@ -1,7 +1,8 @@
 """The tasks of ``rb eval``: task seeds, the evaluation pile and target of each, and the piles' config check.
 
-The task set and the workers that run a task's units both load piles through :func:`load_pile`, so that every pile
-an evaluation uses is checked against today's pile config the same way.
+The run loop reads every pile an evaluation uses through :func:`existing_pile` (and sends it to the workers, which
+need no access to its files), so that each is checked against today's pile config the same way; a pile the folder
+lacks is simulated by a worker (:func:`task_worker`) and saved by the run loop.
 """
 
 from __future__ import annotations
@@ -81,8 +82,8 @@ def _pile_path(folder: Path, seed: int) -> Path:
     return folder / "eval" / f"pile_{seed:06d}.json"
 
 
-def load_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
-    """A pile from the given pile folder, or from ``own_dir`` (simulated and saved there the first time)."""
+def existing_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
+    """A pile from the given pile folder, or from ``own_dir`` if it was saved there; None if neither has it."""
     from sim import pile as pile_lib
     from sim import task
 
@@ -91,8 +92,22 @@ def load_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
     path = _pile_path(Path(own_dir), pile_seed)
     if path.is_file():
         return _same_pile_config(pile_lib.Pile.load(path), own_dir)
-    p = pile_lib.simulate_pile(pile_seed)
-    p.save(path)
+    return None
+
+
+def save_own_pile(p, own_dir: str) -> None:
+    """Saves a pile simulated for the evaluation into ``own_dir`` (where :func:`existing_pile` looks)."""
+    p.save(_pile_path(Path(own_dir), p.seed))
+
+
+def load_pile(pile_seed: int, pile_dir: str | None, own_dir: str):
+    """A pile from the given pile folder, or from ``own_dir`` (simulated and saved there the first time)."""
+    from sim import pile as pile_lib
+
+    p = existing_pile(pile_seed, pile_dir, own_dir)
+    if p is None:
+        p = pile_lib.simulate_pile(pile_seed)
+        save_own_pile(p, own_dir)
     return p
 
 
@@ -116,15 +131,21 @@ def _same_pile_config(p, folder: str):
     return p
 
 
-def task_worker(args: tuple[int, str | None, str]) -> dict[str, Any]:
-    """Pile (simulated and saved, or loaded) and target of one task seed."""
-    seed, pile_dir, own_dir = args
+def task_worker(seed: int, pile) -> tuple[dict[str, Any], Any]:
+    """Target of one task seed in its pile, which the run loop read (``pile``) or this worker simulates (None).
+
+    Returns:
+      The task's row, and the pile if it was simulated here (for the run loop to save), else None.
+    """
+    from sim import pile as pile_lib
     from sim import shelf, task
 
     pile_seed = FIRST_EVAL_PILE + seed
-    p = load_pile(pile_seed, pile_dir, own_dir)
+    simulated = pile is None
+    p = pile_lib.simulate_pile(pile_seed) if simulated else pile
+    new = p if simulated else None
     try:
         target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
     except SceneError as e:
-        return {"task_seed": seed, "pile_seed": pile_seed, "error": str(e)}
-    return {"task_seed": seed, "pile_seed": pile_seed, "target": target, "target_class": p.classes[target]}
+        return {"task_seed": seed, "pile_seed": pile_seed, "error": str(e)}, new
+    return {"task_seed": seed, "pile_seed": pile_seed, "target": target, "target_class": p.classes[target]}, new

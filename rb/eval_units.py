@@ -17,7 +17,7 @@ from typing import Any
 from ml_collections import ConfigDict
 
 from rb.eval_records import DIRECT
-from rb.eval_tasks import EvalTask, load_pile
+from rb.eval_tasks import EvalTask
 from rbcore.errors import RbError
 from sim.grippers import GripperSpec
 
@@ -121,28 +121,27 @@ def _rest_fields(rest) -> dict[str, Any]:
 _WORKER_STATE: dict[str, Any] = {}
 
 
-def init_worker(config_json: str, layout: str, pile_dir: str | None, own_dir: str) -> None:
-    """Pool initializer: the config, layout and where the piles are, once per process."""
+def init_worker(config_json: str, layout: str) -> None:
+    """Pool initializer: the config and layout, once per process."""
     from sim import shelf
 
     _WORKER_STATE["config"] = ConfigDict(json.loads(config_json))
     _WORKER_STATE["shelf"] = shelf.layout_config(layout)
-    _WORKER_STATE["piles"] = (pile_dir, own_dir)
 
 
-def unit_worker(unit: Unit) -> dict[str, Any]:
+def unit_worker(unit: Unit, pile) -> dict[str, Any]:
+    """The record of one unit on its task's pile (read by the run loop and sent here)."""
     from rb import pipeline
     from sim import task
 
     t0 = time.perf_counter()
     t = unit.task
     try:
-        p = load_pile(t.pile_seed, *_WORKER_STATE["piles"])
         ts = task.build_task_scene(
-            task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=p, shelf_config=_WORKER_STATE["shelf"]
+            task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=pile, shelf_config=_WORKER_STATE["shelf"]
         )
     except Exception as e:
-        return _error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
+        return error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
     direct = unit.method == DIRECT
     try:
         r = pipeline.run_task(
@@ -153,11 +152,11 @@ def unit_worker(unit: Unit) -> dict[str, Any]:
             try_direct=direct,
         )
     except Exception as e:  # recorded, so that one bad unit neither stops nor blocks the run
-        return _error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
+        return error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
     return _record(unit, r, time.perf_counter() - t0)
 
 
-def _error_record(unit: Unit, message: str, wall: float) -> dict[str, Any]:
+def error_record(unit: Unit, message: str, wall: float) -> dict[str, Any]:
     """The JSON line of a unit that raised: failed, ``failure_stage = "error"``."""
     return {
         **_unit_fields(unit),

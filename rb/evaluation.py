@@ -10,10 +10,11 @@
 * **Methods** (:data:`rb.reorient_methods.METHODS`) run on the kept tasks, once per run seed, straight to the
   reorientation.
 
-Every (task, gripper, method, run seed) is one unit of work, run in a process pool; each finished unit is appended
-to ``results.jsonl`` as one JSON line, so a killed run (even ``kill -9``) resumes where it stopped: a rerun of the
-same command skips the units already there (a line cut off by the kill is dropped first). The settings the results
-depend on (layout, pipeline config, pile source, and each method's own config block) are kept in
+Every (task, gripper, method, run seed) is one unit of work, run in a process pool or on a Ray cluster
+(:mod:`rb.executors`, ``--executor``); this process reads the piles and sends them to the workers, and appends each
+finished unit to ``results.jsonl`` as one JSON line, so a killed run (even ``kill -9``) resumes where it stopped: a
+rerun of the same command skips the units already there (a line cut off by the kill is dropped first). The settings
+the results depend on (layout, pipeline config, pile source, and each method's own config block) are kept in
 ``settings.json``; resuming with other settings is an error, while a method new to the folder adds its block, so
 methods can be evaluated one after another on the same kept tasks. A unit that raises is recorded with
 ``failure_stage = "error"`` and its message instead of stopping the run.
@@ -27,13 +28,13 @@ the settings a resume must match in :mod:`rb.eval_settings`.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import platform
 import sys
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import as_completed
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +42,10 @@ from tqdm import tqdm
 
 from rb.eval_records import DIRECT
 from rb.eval_settings import EvalSpec, check_settings, validate
-from rb.eval_tasks import EvalTask, describe_task_seeds, task_worker
-from rb.eval_units import RESULTS_FILE, Unit, init_worker, read_results, unit_worker
+from rb.eval_tasks import FIRST_EVAL_PILE, EvalTask, describe_task_seeds, existing_pile, save_own_pile, task_worker
+from rb.eval_units import RESULTS_FILE, Unit, error_record, init_worker, read_results, unit_worker
+from rb.executors import Executor, LocalExecutor
 from rbcore.errors import ConfigError
-from rbcore.process_pool import spawn_pool
 
 TASKS_FILE = "tasks.json"
 RUNS_FILE = "runs.jsonl"  # one line per invocation: command, date, machine, wall time, units run
@@ -64,9 +65,12 @@ def build_task_set(spec: EvalSpec, progress: bool = True) -> list[EvalTask]:
         known = {int(t["task_seed"]): t for t in raw["tasks"]}
     todo = [s for s in spec.tasks if s not in known]
     if todo:
-        args = [(s, str(spec.pile_dir) if spec.pile_dir else None, str(spec.out / "piles")) for s in todo]
+        pile_dir, own_dir = _pile_dirs(spec)
+        args = [(s, existing_pile(FIRST_EVAL_PILE + s, pile_dir, own_dir)) for s in todo]
         bar = tqdm(total=len(todo), desc="task set", disable=not progress, unit="pile")
-        for row in _pool_map(task_worker, args, spec.workers):
+        for row, simulated in _pool_map(executor(spec), task_worker, args):
+            if simulated is not None:
+                save_own_pile(simulated, own_dir)
             known[int(row["task_seed"])] = row
             bar.update()
         bar.close()
@@ -92,18 +96,45 @@ def build_task_set(spec: EvalSpec, progress: bool = True) -> list[EvalTask]:
     return tasks
 
 
-def _pool_map(fn, items: Sequence, workers: int, initializer=None, initargs=()) -> Iterable:
-    """Results of fn over items as they finish (in this process for one worker)."""
-    if workers <= 1 or len(items) <= 1:
+def executor(spec: EvalSpec) -> Executor:
+    """Where the spec's units run: its executor, else a process pool of ``spec.workers``."""
+    return spec.executor or LocalExecutor(spec.workers)
+
+
+def _pile_dirs(spec: EvalSpec) -> tuple[str | None, str]:
+    """The pile folder given (or None) and the folder of the piles simulated for this evaluation."""
+    return (str(spec.pile_dir) if spec.pile_dir is not None else None), str(spec.out / "piles")
+
+
+def _pool_map(ex: Executor, fn, items: Sequence[tuple], initializer=None, initargs=()) -> Iterable:
+    """Results of ``fn(*item)`` over items as they finish (in this process for a local executor of one worker)."""
+    if isinstance(ex, LocalExecutor) and (ex.workers <= 1 or len(items) <= 1):
         if initializer is not None:
             initializer(*initargs)
         for it in items:
-            yield fn(it)
+            yield fn(*it)
         return
-    with spawn_pool(workers, initializer, initargs) as pool:
-        futures = [pool.submit(fn, it) for it in items]
-        for f in as_completed(futures):
-            yield f.result()
+    with ex.pool(initializer, initargs) as pool:
+        yield from pool.as_completed(fn, items)
+
+
+def _unit_args(spec: EvalSpec, todo: list[Unit]) -> tuple[list[tuple[Unit, Any]], list[dict[str, Any]]]:
+    """(unit, pile) for the units whose pile reads, and the error records of those whose pile does not."""
+    piles: dict[int, Any] = {}
+    args, errors = [], []
+    for u in todo:
+        seed = u.task.pile_seed
+        if seed not in piles:
+            try:
+                piles[seed] = existing_pile(seed, *_pile_dirs(spec))
+            except Exception as e:  # recorded per unit, as a unit that raises is
+                piles[seed] = f"{type(e).__name__}: {e}"
+        p = piles[seed]
+        if p is None or isinstance(p, str):
+            errors.append(error_record(u, p or f"pile {seed} is missing from {_pile_dirs(spec)[1]}", 0.0))
+        else:
+            args.append((u, p))
+    return args, errors
 
 
 def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progress: bool) -> int:
@@ -116,8 +147,8 @@ def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progres
     if not todo:
         return 0
     path = spec.out / RESULTS_FILE
-    pile_dir = str(spec.pile_dir) if spec.pile_dir is not None else None
-    initargs = (spec.config.to_json(), spec.layout, pile_dir, str(spec.out / "piles"))
+    initargs = (spec.config.to_json(), spec.layout)
+    args, errors = _unit_args(spec, todo)
     ok = n = 0
     for u in units:
         rec = done.get(u.key)
@@ -127,7 +158,7 @@ def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progres
     bar = tqdm(total=len(units), initial=len(units) - len(todo), desc=desc, disable=not progress, unit="task")
     label = "planned" if units[0].method == DIRECT else "success"
     with open(path, "a") as f:
-        for rec in _pool_map(unit_worker, todo, spec.workers, init_worker, initargs):
+        for rec in itertools.chain(errors, _pool_map(executor(spec), unit_worker, args, init_worker, initargs)):
             f.write(json.dumps(rec) + "\n")
             f.flush()
             key = (rec["task"], rec["gripper"], rec["method"], rec["run_seed"])
@@ -171,7 +202,7 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
     run = {
         "command": _command_line(),
         "date": time.strftime("%Y-%m-%d %H:%M"),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {spec.workers} workers",
+        "machine": _machine(spec),
         "wall_s": round(wall, 1),
         "units_run": n_run,
         "layout": spec.layout,
@@ -186,6 +217,15 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
         tasks_line = f"task seeds {describe_task_seeds(spec.tasks)} x 3 faces = {len(tasks)} tasks"
         report_path = _write_report(spec.out, records, {"tasks": tasks_line, "run seeds": seeds})
     return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
+
+
+def _machine(spec: EvalSpec) -> str:
+    """The machine line of ``runs.jsonl``: this one's cores and the workers (and the Ray cluster's CPUs)."""
+    here = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    ex = executor(spec)
+    if isinstance(ex, LocalExecutor):
+        return f"{here}, {ex.workers} workers"
+    return f"{here}, {ex.name} cluster of {ex.workers} CPUs"
 
 
 def _write_report(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) -> Path:
