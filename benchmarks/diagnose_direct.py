@@ -10,8 +10,9 @@ the suction axis) passes these tests in turn; a task counts at the last test tha
    (the pile left out: the original work's leniency);
 4. ``free_of_pile``: some IK solution is also free of the pile's other objects (what the planner demands).
 
-Run ``python benchmarks/diagnose_direct.py [--tasks 0:200] [--gripper i_shape] [--piles DIR] [--workers N]
-[--json out.json]``; ``--piles`` is an ``rb eval`` output folder's ``piles`` (or a ``rb generate piles`` folder).
+Run ``python benchmarks/diagnose_direct.py [--tasks 0:200] [--gripper i_shape] [--robot-collision capsules]
+[--piles DIR] [--workers N] [--json out.json]``; ``--piles`` is an ``rb eval`` output folder's ``piles`` (or a
+``rb generate piles`` folder).
 """
 
 import argparse
@@ -32,7 +33,7 @@ if TYPE_CHECKING:
 STAGES = ("none", "axis", "ik", "free_of_robot_table_shelf", "free_of_pile")
 
 
-def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str, str, str]]:
+def _funnel(args: tuple[int, "GripperSpec", str, str | None, str]) -> list[tuple[str, str, str]]:
     """(task, target class, furthest stage) for the three faces of one task seed."""
     from plan import primitives
     from rb import eval_tasks, pipeline, task_execution
@@ -40,14 +41,15 @@ def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str,
     from sim import shelf, task
     from sim.robot import HOME_Q
 
-    seed, gripper, own_dir, pile_dir = args
+    seed, gripper, own_dir, pile_dir, collision = args
     pile_seed = eval_tasks.FIRST_EVAL_PILE + seed
     p = eval_tasks.load_pile(pile_seed, pile_dir, own_dir)
     target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
     out = []
     for face in shelf.FACES:
-        ts = task.build_task_scene(task.Task(pile_seed, face, target), gripper, pile=p)
+        ts = task.build_task_scene(task.Task(pile_seed, face, target), gripper, pile=p, collision=collision)
         c = pipeline.default_config()
+        c.robot_collision = collision
         rng = np.random.default_rng(0)
         run = task_execution.TaskRun(ts, ts.new_data(pipeline.start_configuration(gripper, c)), None, c, None)  # type: ignore[arg-type]
         T0 = run.target_pose()
@@ -89,11 +91,13 @@ def _funnel(args: tuple[int, "GripperSpec", str, str | None]) -> list[tuple[str,
 def main() -> None:
     """Runs the funnel and prints (and optionally writes) JSON."""
     from rb import eval_tasks
+    from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL
     from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, gripper
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default="0:200")
     p.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS))
+    p.add_argument("--robot-collision", default=DEFAULT_COLLISION_MODEL, choices=sorted(COLLISION_MODELS))
     p.add_argument("--piles", default=None, help="a pile folder (default: simulate into --work)")
     p.add_argument("--work", default="/tmp/diagnose_direct", help="where simulated piles are kept")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -101,7 +105,7 @@ def main() -> None:
     a = p.parse_args()
     seeds = eval_tasks.parse_task_seeds(a.tasks)
     t0 = time.perf_counter()
-    jobs = [(s, gripper(a.gripper), a.work, a.piles) for s in seeds]
+    jobs = [(s, gripper(a.gripper), a.work, a.piles, a.robot_collision) for s in seeds]
     with spawn_pool(a.workers) as pool:
         rows = [row for rows in pool.map(_funnel, jobs) for row in rows]
     counts = Counter(stage for _, _, stage in rows)
@@ -110,6 +114,7 @@ def main() -> None:
         "benchmark": "direct pick-and-place pre-grasp funnel",
         "date": time.strftime("%Y-%m-%d"),
         "gripper": a.gripper,
+        "robot_collision": a.robot_collision,
         "tasks": len(rows),
         "wall_s": round(time.perf_counter() - t0, 1),
         "furthest_stage": {s: counts[s] for s in STAGES},

@@ -39,6 +39,7 @@ from plan.self_collision_pairs import is_robot_geom, self_collision
 from rbcore.errors import SceneError
 from sim import objects as object_registry
 from sim import raycast, scene, shelf
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel
 from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
 
 ROBOT_PLAN_BITS = (1, 2)
@@ -83,6 +84,8 @@ class PlanningScene:
       boxes: Extra static boxes.
       held_classes: Classes that can be attached without a rebuild (the target class is always included).
       table_config: World layout (:func:`sim.scene.default_config` if None).
+      collision: The robot's collision model (:mod:`sim.collision_models`): its links' geoms and its
+        self-collision pairs; the execution world of a task must use the same (:attr:`sim.task.TaskScene.collision`).
     """
 
     gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]
@@ -98,6 +101,7 @@ class PlanningScene:
     boxes: tuple[Box, ...] = ()
     held_classes: tuple[str, ...] = ()
     table_config: ConfigDict | None = field(default=None, repr=False)
+    collision: CollisionModel = COLLISION_MODELS[DEFAULT_COLLISION_MODEL]
 
     def attachable(self) -> tuple[str, ...]:
         """Classes with a held body in the model: the target class, then ``held_classes``, no repeats."""
@@ -136,7 +140,7 @@ def _set_bits(g: mujoco.MjsGeom, bits: tuple[int, int]) -> None:
 
 def build_planning_spec(ps: PlanningScene) -> mujoco.MjSpec:
     """The planning model's spec for a scene (see the module docstring for its collision bits)."""
-    spec = scene.new_world_spec(ps.table_config, gripper=ps.gripper)
+    spec = scene.new_world_spec(ps.table_config, gripper=ps.gripper, collision=ps.collision)
     spec.modelname = "planning"
     if ps.shelf:
         shelf.add_shelf(spec, ps.shelf_config)
@@ -197,7 +201,7 @@ def build_planning_spec(ps: PlanningScene) -> mujoco.MjSpec:
             _set_bits(g, ENV_PLAN_BITS)
         g.margin = DEFAULT_MARGIN
         g.gap = 0.0
-    for name1, name2 in self_collision(ps.gripper).kept:
+    for name1, name2 in self_collision(ps.gripper, ps.collision).kept:
         spec.add_pair(geomname1=name1, geomname2=name2, margin=DEFAULT_MARGIN)
     return spec
 

@@ -1,14 +1,15 @@
-"""Robot self-collision pairs of the planning model, derived by sampling and cached per gripper.
+"""Robot self-collision pairs of the planning model, derived by sampling and cached per gripper and collision model.
 
 MuJoCo's contype/conaffinity bits cannot express which robot geoms may touch each other, so the planning model
 (:mod:`plan.planning_scene`) tests robot self-collision through explicit ``<pair>`` elements, one per geom pair
 kept by :func:`derive_self_collision`: from ``n_samples`` uniform random configurations, a pair is excluded if its
-bodies are consecutive Panda links (joined by a joint: their conservative capsules overlap around the joint by
-design), if it is in contact in (almost) every sample (``always_fraction``), or if it never comes within
-``near_distance`` in any sample. Pairs on one rigid body (link7, flange and gripper are one weld body) are
-never tested. The derivation is cached in ``assets/panda/self_collision_<gripper>.json`` (written by
-``python -m plan.self_collision_pairs``); without the file it runs at start-up (deterministic: the file only saves
-start-up time).
+bodies are consecutive Panda links (joined by a joint: their capsules, and their hulls, overlap around the joint),
+if it is in contact in (almost) every sample (``always_fraction``), or if it never comes within ``near_distance``
+in any sample. Pairs on one rigid body (link7, flange and gripper are one weld body) are never tested. The
+derivation is made per gripper and robot collision model (:mod:`sim.collision_models`; the pairs are of that
+model's geoms) and cached in ``assets/panda/self_collision_<gripper>.json`` (capsules) and
+``self_collision_<gripper>_<model>.json`` (the others), written by ``python -m plan.self_collision_pairs``; without
+the file it runs at start-up (deterministic: the file only saves start-up time).
 """
 
 from __future__ import annotations
@@ -24,13 +25,18 @@ import mujoco
 import numpy as np
 
 from rbcore.paths import panda_dir
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel
 from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
 from sim.robot import JOINT_LIMITS, N_JOINTS, joint_qpos_adr, robot_spec
 
+_CAPSULES = COLLISION_MODELS[DEFAULT_COLLISION_MODEL]
 
-def self_collision_path(gripper: GripperSpec) -> Path:
-    """The cached self-collision derivation of a gripper: ``assets/panda/self_collision_<gripper>.json``."""
-    return panda_dir() / f"self_collision_{gripper.name}.json"
+
+def self_collision_path(gripper: GripperSpec, collision: CollisionModel = _CAPSULES) -> Path:
+    """The cached self-collision derivation of a gripper and collision model: ``assets/panda/self_collision_<gripper>
+    .json`` for the capsules (the name it had before there were other models), ``..._<gripper>_<model>.json`` else."""
+    suffix = "" if collision.name == "capsules" else f"_{collision.name}"
+    return panda_dir() / f"self_collision_{gripper.name}{suffix}.json"
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,7 @@ class SelfCollision:
 
     Attributes:
       gripper: Gripper name.
+      collision: Robot collision model name (:mod:`sim.collision_models`).
       kept: Geom-name pairs tested for self-collision.
       adjacent: Excluded: geoms of consecutive Panda links.
       always: Excluded: in contact in at least ``always_fraction`` of the samples.
@@ -48,6 +55,7 @@ class SelfCollision:
     """
 
     gripper: str
+    collision: str
     kept: tuple[tuple[str, str], ...]
     adjacent: tuple[tuple[str, str], ...]
     always: tuple[tuple[str, str], ...]
@@ -62,6 +70,7 @@ class SelfCollision:
         """A JSON-serialisable dict."""
         return {
             "gripper": self.gripper,
+            "collision": self.collision,
             "generated_by": "plan.self_collision_pairs.derive_self_collision (python -m plan.self_collision_pairs)",
             "n_samples": self.n_samples,
             "seed": self.seed,
@@ -78,6 +87,7 @@ class SelfCollision:
         """Inverse of :meth:`to_json`."""
         return SelfCollision(
             gripper=raw["gripper"],
+            collision=raw["collision"],
             kept=tuple((a, b) for a, b, _ in raw["kept"]),
             adjacent=tuple(tuple(p) for p in raw["adjacent"]),
             always=tuple(tuple(p) for p in raw["always"]),
@@ -97,6 +107,7 @@ def is_robot_geom(name: str) -> bool:
 
 def derive_self_collision(
     gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER],
+    collision: CollisionModel = _CAPSULES,
     n_samples: int = 20_000,
     seed: int = 0,
     near_distance: float = 0.02,
@@ -106,12 +117,13 @@ def derive_self_collision(
 
     Args:
       gripper: Gripper variant.
+      collision: Robot collision model.
       n_samples: Number of configurations.
       seed: Seed of the ``np.random.Generator`` drawing them.
       near_distance: A pair that never comes closer than this (m) is excluded as "never".
       always_fraction: A pair in contact in at least this fraction of samples is excluded as "always".
     """
-    spec = robot_spec(gripper)
+    spec = robot_spec(gripper, collision)
     for g in spec.geoms:
         if g.contype or g.conaffinity:
             g.contype, g.conaffinity = 1, 1
@@ -160,6 +172,7 @@ def derive_self_collision(
             frac.append(float(hit[a, b]) / n_samples)
     return SelfCollision(
         gripper=gripper.name,
+        collision=collision.name,
         kept=tuple(kept),
         adjacent=tuple(adjacent),
         always=tuple(always),
@@ -173,21 +186,28 @@ def derive_self_collision(
 
 
 @functools.lru_cache(maxsize=8)
-def self_collision(gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]) -> SelfCollision:
-    """The self-collision pairs of a gripper: from the cached JSON if present, else derived now (cached)."""
-    path = self_collision_path(gripper)
+def self_collision(
+    gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER], collision: CollisionModel = _CAPSULES
+) -> SelfCollision:
+    """The self-collision pairs of a gripper and collision model: from the cached JSON if present, else derived now
+    (cached)."""
+    path = self_collision_path(gripper, collision)
     if path.is_file():
         return SelfCollision.from_json(json.loads(path.read_text()))
-    return derive_self_collision(gripper)
+    return derive_self_collision(gripper, collision)
 
 
-def write_self_collision_files(grippers: Sequence[GripperSpec] = tuple(GRIPPERS.values())) -> list[Path]:
-    """Derives and writes ``assets/panda/self_collision_<gripper>.json`` per gripper; returns the paths."""
+def write_self_collision_files(
+    grippers: Sequence[GripperSpec] = tuple(GRIPPERS.values()),
+    collisions: Sequence[CollisionModel] = tuple(COLLISION_MODELS.values()),
+) -> list[Path]:
+    """Derives and writes :func:`self_collision_path` per gripper and collision model; returns the paths."""
     paths = []
     for g in grippers:
-        path = self_collision_path(g)
-        path.write_text(json.dumps(derive_self_collision(g).to_json(), indent=1) + "\n")
-        paths.append(path)
+        for c in collisions:
+            path = self_collision_path(g, c)
+            path.write_text(json.dumps(derive_self_collision(g, c).to_json(), indent=1) + "\n")
+            paths.append(path)
     self_collision.cache_clear()
     return paths
 

@@ -65,6 +65,21 @@ def _assets_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _assets_panda_collision(args: argparse.Namespace) -> int:
+    from sim import panda_collision
+
+    meta = panda_collision.build(max_faces=args.max_faces or panda_collision.MAX_HULL_FACES)
+    print(f"{'link':<6} {'mesh faces':>10} {'mesh/hull vol':>13} {'faces':>5} {'shrink mm':>9}")
+    for link, st in meta["links"].items():
+        print(
+            f"{link:<6} {st['mesh_faces']:>10} {st['fill_ratio']:>13.3f} {st['faces']:>5} "
+            f"{1000 * st['shrink_max_m']:>9.2f}"
+        )
+    src = meta["source"]
+    print(f"source: {src['package']} {src['version']} ({src['licence']})")
+    return 0
+
+
 def _assets_list(args: argparse.Namespace) -> int:
     from sim import objects
 
@@ -323,6 +338,19 @@ def build_parser() -> argparse.ArgumentParser:
         "count (default 20000; the YCB meshes have 16384)",
     )
     ab.set_defaults(func=_assets_build)
+    apc = asub.add_parser(
+        "panda-collision",
+        help="the Panda's link collision meshes (pybullet_data, as the original planned with) -> one convex hull "
+        "per link under assets/panda/collision/ (needs pybullet: pip install -e '.[assets]')",
+    )
+    apc.add_argument(
+        "--max-faces",
+        type=int,
+        action=bounded(4),
+        metavar="N",
+        help="decimate a hull of more faces to N (default 320: only link6's 516-face hull is decimated)",
+    )
+    apc.set_defaults(func=_assets_panda_collision)
     al = asub.add_parser("list", help="list registered object classes")
     al.set_defaults(func=_assets_list)
 

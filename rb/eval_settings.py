@@ -135,8 +135,12 @@ def check_settings(spec: EvalSpec) -> None:
 
 
 def _upgrade_settings(before: dict[str, Any], out: Path) -> dict[str, Any]:
-    """Settings of the first format (every method's block inside ``config``) in today's: the blocks of the
-    methods that have results become that method's settings."""
+    """Settings of earlier formats in today's: a folder written before the robot had a choice of collision
+    models ran with its capsules (``config.robot_collision``); in the first format (every method's block inside
+    ``config``) the blocks of the methods that have results become that method's settings."""
+    config = before.get("config")
+    if isinstance(config, dict) and "robot_collision" not in config:
+        before = {**before, "config": {**config, "robot_collision": "capsules"}}
     if "methods" in before:
         return before
     config = dict(before["config"])

@@ -138,8 +138,13 @@ def unit_worker(unit: Unit) -> dict[str, Any]:
     t = unit.task
     try:
         p = load_pile(t.pile_seed, *_WORKER_STATE["piles"])
+        config = _WORKER_STATE["config"]
         ts = task.build_task_scene(
-            task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=p, shelf_config=_WORKER_STATE["shelf"]
+            task.Task(t.pile_seed, t.face, t.target),
+            unit.gripper,
+            pile=p,
+            shelf_config=_WORKER_STATE["shelf"],
+            collision=config.robot_collision,
         )
     except Exception as e:
         return _error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)

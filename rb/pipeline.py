@@ -43,6 +43,7 @@ from rbcore.errors import ConfigError, unknown
 from rbcore.world import PILE_CENTER_XY
 from sim import drops, raycast, shelf
 from sim import objects as object_registry
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL
 from sim.grippers import GripperSpec
 from sim.robot import HOME_Q
 from sim.suction import Suction
@@ -71,6 +72,9 @@ def default_config() -> ConfigDict:
     """Pipeline settings (each part's config is nested)."""
     c = ConfigDict()
     c.scene = "geometry"  # see SCENES and the module docstring
+    # The Panda's link geometry in planning and execution (sim.collision_models: "capsules" or "meshes"); the task
+    # scene is built with it (sim.task.build_task_scene(..., collision=...)) and run_task refuses one that is not.
+    c.robot_collision = DEFAULT_COLLISION_MODEL
     c.start = "camera"  # "camera": TCP at camera_tcp pointing down (the original's start); "home": HOME_Q
     c.camera_tcp = (*PILE_CENTER_XY, 0.6)  # m, above the pile centre
     c.grasps = grasp_config()
@@ -85,9 +89,12 @@ def default_config() -> ConfigDict:
 
 
 def validate_config(c: ConfigDict) -> None:
-    """Raises ConfigError for an unknown scene, start or pick-check mode, or a screen pool out of order."""
+    """Raises ConfigError for an unknown scene, start, robot collision model or pick-check mode, or a screen pool
+    out of order."""
     if c.scene not in SCENES:
         raise ConfigError(unknown("planning scene", c.scene, SCENES))
+    if c.robot_collision not in COLLISION_MODELS:
+        raise ConfigError(unknown("robot collision model", c.robot_collision, COLLISION_MODELS))
     if c.start not in STARTS:
         raise ConfigError(unknown("start configuration", c.start, STARTS))
     if c.primitives.pick_checks not in primitives.PICK_CHECKS:
@@ -225,6 +232,7 @@ def _context(
         static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
         pile_objects=tuple((ts.world.object_classes[i], poses[i]) for i in others) if geometry else (),
         shelf_config=ts.shelf_config,
+        collision=ts.collision,
     )
     prim = run.config.primitives
     config = prim if ik_restarts is None else _with_restarts(prim, ik_restarts)
@@ -290,6 +298,11 @@ def run_task(
     plan_method = None if method is None else reorient_methods.method(method)
     if plan_method is None and not try_direct:
         raise ConfigError("run_task needs a method or try_direct")
+    if ts.collision.name != c.robot_collision:
+        raise ConfigError(
+            f"the task scene's robot collides as {ts.collision.name!r}, the config's robot_collision is "
+            f"{c.robot_collision!r}; build the scene with build_task_scene(..., collision=config.robot_collision)"
+        )
     rng = np.random.default_rng(seed)
     q_start = start_configuration(ts.gripper, c)
     d = ts.new_data(q_start)

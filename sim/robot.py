@@ -9,6 +9,8 @@ import mujoco
 import numpy as np
 
 from rbcore.paths import panda_dir
+from sim import panda_collision
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel
 from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
 
 N_JOINTS = 7
@@ -73,20 +75,31 @@ def dh_flange(q: np.ndarray) -> np.ndarray:
     return dh_transforms(q)[-1]
 
 
-def robot_spec(g: GripperSpec = GRIPPERS[DEFAULT_GRIPPER]) -> mujoco.MjSpec:
+# How each collision model turns the parsed panda.xml (capsules as written) into its own.
+_COLLISION_EDITS = {
+    "capsules": lambda panda: None,
+    "meshes": panda_collision.use_link_hulls,
+}
+
+
+def robot_spec(
+    g: GripperSpec = GRIPPERS[DEFAULT_GRIPPER],
+    collision: CollisionModel = COLLISION_MODELS[DEFAULT_COLLISION_MODEL],
+) -> mujoco.MjSpec:
     """A world spec holding the Panda (prefix ``panda/``) with gripper ``g`` (prefix ``gripper/``) on its flange.
 
     The robot base is at the world origin. Sites: ``panda/flange`` and ``gripper/tcp`` (z = suction axis);
-    the suction surface geom is ``gripper/cup``; the gripper root body is ``gripper/base``.
+    the suction surface geom is ``gripper/cup``; the gripper root body is ``gripper/base``. ``collision`` picks
+    the links' collision geometry (:mod:`sim.collision_models`): the capsules ``panda/link<i>_c<k>``, or the
+    hulls ``panda/link<i>_hull`` with the capsules kept as mass carriers only (:mod:`sim.panda_collision`);
+    masses, inertias and kinematics are the same under both.
     """
     world = mujoco.MjSpec()
     world.modelname = f"panda_{g.name}"
     world.compiler.autolimits = True
-    world.attach(
-        mujoco.MjSpec.from_file(str(panda_dir() / "panda.xml")),
-        prefix="panda/",
-        frame=world.worldbody.add_frame(),
-    )
+    panda = mujoco.MjSpec.from_file(str(panda_dir() / "panda.xml"))
+    _COLLISION_EDITS[collision.name](panda)
+    world.attach(panda, prefix="panda/", frame=world.worldbody.add_frame())
     flange = world.body("panda/flange")
     world.attach(mujoco.MjSpec.from_file(str(panda_dir() / g.mjcf)), prefix="gripper/", frame=flange.add_frame())
     return world

@@ -15,6 +15,7 @@ from ml_collections import ConfigDict
 from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import robot as robot_lib
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel
 from sim.grippers import GripperSpec
 from sim.robot import STATIC_BITS
 
@@ -116,10 +117,15 @@ def _add_box(spec: mujoco.MjSpec, name: str, center, half, rgba, friction: float
     )
 
 
-def new_world_spec(config: ConfigDict | None = None, gripper: GripperSpec | None = None) -> mujoco.MjSpec:
-    """An empty world spec with physics options, lights, the table and (if ``gripper``) the robot."""
+def new_world_spec(
+    config: ConfigDict | None = None,
+    gripper: GripperSpec | None = None,
+    collision: CollisionModel = COLLISION_MODELS[DEFAULT_COLLISION_MODEL],
+) -> mujoco.MjSpec:
+    """An empty world spec with physics options, lights, the table and (if ``gripper``) the robot, whose links
+    collide as ``collision`` (:func:`sim.robot.robot_spec`)."""
     c = config or default_config()
-    spec = robot_lib.robot_spec(gripper) if gripper is not None else mujoco.MjSpec()
+    spec = robot_lib.robot_spec(gripper, collision) if gripper is not None else mujoco.MjSpec()
     spec.modelname = "reorientbot"
     spec.option.timestep = c.timestep
     spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{c.integrator.upper()}")

@@ -18,6 +18,7 @@ from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
 from sim import pile as pile_lib
 from sim import pile_dataset, raycast, scene, shelf
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel, as_collision_model
 from sim.grippers import GripperSpec, as_gripper
 
 MIN_VISIBILITY = 0.95
@@ -76,6 +77,8 @@ class TaskScene:
       target: Instance index of the target object.
       gripper: The gripper.
       shelf_config: The shelf's config (None: :func:`sim.shelf.default_config`); planning models use it too.
+      collision: The robot's collision model in ``world``; planning models of the task use it too, so that plans
+        are checked against the geometry they are executed with.
     """
 
     task: Task
@@ -85,6 +88,7 @@ class TaskScene:
     target: int
     gripper: GripperSpec
     shelf_config: ConfigDict | None = None
+    collision: CollisionModel = COLLISION_MODELS[DEFAULT_COLLISION_MODEL]
 
     @property
     def target_class(self) -> str:
@@ -165,19 +169,22 @@ def build_task_scene(
     pile: pile_lib.Pile | None = None,
     pile_dir: Path | None = None,
     shelf_config: ConfigDict | None = None,
+    collision: CollisionModel | str = COLLISION_MODELS[DEFAULT_COLLISION_MODEL],
 ) -> TaskScene:
     """Builds the world of a task: robot with ``gripper``, table, pile, shelf, and the row of the target's class.
 
-    ``gripper`` is a spec or a registry name (resolved first: an unknown name fails before any pile is made).
+    ``gripper`` and ``collision`` (the robot's collision model, :mod:`sim.collision_models`) are specs or registry
+    names (resolved first: an unknown name fails before any pile is made).
     """
     g = as_gripper(gripper)
+    cm = as_collision_model(collision)
     p = pile if pile is not None else load_or_make_pile(task.pile_seed, pile_dir)
     target = choose_target(p, task)
     goal = shelf.shelf_goal(p.classes[target], task.face, shelf_config, np.random.default_rng([task.pile_seed, target]))
-    spec = scene.new_world_spec(gripper=g)
+    spec = scene.new_world_spec(gripper=g, collision=cm)
     shelf.add_shelf(spec, shelf_config)
     slots = [scene.ObjectSlot(c, pose) for c, pose in zip(p.classes, p.poses, strict=True)]
     slots += [scene.ObjectSlot(goal.class_name, pose) for pose in goal.row_poses]
     scene.add_objects(spec, slots, g)
     world = scene.compile_world(spec, slots, g)
-    return TaskScene(Task(task.pile_seed, task.face, target), p, goal, world, target, g, shelf_config)
+    return TaskScene(Task(task.pile_seed, task.face, target), p, goal, world, target, g, shelf_config, cm)

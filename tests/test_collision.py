@@ -15,6 +15,7 @@ from plan.planning_scene import Box, PlanningScene, pile_heightmap
 from plan.self_collision_pairs import derive_self_collision, self_collision, self_collision_path
 from rbcore.geometry import quat_from_two_vectors
 from sim import scene
+from sim.collision_models import COLLISION_MODELS
 from sim.grippers import GRIPPERS
 from sim.robot import HOME_Q, JOINT_LIMITS
 
@@ -164,17 +165,19 @@ def test_held_object(ik):
     assert cc.check(q, margin=0.0).valid
 
 
+@pytest.mark.parametrize("collision", sorted(COLLISION_MODELS))
 @pytest.mark.parametrize("gripper", ["i_shape", "l_shape"])
-def test_self_collision_file_is_reproducible(gripper):
-    g = GRIPPERS[gripper]
-    path = self_collision_path(g)
-    assert path.name == f"self_collision_{gripper}.json"
+def test_self_collision_file_is_reproducible(gripper, collision):
+    g, c = GRIPPERS[gripper], COLLISION_MODELS[collision]
+    path = self_collision_path(g, c)
+    assert path.name == f"self_collision_{gripper}{'' if collision == 'capsules' else '_' + collision}.json"
     assert path.is_file(), f"missing {path}; run python -m plan.self_collision_pairs"
-    assert json.loads(path.read_text()) == derive_self_collision(g).to_json()
-    sc = self_collision(g)
-    assert sc.gripper == gripper
+    assert json.loads(path.read_text()) == derive_self_collision(g, c).to_json()
+    sc = self_collision(g, c)
+    assert (sc.gripper, sc.collision) == (gripper, collision)
     assert len(sc.kept) == len(sc.hit_fraction) > 10
-    assert ("panda/link6_c0", "panda/link7_c0") in sc.adjacent
+    suffix = "c0" if collision == "capsules" else "hull"
+    assert (f"panda/link6_{suffix}", f"panda/link7_{suffix}") in sc.adjacent
     assert all(0.0 <= f < sc.always_fraction for f in sc.hit_fraction)
 
 

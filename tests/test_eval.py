@@ -197,6 +197,21 @@ def test_settings_of_the_first_format_are_upgraded(tmp_path):
     assert saved["methods"]["reorientbot"]["top_k"] == 10 and "methods" not in saved["config"]
 
 
+def test_a_folder_of_the_capsules_resumes_but_refuses_the_meshes(tmp_path):
+    """Folders written before the robot had collision models ran with the capsules; the model is part of them."""
+    from dataclasses import replace
+
+    spec = _spec(tmp_path)
+    old = json.loads(json.dumps(eval_settings._settings(spec)))
+    del old["config"]["robot_collision"]
+    (tmp_path / "settings.json").write_text(json.dumps(old))
+    eval_settings.check_settings(spec)  # the default (capsules) resumes it
+    meshes = pipeline.default_config()
+    meshes.robot_collision = "meshes"
+    with pytest.raises(ConfigError, match="config differ"):
+        eval_settings.check_settings(replace(spec, config=meshes))
+
+
 def test_report_only_writes_the_report_of_every_record_and_runs_nothing(tmp_path, capsys):
     out = tmp_path / "ev"
     assert cli.main(["eval", "--out", str(out), "--report-only"]) == 2

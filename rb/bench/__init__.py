@@ -5,7 +5,8 @@
 dict, stamped with its name, the date and the machine. Figures are recorded in docs/BENCHMARKS.md with the card,
 command and date; nothing here asserts a timing. The family modules import JAX, MuJoCo and the project's floors
 inside their functions, so that listing the benchmarks (every ``rb`` start) stays cheap; the ``--gripper`` options
-read the gripper registry of :mod:`sim.grippers`, which imports neither.
+read the gripper registry of :mod:`sim.grippers` (``--collision`` that of :mod:`sim.collision_models`), which
+import neither.
 """
 
 import json
@@ -27,6 +28,7 @@ from rb.bench import (
 )
 from rb.bench.registry import Arg, Benchmark, Script, arg, stamp
 from rbcore.errors import ConfigError, unknown
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, collision_model
 from sim.grippers import DEFAULT_GRIPPER, gripper
 
 __all__ = ["BENCHMARKS", "SCRIPTS", "Arg", "Benchmark", "Script", "get", "listing", "main", "run"]
@@ -156,6 +158,12 @@ BENCHMARKS: dict[str, Benchmark] = {
                 arg("--n-ik", "IK poses per gripper and mode", type=int, default=1000, action=_COUNT),
                 arg("--n-checks", "collision checks", type=int, default=20000, action=_COUNT),
                 arg("--n-queries", "RRT-Connect queries", type=int, default=20, action=_COUNT),
+                arg(
+                    "--collision",
+                    f"the robot's collision model: {', '.join(COLLISION_MODELS)} (default {DEFAULT_COLLISION_MODEL})",
+                    default=DEFAULT_COLLISION_MODEL,
+                    type=collision_model,
+                ),
             ),
         ),
         Benchmark(

@@ -7,18 +7,20 @@ import time
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from sim.collision_models import CollisionModel
     from sim.grippers import GripperSpec
 
 
-def bench_plan(n_ik: int, n_checks: int, n_queries: int) -> dict:
+def bench_plan(n_ik: int, n_checks: int, n_queries: int, collision: "CollisionModel") -> dict:
     """IK of every gripper (``n_ik`` poses per mode), ``n_checks`` collision checks and ``n_queries`` RRT-Connect
-    queries in a fixed scene (:func:`_scene`)."""
+    queries in a fixed scene (:func:`_scene`), the robot colliding as ``collision``."""
     from sim.grippers import GRIPPERS
 
     return {
+        "robot_collision": collision.name,
         "ik": {name: bench_ik(g, n_ik) for name, g in GRIPPERS.items()},
-        "collision": bench_checks(n_checks),
-        "planning": bench_queries(n_queries),
+        "collision": bench_checks(n_checks, collision),
+        "planning": bench_queries(n_queries, collision),
     }
 
 
@@ -45,8 +47,9 @@ def bench_ik(gripper: "GripperSpec", n: int, seed: int = 0) -> dict:
     return out
 
 
-def _scene():
-    """A fixed planning scene: a wall and two raised blocks of height field standing in for a pile."""
+def _scene(collision: "CollisionModel"):
+    """A fixed planning scene: a wall and two raised blocks of height field standing in for a pile, the robot
+    colliding as ``collision``."""
     import numpy as np
 
     from plan.planning_scene import Box, PlanningScene
@@ -54,17 +57,17 @@ def _scene():
     hm = np.zeros((128, 128), np.float32)
     hm[30:70, 40:90] = 0.12
     hm[80:100, 20:60] = 0.06
-    return PlanningScene(heightmap=hm, boxes=(Box("wall", (0.5, 0.0, 0.15), (0.2, 0.02, 0.15)),))
+    return PlanningScene(heightmap=hm, boxes=(Box("wall", (0.5, 0.0, 0.15), (0.2, 0.02, 0.15)),), collision=collision)
 
 
-def bench_checks(n: int, seed: int = 0) -> dict:
+def bench_checks(n: int, collision: "CollisionModel", seed: int = 0) -> dict:
     """Collision checks per second at uniform random configurations (shelf, pile height field, wall)."""
     import numpy as np
 
     from plan.collision import CollisionChecker
     from sim.robot import JOINT_LIMITS
 
-    cc = CollisionChecker(_scene())
+    cc = CollisionChecker(_scene(collision))
     qs = np.random.default_rng(seed).uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 7))
     t0 = time.perf_counter()
     valid = [cc.is_valid_unbounded(q) for q in qs]
@@ -72,7 +75,7 @@ def bench_checks(n: int, seed: int = 0) -> dict:
     return {"checks_per_s": n / dt, "us_per_check": 1e6 * dt / n, "valid_fraction": float(np.mean(valid))}
 
 
-def bench_queries(n: int, seed: int = 0) -> dict:
+def bench_queries(n: int, collision: "CollisionModel", seed: int = 0) -> dict:
     """RRT-Connect queries between random collision-free cup-down configurations around the wall and pile."""
     import numpy as np
 
@@ -82,7 +85,7 @@ def bench_queries(n: int, seed: int = 0) -> dict:
 
     down = quat_from_two_vectors(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))
     rng = np.random.default_rng(seed)
-    ctx = MotionContext.for_scene(_scene(), rng)
+    ctx = MotionContext.for_scene(_scene(collision), rng)
     cc, ik, planner = ctx.checker, ctx.ik, ctx.planner
     times: list[float] = []
     lengths: list[float] = []
