@@ -172,3 +172,17 @@ def test_the_execution_world_takes_the_model():
     assert (m.geom_contype[gid], m.geom_conaffinity[gid]) == robot.ROBOT_BITS
     with pytest.raises(KeyError):
         scene.new_world_spec(gripper=g).compile().geom("panda/link7_hull")
+
+
+def test_a_rebuild_writes_the_shipped_bytes(tmp_path):
+    """``rb assets panda-collision`` is deterministic: from the same pybullet, the shipped files byte for byte."""
+    pytest.importorskip("pybullet_data")
+    import importlib.metadata
+
+    shipped = panda_collision.collision_dir()
+    if importlib.metadata.version("pybullet") != panda_collision.load_meta()["source"]["version"]:
+        pytest.skip("another pybullet than the one the hulls were built from")
+    panda_collision.build(tmp_path, log=lambda line: None)
+    for path in sorted(shipped.iterdir()):
+        assert (tmp_path / path.name).read_bytes() == path.read_bytes(), path.name
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in shipped.iterdir())
