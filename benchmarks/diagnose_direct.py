@@ -37,6 +37,7 @@ def _funnel(args: tuple[int, "GripperSpec", str, str | None, str]) -> list[tuple
     """(task, target class, furthest stage) for the three faces of one task seed."""
     from plan import primitives
     from rb import eval_tasks, pipeline, task_execution
+    from rbcore.errors import SceneError
     from rbcore.geometry import pose_mul
     from sim import shelf, task
     from sim.robot import HOME_Q
@@ -44,7 +45,10 @@ def _funnel(args: tuple[int, "GripperSpec", str, str | None, str]) -> list[tuple
     seed, gripper, own_dir, pile_dir, collision = args
     pile_seed = eval_tasks.FIRST_EVAL_PILE + seed
     p = eval_tasks.load_pile(pile_seed, pile_dir, own_dir)
-    target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
+    try:
+        target = task.choose_target(p, task.Task(pile_seed, shelf.FACES[0]))
+    except SceneError:  # no visible target: not a task of the evaluation (rb eval leaves the seed out too)
+        return []
     out = []
     for face in shelf.FACES:
         ts = task.build_task_scene(task.Task(pile_seed, face, target), gripper, pile=p, collision=collision)
