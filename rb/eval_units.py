@@ -138,7 +138,11 @@ def unit_worker(unit: Unit, pile) -> dict[str, Any]:
     t = unit.task
     try:
         ts = task.build_task_scene(
-            task.Task(t.pile_seed, t.face, t.target), unit.gripper, pile=pile, shelf_config=_WORKER_STATE["shelf"]
+            task.Task(t.pile_seed, t.face, t.target),
+            unit.gripper,
+            pile=pile,
+            shelf_config=_WORKER_STATE["shelf"],
+            collision=_WORKER_STATE["config"].robot_collision,
         )
     except Exception as e:
         return error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
