@@ -100,11 +100,12 @@ def _method_block(spec: EvalSpec, name: str, methods: dict[str, Any]) -> dict[st
 
     block = reorient_methods.method_settings(name, methods)
     if reorient_methods.base_method(name) == "reorientbot":
-        from learn.scorer import META_FILE, default_dir
+        from learn.scorer import META_FILE
+        from rb.selection import scorer_dir
 
         def checksum(kind: str, g: GripperSpec) -> str:  # read afresh: the loaded scorers are cached per folder
-            d = Path(block["scorers"]) / f"{kind}_{g.name}" if block["scorers"] else default_dir(kind, g)
-            return str(json.loads((d / META_FILE).read_text())["weights_sha256"])
+            meta = scorer_dir(kind, g, str(block["scorers"])) / META_FILE
+            return str(json.loads(meta.read_text())["weights_sha256"])
 
         block["scorer_weights"] = {
             g.name: {k: checksum(k, g) for k in ("pickable", "reorientable")} for g in spec.grippers

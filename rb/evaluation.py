@@ -121,17 +121,18 @@ def _pool_map(ex: Executor, fn, items: Sequence[tuple], initializer=None, initar
 def _unit_args(spec: EvalSpec, todo: list[Unit]) -> tuple[list[tuple[Unit, Any]], list[dict[str, Any]]]:
     """(unit, pile) for the units whose pile reads, and the error records of those whose pile does not."""
     piles: dict[int, Any] = {}
+    pile_dir, own_dir = _pile_dirs(spec)
     args, errors = [], []
     for u in todo:
         seed = u.task.pile_seed
         if seed not in piles:
             try:
-                piles[seed] = existing_pile(seed, *_pile_dirs(spec))
+                piles[seed] = existing_pile(seed, pile_dir, own_dir)
             except Exception as e:  # recorded per unit, as a unit that raises is
                 piles[seed] = f"{type(e).__name__}: {e}"
         p = piles[seed]
         if p is None or isinstance(p, str):
-            errors.append(error_record(u, p or f"pile {seed} is missing from {_pile_dirs(spec)[1]}", 0.0))
+            errors.append(error_record(u, p or f"pile {seed} is missing from {own_dir}", 0.0))
         else:
             args.append((u, p))
     return args, errors

@@ -318,9 +318,9 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
             rated = set(goal_order)
             rest = [i for i in range(len(job.goal)) if i not in rated]
             return ReorientChoice(plan, R, (*goal_order, *rest), k + 1, sel, screened)
-    how = {True: "that passed the regrasp screen", False: "planned unscreened: none passed the screen", None: ""}
+    how = {True: " that passed the regrasp screen", False: " planned unscreened (none passed the screen)", None: ""}
     return NoReorientation(
-        "reorient_plan", f"none of the {len(sel.poses)} poses {how[screened]} could be reached and put down", screened
+        "reorient_plan", f"none of the {len(sel.poses)} poses{how[screened]} could be reached and put down", screened
     )
 
 

@@ -108,6 +108,14 @@ class Selection:
         )
 
 
+def scorer_dir(kind: str, gripper: GripperSpec, folder: str = "") -> Path:
+    """Where the ``kind`` scorer of a gripper is read from: ``folder/<kind>_<gripper>``, or the shipped default
+    (:func:`learn.scorer.default_dir`) when ``folder`` is empty."""
+    from learn.scorer import default_dir
+
+    return Path(folder) / f"{kind}_{gripper.name}" if folder else default_dir(kind, gripper)
+
+
 @functools.lru_cache(maxsize=8)
 def load_scorers(gripper: GripperSpec, folder: str = ""):
     """(pickable, reorientable) :class:`learn.scorer.Scorer` of a gripper, from ``folder`` or the shipped defaults.
@@ -122,7 +130,7 @@ def load_scorers(gripper: GripperSpec, folder: str = ""):
     root = Path(folder)
     out = []
     for kind in ("pickable", "reorientable"):
-        path = root / f"{kind}_{gripper.name}"
+        path = scorer_dir(kind, gripper, folder)
         if not (path / META_FILE).is_file():
             raise ModelError(
                 f"no {kind} scorer for the {gripper.name} gripper in {root} (looked for {path / META_FILE}); make it "
