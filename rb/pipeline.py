@@ -89,8 +89,8 @@ def default_config() -> ConfigDict:
 
 
 def validate_config(c: ConfigDict) -> None:
-    """Raises ConfigError for an unknown scene, start, robot collision model or pick-check mode, or a screen pool
-    out of order."""
+    """Raises ConfigError for an unknown scene, start, robot collision model, pick-check mode or learned ranking,
+    or a screen pool out of order."""
     if c.scene not in SCENES:
         raise ConfigError(unknown("planning scene", c.scene, SCENES))
     if c.robot_collision not in COLLISION_MODELS:
@@ -100,6 +100,10 @@ def validate_config(c: ConfigDict) -> None:
     if c.primitives.pick_checks not in primitives.PICK_CHECKS:
         raise ConfigError(unknown("pick check mode", c.primitives.pick_checks, primitives.PICK_CHECKS))
     r = c.methods.reorientbot
+    from rb.selection import RANKS
+
+    if r.rank not in RANKS:
+        raise ConfigError(unknown("methods.reorientbot.rank", r.rank, RANKS))
     if not 1 <= r.screen_pool <= r.screen_pool_max:
         raise ConfigError(
             "methods.reorientbot: need 1 <= screen_pool <= screen_pool_max, "

@@ -359,6 +359,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "reorientbot_no_screen": ("reorientbot", {"screen_regrasp": False}),
     "reorientbot_no_fallback": ("reorientbot", {"screen_fallback": False}),
     "reorientbot_wide_screen": ("reorientbot", {"screen_pool_max": 480}),
+    "reorientbot_validity_rank": ("reorientbot", {"rank": "validity"}),  # the paper's rule alone
+    "reorientbot_joint": ("reorientbot", {"rank": "joint"}),
 }
 
 

@@ -8,9 +8,10 @@
 3. **Reorientable**: the pile grasps the caller found pickable (whether a pile grasp can be picked does not depend
    on the candidate, so it is checked exactly, once, rather than predicted), up to ``n_pick_grasps`` of them, x the
    kept candidates; a pair's validity is graspable x placable x reorientable; a candidate's validity is that of its
-   best grasp. The ``top_k`` best candidates are kept and, with ``use_length``, tried in the order of their
-   predicted trajectory length (the paper's rule; the released code left the length head unused and tried them by
-   validity).
+   best grasp. The ``top_k`` best candidates (by validity; with ``rank = "joint"``, or ``"widen"`` when none of
+   them is valid, by validity x pickability over more candidates) are kept and, with ``use_length``, tried in the
+   order of their predicted trajectory length (the paper's rule; the released code left the length head unused
+   and tried them by validity).
 4. **Regrasp screen** (``screen_regrasp``, beyond the paper): the ``screen_pool`` best candidates by validity are
    returned instead, and the method (:func:`rb.reorient_methods.plan_reorientbot`) settles each in the labels' drop
    world, in that order, keeping it only when one of its best-rated goal grasps passes the regrasp label's test from
@@ -40,12 +41,23 @@ from plan.grasps import GraspSet
 from rbcore.errors import ModelError
 from sim.grippers import GripperSpec
 
+RANKS = ("validity", "joint", "widen")
+
 
 def default_config() -> ConfigDict:
     """Sizes of the selection (the paper's)."""
     c = ConfigDict()
     c.n_goal_grasps = 8  # the paper's 32 cost several times as much scoring (docs/BENCHMARKS.md, scoring time)
     c.top_pickable = 1000
+    # How the kept candidates are ranked: "validity" (the paper's: the reorientable validity of the best pile
+    # grasp), "joint" (that validity x the mean pickable probability, over the widen_pickable best by
+    # pickability), or "widen" (the paper's, unless no candidate of the top_pickable reaches widen_below validity:
+    # then "joint"). Among the top_pickable best by pickability (all near 1 on many tasks) none may be placable
+    # with the pile grasps at hand: a box grasped on its top face cannot be put down top face down. "widen" won
+    # 9 / 9 tasks and lost none against "validity" on task seeds 0-59 (I / L; docs/BENCHMARKS.md, "Placable").
+    c.rank = "widen"
+    c.widen_below = 0.1
+    c.widen_pickable = 4000
     c.use_pickable = True  # off: top_pickable candidates drawn at random (the ablation of the pickable filter)
     c.n_pick_grasps = 32
     c.top_k = 10
@@ -82,6 +94,8 @@ class Selection:
       all_poses: (N, 7) every candidate scored.
       all_pickable: (N,) their mean pickable probability (for pictures of the selection).
       scoring_time: Wall-clock seconds of the two scorers.
+      widened: Whether the candidates were ranked jointly over ``widen_pickable`` (``rank`` "joint", or "widen"
+        after none of the ``top_pickable`` reached ``widen_below``).
     """
 
     poses: np.ndarray
@@ -93,6 +107,7 @@ class Selection:
     all_poses: np.ndarray
     all_pickable: np.ndarray
     scoring_time: float
+    widened: bool = False
 
     def take(self, rows: Sequence[int]) -> Selection:
         """The selection of these rows only (e.g. in the order they were tried), every candidate kept."""
@@ -193,20 +208,33 @@ def select(
         keep = np.sort(rng.permutation(n_c)[: int(c.top_pickable)])
     psel = usable[_subset(len(usable), int(c.n_pick_grasps), rng)]
     emb_r = reorientable.encode_scene(scene_heightmap)
-    n, m = len(keep), len(psel)
-    s = reorientable.score(
-        emb_r,
-        class_name,
-        T_world_obj,
-        np.repeat(cands.poses[keep], m, axis=0),
-        np.tile(picks.points[psel], (n, 1)),
-        np.tile(-picks.normals[psel], (n, 1)),
-    )
-    V = s.validity.reshape(n, m)
-    L = np.asarray(s.length).reshape(n, m)
+    m = len(psel)
+
+    def validity(keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, m) validity and predicted length of the kept candidates x the pile grasps."""
+        n = len(keep)
+        s = reorientable.score(
+            emb_r,
+            class_name,
+            T_world_obj,
+            np.repeat(cands.poses[keep], m, axis=0),
+            np.tile(picks.points[psel], (n, 1)),
+            np.tile(-picks.normals[psel], (n, 1)),
+        )
+        return np.asarray(s.validity).reshape(n, m), np.asarray(s.length).reshape(n, m)
+
+    joint = c.rank == "joint"
+    if joint:
+        keep = np.argsort(-mean_p, kind="stable")[: int(c.widen_pickable)]
+    V, L = validity(keep)
+    if c.rank == "widen" and c.use_pickable and V.max() < c.widen_below and len(keep) < n_c:
+        joint = True
+        keep = np.argsort(-mean_p, kind="stable")[: int(c.widen_pickable)]
+        V, L = validity(keep)
     best = V.argmax(axis=1)
-    v_best = V[np.arange(n), best]
-    top = np.argsort(-v_best, kind="stable")[: int(c.screen_pool_max if c.screen_regrasp else c.top_k)]
+    v_best = V[np.arange(len(keep)), best]
+    rank = v_best * mean_p[keep] if joint else v_best
+    top = np.argsort(-rank, kind="stable")[: int(c.screen_pool_max if c.screen_regrasp else c.top_k)]
     scoring = time.perf_counter() - t0
     rows = keep[top]
     sel = Selection(
@@ -219,6 +247,7 @@ def select(
         all_poses=cands.poses,
         all_pickable=mean_p,
         scoring_time=scoring,
+        widened=joint,
     )
     # Unscreened, the top_k are planned in the paper's order; screened, the method orders what passes.
     return sel if c.screen_regrasp else sel.take(trying_order(sel, range(len(top)), bool(c.use_length)))

@@ -78,6 +78,39 @@ def test_select_keeps_the_top_candidates_in_order(scene, use_length, screen):
     assert again is not None and np.array_equal(again.poses, s.poses)  # seeded, deterministic
 
 
+def test_the_joint_rank_orders_by_validity_times_pickability(scene):
+    ts, scene_hm, pile_hm, T0, goal, picks = scene
+    c = selection.default_config()
+    c.screen_regrasp = False
+    c.top_pickable, c.widen_pickable, c.top_k, c.use_length = 200, 600, 40, False
+    c.rank = "validity"  # the paper's rule
+    args = (ts.gripper, ts.target_class, scene_hm, pile_hm, T0, goal, picks)
+    paper = selection.select(*args, np.random.default_rng(1), c)
+    c.rank = "joint"
+    joint = selection.select(*args, np.random.default_rng(1), c)
+    assert paper is not None and joint is not None
+    product = joint.validity * joint.pickable
+    assert np.all(np.diff(product) <= 1e-6)  # tried best product first
+    # over more candidates than the paper's rule keeps, the best product is at least the paper's
+    assert product[0] >= (paper.validity * paper.pickable).max() - 1e-6
+    assert not np.array_equal(joint.poses, paper.poses)
+    assert joint.pickable.min() >= np.sort(joint.all_pickable)[-c.widen_pickable] - 1e-6
+    # "widen": the paper's rule while its best candidate reaches widen_below, else the joint rank
+    c.rank = "widen"
+    for below, same_as in ((0.0, paper), (1.01, joint)):
+        c.widen_below = below
+        widened = selection.select(*args, np.random.default_rng(1), c)
+        assert widened is not None and np.array_equal(widened.poses, same_as.poses)
+        assert widened.widened == (below > 0.5) and joint.widened and not paper.widened
+
+
+def test_an_unknown_rank_is_refused():
+    c = pipeline.default_config()
+    c.methods.reorientbot.rank = "random"
+    with pytest.raises(ConfigError, match=r"methods\.reorientbot\.rank 'random'; known: validity, joint, widen"):
+        pipeline.validate_config(c)
+
+
 def test_reorientbot_reorients_and_places(tmp_path):
     # Pile 1006, right face: direct pick-and-place fails; the learned selection's pose plans, settles and is placed.
     ts = task.build_task_scene(task.Task(1006, "right"), "i_shape")

@@ -188,12 +188,22 @@ def bench_selection(n: int, gripper: "GripperSpec", cores: int | None, repeats: 
             assert again is not None  # seeded: as the first call
             times.append(again.scoring_time)
         scoring.append(float(np.median(times)))
-        rows.append({"task": f"{k}:{t.face}", "candidates": len(first.all_poses), "scoring_s": float(np.median(times))})
+        rows.append(
+            {
+                "task": f"{k}:{t.face}",
+                "candidates": len(first.all_poses),
+                "widened": first.widened,
+                "scoring_s": float(np.median(times)),
+            }
+        )
     return {
         "gripper": gripper.name,
         "cores": len(os.sched_getaffinity(0)),
         "n_goal_grasps": int(sc.n_goal_grasps),
         "top_pickable": int(sc.top_pickable),
+        "rank": str(sc.rank),
+        "widen_pickable": int(sc.widen_pickable),
+        "tasks_widened": sum(bool(r["widened"]) for r in rows),
         "n_pick_grasps": int(sc.n_pick_grasps),
         "tasks": len(rows),
         "scoring_s_median": round(float(np.median(scoring)), 4) if scoring else None,
