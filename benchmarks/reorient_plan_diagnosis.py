@@ -42,7 +42,9 @@ def one(args: tuple[dict, str, dict]) -> dict:
     for name, block in config_raw.get("methods", {}).items():
         base = reorient_methods.base_method(name)
         if name == base:
-            config.methods[base].update(block)  # keys added since the folder was written keep their defaults
+            if base == "reorientbot" and "rank" not in block:
+                block = {**block, "rank": "validity"}  # a folder from before the choice of ranks ran the paper's
+            config.methods[base].update(block)  # other keys added since the folder was written keep their defaults
 
     from rest_fidelity import task_scene  # benchmarks/ is on the path of a script run from it
 
