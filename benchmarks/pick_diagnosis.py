@@ -58,7 +58,7 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
     """Reruns one record's task to its pile-grasp check and diagnoses every pile grasp."""
     rec, layout, config_raw, variants = args
     t0 = time.perf_counter()
-    from ml_collections import ConfigDict
+    from diagnosis.records import pipeline_config
 
     from plan import primitives
     from rb import pipeline, reorient_methods
@@ -66,12 +66,7 @@ def one(args: tuple[dict, str, dict, list[str]]) -> dict:
     from sim import pile as pile_lib
     from sim.robot import HOME_Q
 
-    config = ConfigDict(json.loads(json.dumps(config_raw["config"])))
-    config.methods = reorient_methods.default_config()
-    for name, block in config_raw.get("methods", {}).items():
-        base = reorient_methods.base_method(name)
-        if name == base:
-            config.methods[base] = ConfigDict(block)
+    config = pipeline_config(config_raw)
 
     from rest_fidelity import task_scene  # benchmarks/ is on the path of a script run from it
 
@@ -226,23 +221,15 @@ def main() -> None:
     ap.add_argument("--survey", action="store_true", help="also tabulate failures by target position over all tasks")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    from diagnosis.records import failed_records
+
     from rb.eval_units import read_results
 
     folder = Path(args.eval)
-    settings = json.loads((folder / "settings.json").read_text())
     variants = [v for v in args.variants.split(",") if v]
     if "base" not in variants:
         variants.insert(0, "base")
-    recs = []
-    for gripper in args.grippers.split(","):
-        recs += [
-            r
-            for r in read_results(folder / "results.jsonl")
-            if r["gripper"] == gripper
-            and r["method"] == args.method
-            and r["run_seed"] == args.seed
-            and r["failure_stage"] == "reorient_pick"
-        ][: args.n]
+    settings, recs = failed_records(folder, args.grippers.split(","), args.method, args.seed, "reorient_pick", args.n)
     t0 = time.perf_counter()
     jobs = [(r, settings["layout"], settings, variants) for r in recs]
     with spawn_pool(min(args.workers, 2)) as pool:

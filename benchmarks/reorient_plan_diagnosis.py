@@ -29,22 +29,14 @@ def one(args: tuple[dict, str, dict]) -> dict:
     """Reruns one record's task and diagnoses every transport that did not plan."""
     rec, layout, config_raw = args
     t0 = time.perf_counter()
-    from ml_collections import ConfigDict
+    from diagnosis.records import pipeline_config
 
     from plan import transport as transport_lib
     from plan.grasps import GraspSet
-    from rb import pipeline, reorient_methods
+    from rb import pipeline
     from sim.robot import HOME_Q
 
-    # a folder from before the robot had a choice of collision models ran with its capsules
-    config = ConfigDict({"robot_collision": "capsules", **json.loads(json.dumps(config_raw["config"]))})
-    config.methods = reorient_methods.default_config()
-    for name, block in config_raw.get("methods", {}).items():
-        base = reorient_methods.base_method(name)
-        if name == base:
-            if base == "reorientbot" and "rank" not in block:
-                block = {**block, "rank": "validity"}  # a folder from before the choice of ranks ran the paper's
-            config.methods[base].update(block)  # other keys added since the folder was written keep their defaults
+    config = pipeline_config(config_raw)
 
     from rest_fidelity import task_scene  # benchmarks/ is on the path of a script run from it
 
@@ -97,20 +89,10 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    from rb.eval_units import read_results
+    from diagnosis.records import failed_records
 
     folder = Path(args.eval)
-    settings = json.loads((folder / "settings.json").read_text())
-    recs = []
-    for gripper in args.grippers.split(","):
-        recs += [
-            r
-            for r in read_results(folder / "results.jsonl")
-            if r["gripper"] == gripper
-            and r["method"] == args.method
-            and r["run_seed"] == args.seed
-            and r["failure_stage"] == "reorient_plan"
-        ][: args.n]
+    settings, recs = failed_records(folder, args.grippers.split(","), args.method, args.seed, "reorient_plan", args.n)
     t0 = time.perf_counter()
     with spawn_pool(args.workers) as pool:
         rows = list(pool.map(one, [(r, settings["layout"], settings) for r in recs]))

@@ -1,0 +1,49 @@
+"""The failed records of an ``rb eval`` folder, and the pipeline config they ran with, for the diagnosis scripts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ml_collections import ConfigDict
+
+
+def failed_records(
+    folder: Path, grippers: list[str], method: str, seed: int, stage: str, n: int
+) -> tuple[dict, list[dict]]:
+    """The folder's settings, and the first ``n`` records per gripper of ``method`` and run ``seed`` that failed at
+    ``stage``."""
+    from rb.eval_units import read_results
+
+    settings = json.loads((folder / "settings.json").read_text())
+    recs: list[dict] = []
+    for gripper in grippers:
+        recs += [
+            r
+            for r in read_results(folder / "results.jsonl")
+            if r["gripper"] == gripper
+            and r["method"] == method
+            and r["run_seed"] == seed
+            and r["failure_stage"] == stage
+        ][:n]
+    return settings, recs
+
+
+def pipeline_config(settings: dict) -> ConfigDict:
+    """The pipeline config of a folder's ``settings.json``, the methods' blocks included.
+
+    A folder written before a setting existed ran as its earliest value did: the robot's capsules
+    (``robot_collision``) and the paper's ranking of the learned method (``rank = "validity"``); other settings
+    added since keep their defaults.
+    """
+    from rb import reorient_methods
+
+    config = ConfigDict({"robot_collision": "capsules", **json.loads(json.dumps(settings["config"]))})
+    config.methods = reorient_methods.default_config()
+    for name, block in settings.get("methods", {}).items():
+        base = reorient_methods.base_method(name)
+        if name == base:
+            if base == "reorientbot" and "rank" not in block:
+                block = {**block, "rank": "validity"}
+            config.methods[base].update(block)
+    return config
