@@ -225,6 +225,7 @@ SCRIPTS: dict[str, Script] = {
         Script("benchmarks/diagnose_direct.py", "why direct pick-and-place cannot start: a funnel over pre-grasps"),
         Script("benchmarks/rest_fidelity.py", "executed rests of an rb eval folder against drops in other worlds"),
         Script("benchmarks/pick_diagnosis.py", "why no pile grasp of a reorient_pick failure can be picked"),
+        Script("benchmarks/reorient_plan_diagnosis.py", "why the chosen poses of a reorient_plan failure do not plan"),
         Script("benchmarks/ray_scaling.py", "rb generate's samples/s against workers: process pool vs local Ray"),
     )
 }
