@@ -460,8 +460,8 @@ def result_to_json(result: TaskResult) -> dict:
     raw = dataclasses.asdict(result)
     raw["pictures"] = [str(p) for p in result.pictures]
     raw["adds"] = None if not np.isfinite(result.adds) else result.adds
-    if result.rest is not None:
-        raw["rest"]["predicted"] = result.rest.predicted.tolist()
+    if result.rest is not None:  # its poses (predicted, planned, actual, released) are arrays
+        raw["rest"] = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in raw["rest"].items()}
     return raw
 
 

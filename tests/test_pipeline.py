@@ -49,6 +49,8 @@ def test_cli_run_writes_json(tmp_path, capsys):
     assert raw["success"] == (raw["placed"] and raw["adds_auc"] > SUCCESS_AUC)
     assert raw["success"] or raw["failure"]
     assert np.isclose(raw["trajectory_length"], sum(m["length"] for m in raw["motions"]))
+    if raw["reoriented"]:  # the task reorients: its rest's poses are written as lists
+        assert all(len(raw["rest"][k]) == 7 for k in ("predicted", "planned", "actual"))
 
 
 @pytest.mark.parametrize(
