@@ -208,20 +208,15 @@ def _coarse(stage: str) -> str:
 
 
 def main() -> None:
-    from sim.grippers import DEFAULT_GRIPPER
+    from diagnosis.records import failed_records, record_arguments
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--eval", default="docs/eval", help="an rb eval folder (results.jsonl, settings.json)")
-    ap.add_argument("--grippers", default=DEFAULT_GRIPPER, help="comma-separated")
-    ap.add_argument("--method", default="reorientbot")
-    ap.add_argument("--seed", type=int, default=0, help="run seed of the records rerun")
-    ap.add_argument("--n", type=int, default=30, help="reorient_pick records per gripper (the first ones)")
+    record_arguments(ap, "reorient_pick", 30)
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--survey", action="store_true", help="also tabulate failures by target position over all tasks")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    from diagnosis.records import failed_records
 
     from rb.eval_units import read_results
 

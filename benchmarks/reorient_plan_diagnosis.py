@@ -78,18 +78,13 @@ def one(args: tuple[dict, str, dict]) -> dict:
 
 
 def main() -> None:
-    from sim.grippers import DEFAULT_GRIPPER
+    from diagnosis.records import failed_records, record_arguments
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--eval", default="docs/eval", help="an rb eval folder (results.jsonl, settings.json)")
-    ap.add_argument("--grippers", default=DEFAULT_GRIPPER, help="comma-separated")
-    ap.add_argument("--method", default="reorientbot")
-    ap.add_argument("--seed", type=int, default=0, help="run seed of the records rerun")
-    ap.add_argument("--n", type=int, default=1000, help="reorient_plan records per gripper (the first ones)")
+    record_arguments(ap, "reorient_plan", 1000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    from diagnosis.records import failed_records
 
     folder = Path(args.eval)
     settings, recs = failed_records(folder, args.grippers.split(","), args.method, args.seed, "reorient_plan", args.n)

@@ -202,10 +202,10 @@ def select(
         ).validity
     ).reshape(n_c, n_g)
     mean_p = P.mean(axis=1)
-    if c.use_pickable:
-        keep = np.argsort(-mean_p, kind="stable")[: int(c.top_pickable)]
-    else:
-        keep = np.sort(rng.permutation(n_c)[: int(c.top_pickable)])
+    by_pickable = np.argsort(-mean_p, kind="stable")
+    n_keep = int(c.top_pickable)
+    keep = by_pickable[:n_keep] if c.use_pickable else np.sort(rng.permutation(n_c)[:n_keep])
+    wide = by_pickable[: int(c.widen_pickable)]  # what "joint" ranks, and "widen" when the kept have no valid one
     psel = usable[_subset(len(usable), int(c.n_pick_grasps), rng)]
     emb_r = reorientable.encode_scene(scene_heightmap)
     m = len(psel)
@@ -225,11 +225,10 @@ def select(
 
     joint = c.rank == "joint"
     if joint:
-        keep = np.argsort(-mean_p, kind="stable")[: int(c.widen_pickable)]
+        keep = wide
     V, L = validity(keep)
     if c.rank == "widen" and c.use_pickable and V.max() < c.widen_below and len(keep) < n_c:
-        joint = True
-        keep = np.argsort(-mean_p, kind="stable")[: int(c.widen_pickable)]
+        joint, keep = True, wide
         V, L = validity(keep)
     best = V.argmax(axis=1)
     v_best = V[np.arange(len(keep)), best]

@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 from ml_collections import ConfigDict
+
+
+def record_arguments(ap: argparse.ArgumentParser, stage: str, n: int) -> None:
+    """The options that choose the records of :func:`failed_records`: ``--eval``, ``--grippers``, ``--method``,
+    ``--seed`` and ``--n`` (default ``n``)."""
+    from sim.grippers import DEFAULT_GRIPPER
+
+    ap.add_argument("--eval", default="docs/eval", help="an rb eval folder (results.jsonl, settings.json)")
+    ap.add_argument("--grippers", default=DEFAULT_GRIPPER, help="comma-separated")
+    ap.add_argument("--method", default="reorientbot")
+    ap.add_argument("--seed", type=int, default=0, help="run seed of the records rerun")
+    ap.add_argument("--n", type=int, default=n, help=f"{stage} records per gripper (the first ones)")
 
 
 def failed_records(
