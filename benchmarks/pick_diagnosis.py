@@ -39,7 +39,6 @@ Usage: ``nice -n 19 python benchmarks/pick_diagnosis.py --eval docs/eval [--grip
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections import Counter
 from pathlib import Path
@@ -208,7 +207,7 @@ def _coarse(stage: str) -> str:
 
 
 def main() -> None:
-    from diagnosis.records import failed_records, record_arguments
+    from diagnosis.records import failed_records, record_arguments, report
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     record_arguments(ap, "reorient_pick", 30)
@@ -298,10 +297,7 @@ def main() -> None:
         for gripper in args.grippers.split(","):
             summary[gripper]["survey"] = survey(records, gripper, args.method, args.seed, info)
     summary["wall_s"] = round(time.perf_counter() - t0, 1)
-    print(json.dumps(summary, indent=1))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"summary": summary, "rows": rows}, indent=1, default=float) + "\n")
+    report(summary, rows, args.json)
 
 
 if __name__ == "__main__":

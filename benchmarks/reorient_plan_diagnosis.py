@@ -15,7 +15,6 @@ Usage: ``python benchmarks/reorient_plan_diagnosis.py --eval DIR [--grippers i_s
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections import Counter
 from pathlib import Path
@@ -78,7 +77,7 @@ def one(args: tuple[dict, str, dict]) -> dict:
 
 
 def main() -> None:
-    from diagnosis.records import failed_records, record_arguments
+    from diagnosis.records import failed_records, record_arguments, report
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     record_arguments(ap, "reorient_plan", 1000)
@@ -109,10 +108,7 @@ def main() -> None:
             },
         }
     summary["wall_s"] = round(time.perf_counter() - t0, 1)
-    print(json.dumps(summary, indent=1))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"summary": summary, "rows": rows}, indent=1, default=float) + "\n")
+    report(summary, rows, args.json)
 
 
 if __name__ == "__main__":

@@ -60,3 +60,11 @@ def pipeline_config(settings: dict) -> ConfigDict:
                 block = {**block, "rank": "validity"}
             config.methods[base].update(block)
     return config
+
+
+def report(summary: dict, rows: list[dict], json_path: str | None) -> None:
+    """Prints the summary, and writes it with the per-task rows to ``json_path`` when given."""
+    print(json.dumps(summary, indent=1))
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps({"summary": summary, "rows": rows}, indent=1, default=float) + "\n")
