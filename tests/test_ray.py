@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from rb import cli, datagen, executors
-from rbcore.dataset import read_manifest
+from rbcore.dataset import SPLITS, load_npz, read_manifest, shard_paths
 from rbcore.errors import ConfigError
 from rbcore.folder_lock import LOCK_FILE
 
@@ -170,7 +170,9 @@ def test_a_driver_killed_and_rerun_resumes_to_the_same_dataset(cluster, local_da
     finally:
         first.kill()
         first.wait()
-    done = read_manifest(out)["counts"]["units_done"]
+    # The shards on disk are the record of done units; the manifest can lag one shard behind when the kill falls
+    # between a shard's rename and the manifest's update.
+    done = sum(len(load_npz(p, ["units"])["units"]) for s in SPLITS for p in shard_paths(out, s))
     assert 1 <= done < 4
     rerun = subprocess.run(_generate(out, cluster), env=env, capture_output=True, text=True, check=True)
     summary = json.loads(rerun.stdout)
