@@ -10,7 +10,14 @@ import orbax.checkpoint as ocp
 from flax import serialization
 
 from learn.models import ModelSpec
-from learn.scorer import FORMAT, FORMAT_VERSION, META_FILE, WEIGHTS_FILE, check_params
+from learn.scorer import (
+    FORMAT,
+    FORMAT_VERSION,
+    LABELS_COLLISION_BEFORE_THE_FIELD,
+    META_FILE,
+    WEIGHTS_FILE,
+    check_params,
+)
 from learn.train import checkpoint_dir
 from rbcore.errors import ModelError
 from rbcore.version import code_version
@@ -48,6 +55,7 @@ def export(checkpoint: str | Path, out: str | Path) -> Path:
         "format_version": FORMAT_VERSION,
         "kind": spec.kind,
         "gripper": info["gripper"],
+        "robot_collision": info.get("robot_collision", LABELS_COLLISION_BEFORE_THE_FIELD),
         "classes": info["classes"],
         "model": spec.to_json(),
         "code_version": code_version(),

@@ -3,7 +3,8 @@
 An exported scorer folder (written by :func:`learn.export.export`, ``rb export``)::
 
     scorer.json        format, kind, gripper, class list, model spec (architecture + normalisation constants),
-                       code version, source checkpoint and step, validation metrics, weights file and its SHA-256
+                       the robot collision model of its labels' scenes, code version, source checkpoint and step,
+                       validation metrics, weights file and its SHA-256
     weights.msgpack    the parameters, ``flax.serialization.msgpack_serialize`` of a nested dict of arrays
 
 Usage::
@@ -120,6 +121,9 @@ def _padded(n: int) -> int:
     return -(-n // CHUNK) * CHUNK
 
 
+LABELS_COLLISION_BEFORE_THE_FIELD = "capsules"
+
+
 class Scorer:
     """A trained scorer: a :class:`ModelSpec`, its parameters and the class list they were trained with."""
 
@@ -132,6 +136,9 @@ class Scorer:
         self.classes = classes
         self.gripper = gripper
         self.meta = meta
+        # The robot collision model (sim.collision_models) its training labels were planned with; scorers exported
+        # before the field existed were all labelled with the capsules.
+        self.robot_collision: str = meta.get("robot_collision", LABELS_COLLISION_BEFORE_THE_FIELD)
         self.params = jax.device_put(jax.tree.map(jnp.asarray, params))
 
     @classmethod

@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from learn.metrics import EvalMetrics, HeadMetrics, binary_metrics, plot_curves, read_metrics
 from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
+from learn.scorer import LABELS_COLLISION_BEFORE_THE_FIELD
 from rbcore.dataset import read_manifest
 from rbcore.dataset_loader import Batch, ShardDataset
 from rbcore.errors import ConfigError, ModelError, unknown
@@ -215,6 +216,7 @@ def _checkpoint_config(config: ConfigDict, spec: ModelSpec, manifest: dict[str, 
     return {
         "kind": spec.kind,
         "gripper": manifest["gripper"],
+        "robot_collision": manifest["config"].get("robot_collision", LABELS_COLLISION_BEFORE_THE_FIELD),
         "classes": list(manifest["classes"]),
         "model": spec.to_json(),
         "train": json.loads(config.to_json()),

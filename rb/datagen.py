@@ -26,6 +26,7 @@ from rbcore.dataset import read_manifest
 from rbcore.dataset_writer import DatasetWriter
 from rbcore.errors import ConfigError, unknown
 from sim import objects, settle_engines, shelf
+from sim.collision_models import DEFAULT_COLLISION_MODEL, as_collision_model
 from sim.grippers import DEFAULT_GRIPPER, GripperSpec, gripper
 
 SPLIT_FIELDS = ("train_seeds", "val_seeds", "test_seeds")
@@ -58,6 +59,9 @@ def default_pickable_config() -> ConfigDict:
     c.mjx_batch = mjx.batch  # MJX slots per class (mjx)
     c.mjx_queue = mjx.queue  # drops per compiled MJX call: one compilation per class serves any count (mjx)
     c.shard_size = 4096
+    # The robot's collision model in the labels' scenes (sim.collision_models), as the pipeline's robot_collision:
+    # labels predict execution only in the world the planner plans and executes in.
+    c.robot_collision = DEFAULT_COLLISION_MODEL
     c.labels = labels.default_config()
     c.grasps = pipeline.grasp_config()  # goal grasps (pickable) and pile grasps (reorientable), as the pipeline's
     c.primitives = primitives.default_config()  # the regrasp checks (pickable) and the labels' plans (reorientable)
@@ -248,13 +252,14 @@ def generate(
     damaged files (``replaced_damaged``: each with what was wrong) regenerated their units.
 
     Raises:
-      ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper; DatasetError: ``out`` holds
-        another run's data; FolderBusyError: another run is writing to ``out``; SceneError: ``config.piles`` lacks
-        piles the units need.
+      ConfigError: unknown kind or overlapping splits; AssetError: unknown gripper or robot collision model;
+        DatasetError: ``out`` holds another run's data; FolderBusyError: another run is writing to ``out``;
+        SceneError: ``config.piles`` lacks piles the units need.
     """
     if kind not in KINDS:
         raise ConfigError(unknown("dataset kind", kind, KINDS))
     g = gripper(c.gripper)  # resolved once; the workers get the spec
+    as_collision_model(c.robot_collision)  # an unknown name fails before any work
     engine = settle_engine(c) if kind == "pickable" else None  # chosen once, before any work
     seeds = splits(c)
     check_piles(c)

@@ -98,7 +98,7 @@ def pickable_prepare(
     target = unit_target(unit, pile, c)
     if target is None:
         return None, None, stats
-    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), g, pile=pile)
+    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), g, pile=pile, collision=c.robot_collision)
     d = ts.new_data()
     cls = ts.target_class
     scene_hm = raycast.heightmap(ts.world.model, d)
@@ -234,7 +234,7 @@ def reorientable_unit(
     target = unit_target(unit, pile, c)
     if target is None:
         return empty_samples("reorientable"), None, stats
-    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), g, pile=pile)
+    ts = task.build_task_scene(task.Task(unit.pile_seed, unit.face, target), g, pile=pile, collision=c.robot_collision)
     d = ts.new_data()
     cls = ts.target_class
     T_init = ts.pile.poses[ts.target]

@@ -7,6 +7,7 @@ record they compare against, are kept here apart from the run loop.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -76,6 +77,11 @@ def validate(spec: EvalSpec) -> None:
 
         for g in spec.grippers:  # the scorers' errors (missing, other gripper or kind) before any work
             selection.load_scorers(g, str(spec.config.methods.reorientbot.scorers))
+            off = selection.scorer_world_mismatch(
+                g, str(spec.config.methods.reorientbot.scorers), spec.config.robot_collision
+            )
+            if off:
+                warnings.warn(off, stacklevel=2)
 
 
 def _settings(spec: EvalSpec) -> dict[str, Any]:

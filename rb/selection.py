@@ -155,6 +155,23 @@ def load_scorers(gripper: GripperSpec, folder: str = ""):
     return tuple(out)
 
 
+def scorer_world_mismatch(gripper: GripperSpec, folder: str, robot_collision: str) -> str | None:
+    """What is off, in one sentence, when the scorers of a gripper (``folder`` or the shipped ones) were trained on
+    labels planned with another robot collision model than ``robot_collision``; None when they agree. Such scores
+    describe another robot's reach: the method runs, but its labels no longer predict this world's execution."""
+    off = [s for s in load_scorers(gripper, folder) if s.robot_collision != robot_collision]
+    if not off:
+        return None
+    kinds = " and ".join(s.kind for s in off)
+    return (
+        f"the {kinds} scorer{'s' if len(off) > 1 else ''} of the {gripper.name} gripper "
+        f"({folder or 'shipped'}) {'were' if len(off) > 1 else 'was'} trained on labels planned with the "
+        f"{off[0].robot_collision!r} robot collision model, and this run plans with {robot_collision!r}; retrain "
+        f"on data generated with --config.robot_collision={robot_collision} "
+        f"(scripts/train_default_scorers.sh with GEN_ARGS=--config.robot_collision={robot_collision})"
+    )
+
+
 def select(
     gripper: GripperSpec,
     class_name: str,

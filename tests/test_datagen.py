@@ -130,6 +130,38 @@ def test_unknown_gripper_is_rejected_before_any_work(tmp_path, tiny_config):
     assert not (tmp_path / "g").exists()
 
 
+def test_unknown_robot_collision_is_rejected_before_any_work(tmp_path, tiny_config):
+    c = tiny_config.copy_and_resolve_references()
+    c.robot_collision = "spheres"
+    with pytest.raises(AssetError, match="unknown robot collision model 'spheres'; known: capsules, meshes"):
+        datagen.generate(tmp_path / "g", "pickable", c, workers=1, progress=False)
+    assert not (tmp_path / "g").exists()
+
+
+def test_the_labels_scenes_use_the_configs_robot_collision(tiny_config, monkeypatch):
+    from sim import task
+
+    built = []
+    real = task.build_task_scene
+
+    def recording(*args, **kwargs):
+        ts = real(*args, **kwargs)
+        built.append(ts.collision.name)
+        return ts
+
+    monkeypatch.setattr(task, "build_task_scene", recording)
+    unit = next(datagen.units(tiny_config))
+    for kind, c in [("pickable", tiny_config), ("reorientable", datagen.default_reorientable_config())]:
+        c = c.copy_and_resolve_references()
+        c.robot_collision = "meshes"
+        if kind == "pickable":
+            datagen_units.pickable_prepare(unit, c, grippers.gripper(c.gripper))
+        else:
+            c.pairs_per_unit = 1
+            datagen_units.reorientable_unit(unit, c, grippers.gripper(c.gripper))
+    assert built == ["meshes", "meshes"]
+
+
 def test_missing_pile_seeds_are_listed_before_any_work(tmp_path, tiny_config):
     from sim import pile_dataset
 

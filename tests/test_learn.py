@@ -107,6 +107,8 @@ def test_checkpoint_round_trip_export_and_identical_scores(trained, tmp_path):
     assert cli.main(["export", str(work / "checkpoints" / "48"), "--out", str(tmp_path)]) == 0
     scorer = Scorer.load(tmp_path, kind="pickable")
     assert scorer.classes == synthetic.CLASSES and scorer.meta["step"] == 48
+    # Written by the export (the synthetic data names no robot: the model of the labels before the field).
+    assert scorer.meta["robot_collision"] == scorer.robot_collision == "capsules"
     batch = next(iter(ShardDataset(data, "val", 300)))
     i = (batch.pile_seed == batch.pile_seed[0]) & np.all(batch.init_pose == batch.init_pose[0], axis=1)
     ref = ScorerNet(spec).apply({"params": restored.params}, *train.batch_inputs(batch))

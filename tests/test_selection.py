@@ -130,6 +130,22 @@ def test_scorers_of_another_gripper_are_refused(tmp_path):
         selection.load_scorers(GRIPPERS["l_shape"], str(tmp_path))
 
 
+def test_scorers_labelled_with_another_robot_collision_model_are_named(tmp_path):
+    g = GRIPPERS["i_shape"]
+    assert selection.scorer_world_mismatch(g, "", "capsules") is None  # the shipped ones: capsule labels
+    said = selection.scorer_world_mismatch(g, "", "meshes")
+    assert said.startswith("the pickable and reorientable scorers of the i_shape gripper (shipped) were trained")
+    assert "'capsules' robot collision model, and this run plans with 'meshes'" in said
+    assert "--config.robot_collision=meshes" in said
+    from rb import eval_settings, pipeline
+
+    c = pipeline.default_config()
+    c.robot_collision = "meshes"
+    spec = eval_settings.EvalSpec(tmp_path, (g,), ("reorientbot",), (1,), (0,), None, "original", c, 1)
+    with pytest.warns(UserWarning, match="this run plans with 'meshes'"):
+        eval_settings.validate(spec)  # a warning, before any work: the scores still rank
+
+
 def test_only_the_pickable_pile_grasps_are_scored(scene):
     ts, scene_hm, pile_hm, T0, goal, picks = scene
     c = selection.default_config()
