@@ -111,16 +111,30 @@ def _warn_scorer_world(gripper: "GripperSpec", config) -> None:
         warnings.warn(off, stacklevel=2)
 
 
-def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config) -> int:
-    from rb import pipeline
+def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config, folder: Path | None) -> int:
+    """Runs the task, prints its result; the pictures go to ``out``, the trajectory and the video to ``folder``
+    (None: not written)."""
+    from rb import pipeline, video
 
-    result = pipeline.run_task(ts, method=args.method, seed=args.seed, config=config, out=out)
+    recorder = None if folder is None else video.Recorder()
+    result = pipeline.run_task(ts, method=args.method, seed=args.seed, config=config, out=out, recorder=recorder)
     print(pipeline.format_results([result]))
     for p in result.pictures:
         print(f"wrote {p}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(pipeline.result_to_json(result), indent=1) + "\n")
+    if folder is None or recorder is None:
+        return 0
+    trajectory = recorder.trajectory()
+    print(f"wrote {trajectory.save(folder / video.TRAJECTORY_FILE)}")
+    if not args.no_video:
+        stem = folder / video.VIDEO_STEM
+        clip = video.write_video(ts.world.model, trajectory, video.captions(result), stem, progress=True)
+        if clip.path is not None:
+            print(f"wrote {clip.path} ({clip.frames} frames, {clip.seconds:.1f} s)")
+        if clip.note:
+            print(f"note: {clip.note}", file=sys.stderr)
     return 0
 
 
@@ -138,14 +152,15 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"note: {msg}", file=sys.stderr)
     if args.no_pipeline:
         return 0
-    return _run_pipeline(ts, args, None if problems else Path(args.out), config)
+    return _run_pipeline(ts, args, None if problems else Path(args.out), config, Path(args.out))
 
 
 def _run(args: argparse.Namespace) -> int:
     spec, gripper = _task(args), _gripper(args)
     config = _pipeline_config(args, gripper)
     ts = _task_scene(args, spec, gripper)
-    return _run_pipeline(ts, args, None if args.no_pictures else Path(args.out), config)
+    out = None if args.no_pictures else Path(args.out)
+    return _run_pipeline(ts, args, out, config, out)
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -161,6 +176,24 @@ def _show(args: argparse.Namespace) -> int:
             print(f"error: {msg}", file=sys.stderr)
         return 2
     return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    import time
+
+    from rb import viewer
+
+    spec, gripper = _task(args), _gripper(args)
+    files = viewer.result_files(Path(args.result)) if args.result else None
+    viewer.require_viser()
+    view = viewer.load_view(_task_scene(args, spec, gripper), files)
+    served = viewer.serve(view, host=args.host, port=args.port)
+    print(f"serving {view.ts.task} at {served.url} (Ctrl-C stops)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    finally:
+        served.stop()
 
 
 def _bench(args: argparse.Namespace, overrides: list[str]) -> int:
@@ -190,6 +223,7 @@ def _eval(args: argparse.Namespace, overrides: list[str]) -> int:
         config=config,
         workers=args.workers or os.cpu_count() or 1,
         executor=_executor(args),
+        videos=args.videos,
     )
     summary = evaluation.evaluate(spec, report=not args.no_report)
     print(json.dumps(summary, indent=1))
@@ -251,6 +285,12 @@ def _pipeline_options(sp: argparse.ArgumentParser) -> None:
         "--seed", type=int, action=bounded(0), default=0, help="seed of grasp sampling, IK restarts and the planner"
     )
     sp.add_argument("--json", default=None, help="also write the task result as JSON to this file")
+    sp.add_argument(
+        "--no-video",
+        action="store_true",
+        help="write no video of the executed task (default: OUT/video.mp4 from the overview camera in real time, "
+        "a GIF without imageio-ffmpeg; OUT/trajectory.npz, the recorded states, is written with or without it)",
+    )
 
 
 DEMO_TASK = "1003:right"
@@ -258,6 +298,7 @@ DEMO_TASK = "1003:right"
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rb`` (``--config.*`` overrides are split off before parsing)."""
+    from rb.video import EVAL_VIDEOS
     from sim.grippers import DEFAULT_GRIPPER, GRIPPERS
 
     gripper_help = "suction gripper: " + "; ".join(f"{g.name}, {g.description}" for g in GRIPPERS.values())
@@ -341,10 +382,38 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--task", default="1000:front", help="SEED:FACE[:INDEX] (default 1000:front)")
     rp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS), help=gripper_help)
     rp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
-    rp.add_argument("--out", default="out/run", help="folder for pictures of the key states (default out/run)")
-    rp.add_argument("--no-pictures", action="store_true", help="write no pictures")
+    rp.add_argument(
+        "--out",
+        default="out/run",
+        help="folder for pictures of the key states, the video and trajectory.npz (default out/run)",
+    )
+    rp.add_argument(
+        "--no-pictures", action="store_true", help="write nothing to --out: no pictures, no video, no trajectory.npz"
+    )
     _pipeline_options(rp)
     rp.set_defaults(func=_run)
+
+    vp = sub.add_parser(
+        "view",
+        help="serve a 3-D view of a task in the browser (viser): the world, goal and, with --result, a run's "
+        "candidates by score, chosen pose and trajectory under a time slider",
+        description="Needs the viser package (the project's `viewer` extra). Serves until Ctrl-C.",
+    )
+    vp.add_argument("--task", default="1000:front", help="SEED:FACE[:INDEX] (default 1000:front)")
+    vp.add_argument("--gripper", default=DEFAULT_GRIPPER, choices=sorted(GRIPPERS), help=gripper_help)
+    vp.add_argument("--piles", default=None, help="pile folder from `rb generate piles` (default: simulate)")
+    vp.add_argument(
+        "--result",
+        default=None,
+        metavar="DIR",
+        help="an `rb run --out DIR` folder of this task: its trajectory.npz and selection.npz (default: the task's "
+        "initial state)",
+    )
+    vp.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; 0.0.0.0: every one)")
+    vp.add_argument(
+        "--port", type=int, action=bounded(0, 65535), default=8080, help="port (default 8080; in use: the next free)"
+    )
+    vp.set_defaults(func=_view)
 
     evp = sub.add_parser(
         "eval",
@@ -369,6 +438,13 @@ def build_parser() -> argparse.ArgumentParser:
     evp.add_argument("--out", required=True, help="output folder (new, or this run's to resume it)")
     evp.add_argument("--direct-only", action="store_true", help="only the direct filter (no method runs)")
     evp.add_argument("--no-report", action="store_true", help="skip the tables, plots and report at the end")
+    evp.add_argument(
+        "--videos",
+        default="none",
+        choices=EVAL_VIDEOS,
+        help="none (default), or failed: a video of each failed unit this run executes a motion of, rendered in its "
+        "worker, in OUT/videos/<gripper>_<method>_<task>_seed<k>.mp4 (the records are the same either way)",
+    )
     evp.add_argument(
         "--report-only", action="store_true", help="only write the report of every record already in --out (no runs)"
     )

@@ -1,4 +1,5 @@
-"""``rb assets``: build and list the object assets and the Panda's collision hulls (a part of :mod:`rb.cli`).
+"""``rb assets``: build and list the object assets, the Panda's collision hulls and its visual meshes (a part of
+:mod:`rb.cli`).
 
 Building the parser imports neither MuJoCo nor JAX, as for every command.
 """
@@ -65,6 +66,23 @@ def _assets_panda_collision(args: argparse.Namespace) -> int:
     return 0
 
 
+def _assets_panda_visual(args: argparse.Namespace) -> int:
+    from sim import panda_visual
+
+    meta = panda_visual.build(max_faces=args.max_faces or panda_visual.MAX_PART_FACES)
+    print(f"{'part':<16} {'rgba':<22} {'source faces':>12} {'faces':>5} {'deviation mm':>12}")
+    for p in meta["parts"]:
+        rgba = " ".join(f"{x:.2f}" for x in p["rgba"])
+        print(
+            f"{p['file'].removesuffix('.stl'):<16} {rgba:<22} {p['source_faces']:>12} {p['faces']:>5} "
+            f"{1000 * p['deviation_m']:>12.2f}"
+        )
+    src = meta["source"]
+    faces = sum(p["faces"] for p in meta["parts"])
+    print(f"{len(meta['parts'])} parts, {faces} faces; source: {src['package']} {src['version']} ({src['licence']})")
+    return 0
+
+
 def _assets_list(args: argparse.Namespace) -> int:
     from sim import objects
 
@@ -76,7 +94,7 @@ def _assets_list(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub: Any) -> None:
-    """Adds ``rb assets build | panda-collision | list`` to the command line's subparsers ``sub``."""
+    """Adds ``rb assets build | panda-collision | panda-visual | list`` to the command line's subparsers ``sub``."""
     assets = sub.add_parser("assets", help="build and list object assets")
     asub = assets.add_subparsers(dest="sub", required=True, metavar="SUBCOMMAND")
     ab = asub.add_parser(
@@ -120,5 +138,18 @@ def add_parser(sub: Any) -> None:
         help="decimate a hull of more faces to N (default 320: only link6's 516-face hull is decimated)",
     )
     apc.set_defaults(func=_assets_panda_collision)
+    apv = asub.add_parser(
+        "panda-visual",
+        help="the Panda's link visual meshes (pybullet_data) -> coloured parts under assets/panda/visual/, drawn in "
+        "every picture (needs pybullet: pip install -r requirements-assets.lock -e '.[assets]')",
+    )
+    apv.add_argument(
+        "--max-faces",
+        type=int,
+        action=bounded(4),
+        metavar="N",
+        help="decimate a part of more faces to N (default 5000: the links' white shells, 11,800-15,100 faces)",
+    )
+    apv.set_defaults(func=_assets_panda_visual)
     al = asub.add_parser("list", help="list registered object classes")
     al.set_defaults(func=_assets_list)

@@ -16,6 +16,7 @@ from ml_collections import ConfigDict
 
 from rb.eval_tasks import N_TASK_SEEDS, pile_config
 from rb.eval_units import RESULTS_FILE, read_results
+from rb.video import EVAL_VIDEOS
 from rbcore.errors import ConfigError, SceneError, unknown
 from sim.grippers import GripperSpec
 
@@ -40,6 +41,8 @@ class EvalSpec:
       config: The pipeline config (:func:`rb.pipeline.default_config` with overrides).
       workers: Processes (of the default executor).
       executor: Where the units run (:mod:`rb.executors`); None: a process pool of ``workers``.
+      videos: Which units' videos to write (:data:`rb.video.EVAL_VIDEOS`: ``none``, ``failed``); an output, not a
+        setting: the records and ``settings.json`` do not depend on it.
     """
 
     out: Path
@@ -52,6 +55,7 @@ class EvalSpec:
     config: ConfigDict
     workers: int
     executor: Executor | None = None
+    videos: str = "none"
 
 
 def validate(spec: EvalSpec) -> None:
@@ -68,6 +72,8 @@ def validate(spec: EvalSpec) -> None:
         raise SceneError(f"pile folder {spec.pile_dir} does not exist; make it with `rb generate piles --out DIR`")
     if spec.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {spec.workers}")
+    if spec.videos not in EVAL_VIDEOS:
+        raise ConfigError(unknown("--videos choice", spec.videos, EVAL_VIDEOS))
     if not spec.seeds:
         raise ConfigError("at least one run seed is needed")
     shelf.layout_config(spec.layout)

@@ -2,7 +2,11 @@
 
 The run loop (:mod:`rb.evaluation`) hands units to a process pool; what a worker process holds and runs, the JSON
 line it returns for ``results.jsonl`` and the reading of that file back are kept together here, so that the record's
-fields are written in one place.
+fields are written in one place. With ``rb eval --videos failed`` every unit records its states
+(:class:`rb.video.Recorder`: a qpos per frame) and the worker renders the video of a failed one that executed a
+motion (a unit whose planning failed before any motion has nothing to show), returned with its record for the run
+loop to write (``videos/``; on a Ray cluster the workers' disks are not the driver's); the record is the same as
+without videos.
 """
 
 from __future__ import annotations
@@ -16,12 +20,14 @@ from typing import Any
 
 from ml_collections import ConfigDict
 
+from rb import video
 from rb.eval_records import DIRECT
 from rb.eval_tasks import EvalTask
 from rbcore.errors import RbError
 from sim.grippers import GripperSpec
 
 RESULTS_FILE = "results.jsonl"
+VIDEOS_DIR = "videos"  # rb eval --videos: OUT/videos/<video_name>.mp4
 
 
 @dataclass(frozen=True)
@@ -121,16 +127,31 @@ def _rest_fields(rest) -> dict[str, Any]:
 _WORKER_STATE: dict[str, Any] = {}
 
 
-def init_worker(config_json: str, layout: str) -> None:
-    """Pool initializer: the config and layout, once per process."""
+def init_worker(config_json: str, layout: str, videos: str = "none") -> None:
+    """Pool initializer: the config, layout and which units' videos to render (:data:`rb.video.EVAL_VIDEOS`), once
+    per process."""
     from sim import shelf
 
     _WORKER_STATE["config"] = ConfigDict(json.loads(config_json))
     _WORKER_STATE["shelf"] = shelf.layout_config(layout)
+    _WORKER_STATE["videos"] = videos
 
 
-def unit_worker(unit: Unit, pile) -> dict[str, Any]:
-    """The record of one unit on its task's pile (read by the run loop and sent here)."""
+def video_name(record: dict[str, Any]) -> str:
+    """The file name (no suffix) of a unit's video, from its record: ``<gripper>_<method>_<task>_seed<k>``, the
+    task's ``:`` written ``_`` (``i_shape_heuristic_1_front_seed0``)."""
+    task = str(record["task"]).replace(":", "_")
+    return f"{record['gripper']}_{record['method']}_{task}_seed{record['run_seed']}"
+
+
+def _wants_video(mode: str, record: dict[str, Any], trajectory: video.Trajectory) -> bool:
+    """Whether ``--videos mode`` asks for this unit's video: a failed unit that executed a motion."""
+    return mode == "failed" and not record["success"] and trajectory.moved
+
+
+def unit_worker(unit: Unit, pile) -> tuple[dict[str, Any], video.Clip | None]:
+    """The record of one unit on its task's pile (read by the run loop and sent here), and its video when
+    ``--videos`` asks for it (:func:`init_worker`), rendered here after the record is made."""
     from rb import pipeline
     from sim import task
 
@@ -145,8 +166,10 @@ def unit_worker(unit: Unit, pile) -> dict[str, Any]:
             collision=_WORKER_STATE["config"].robot_collision,
         )
     except Exception as e:
-        return error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
+        return error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0), None
     direct = unit.method == DIRECT
+    mode = _WORKER_STATE.get("videos", "none")
+    recorder = None if mode == "none" else video.Recorder()
     try:
         r = pipeline.run_task(
             ts,
@@ -154,10 +177,20 @@ def unit_worker(unit: Unit, pile) -> dict[str, Any]:
             seed=unit.run_seed,
             config=_WORKER_STATE["config"],
             try_direct=direct,
+            recorder=recorder,
         )
     except Exception as e:  # recorded, so that one bad unit neither stops nor blocks the run
-        return error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
-    return _record(unit, r, time.perf_counter() - t0)
+        return error_record(unit, f"{type(e).__name__}: {e}", time.perf_counter() - t0), None
+    record = _record(unit, r, time.perf_counter() - t0)
+    if recorder is None:
+        return record, None
+    trajectory = recorder.trajectory()
+    if not _wants_video(mode, record, trajectory):
+        return record, None
+    try:
+        return record, video.clip(ts.world.model, trajectory, video.captions(r))
+    except Exception as e:  # a video that cannot be made must not cost the unit's record
+        return record, video.Clip("", b"", f"no video written: {type(e).__name__}: {e}")
 
 
 def error_record(unit: Unit, message: str, wall: float) -> dict[str, Any]:

@@ -17,7 +17,8 @@ rerun of the same command skips the units already there (a line cut off by the k
 the results depend on (layout, pipeline config, pile source, and each method's own config block) are kept in
 ``settings.json``; resuming with other settings is an error, while a method new to the folder adds its block, so
 methods can be evaluated one after another on the same kept tasks. A unit that raises is recorded with
-``failure_stage = "error"`` and its message instead of stopping the run.
+``failure_stage = "error"`` and its message instead of stopping the run. ``--videos failed`` writes the videos of
+this invocation's failed units to ``videos/`` (:mod:`rb.eval_units`); they are an output, not a setting.
 At the end the tables in the paper's format, plots and a Markdown report are written (:mod:`rb.eval_report`), over
 the units of this invocation.
 
@@ -43,8 +44,18 @@ from tqdm import tqdm
 from rb.eval_records import DIRECT
 from rb.eval_settings import EvalSpec, check_settings, validate
 from rb.eval_tasks import FIRST_EVAL_PILE, EvalTask, describe_task_seeds, existing_pile, save_own_pile, task_worker
-from rb.eval_units import RESULTS_FILE, Unit, error_record, init_worker, read_results, unit_worker
+from rb.eval_units import (
+    RESULTS_FILE,
+    VIDEOS_DIR,
+    Unit,
+    error_record,
+    init_worker,
+    read_results,
+    unit_worker,
+    video_name,
+)
 from rb.executors import Executor, LocalExecutor
+from rb.video import Clip
 from rbcore.errors import ConfigError
 
 TASKS_FILE = "tasks.json"
@@ -148,7 +159,7 @@ def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progres
     if not todo:
         return 0
     path = spec.out / RESULTS_FILE
-    initargs = (spec.config.to_json(), spec.layout)
+    initargs = (spec.config.to_json(), spec.layout, spec.videos)
     args, errors = _unit_args(spec, todo)
     ok = n = 0
     for u in units:
@@ -158,8 +169,12 @@ def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progres
             ok += rec["direct_planned"] if u.method == DIRECT else rec["success"]
     bar = tqdm(total=len(units), initial=len(units) - len(todo), desc=desc, disable=not progress, unit="task")
     label = "planned" if units[0].method == DIRECT else "success"
+    notes: set[str] = set()
     with open(path, "a") as f:
-        for rec in itertools.chain(errors, _pool_map(executor(spec), unit_worker, args, init_worker, initargs)):
+        outputs = _pool_map(executor(spec), unit_worker, args, init_worker, initargs)
+        for rec, clip in itertools.chain(((e, None) for e in errors), outputs):
+            if clip is not None:  # before its record: a run killed in between redoes the unit and its video
+                _save_clip(spec.out, rec, clip, notes)
             f.write(json.dumps(rec) + "\n")
             f.flush()
             key = (rec["task"], rec["gripper"], rec["method"], rec["run_seed"])
@@ -172,11 +187,24 @@ def _run_units(spec: EvalSpec, units: list[Unit], done: dict, desc: str, progres
     return len(todo)
 
 
+def _save_clip(out: Path, record: dict[str, Any], clip: Clip, notes: set[str]) -> None:
+    """Writes a unit's video to ``out/videos/``; a note (why none was made, or that it is a GIF) goes to stderr
+    once per run of units."""
+    if clip.data:
+        folder = out / VIDEOS_DIR
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / (video_name(record) + clip.suffix)).write_bytes(clip.data)
+    if clip.note and clip.note not in notes:
+        notes.add(clip.note)
+        tqdm.write(f"note: {video_name(record)}: {clip.note}", file=sys.stderr)
+
+
 def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict[str, Any]:
     """Runs the evaluation (resuming what ``spec.out`` already holds); returns the run's summary.
 
     Returns:
-      ``{"tasks": n, "kept": {gripper: n}, "wall_s": s, "report": path or None}``.
+      ``{"tasks": n, "kept": {gripper: n}, "wall_s": s, "report": path or None}``, and with videos asked for
+      ``"videos"``: the files in ``out/videos/``.
     """
     validate(spec)
     t0 = time.perf_counter()
@@ -217,7 +245,10 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
         seeds = ", ".join(str(s) for s in spec.seeds)
         tasks_line = f"task seeds {describe_task_seeds(spec.tasks)} x 3 faces = {len(tasks)} tasks"
         report_path = _write_report(spec.out, records, {"tasks": tasks_line, "run seeds": seeds})
-    return {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
+    summary = {"tasks": len(tasks), "kept": kept, "wall_s": round(wall, 1), "report": str(report_path or "")}
+    if spec.videos != "none":
+        summary["videos"] = len(list((spec.out / VIDEOS_DIR).glob("*"))) if (spec.out / VIDEOS_DIR).is_dir() else 0
+    return summary
 
 
 def _machine(spec: EvalSpec) -> str:

@@ -38,7 +38,7 @@ from plan import grasps as grasps_lib
 from plan import metric, primitives, transport
 from plan.ik import IKSolver
 from plan.planning_scene import PlanningScene, pile_heightmap
-from rb import reorient_methods, task_execution
+from rb import reorient_methods, task_execution, video
 from rbcore.errors import ConfigError, unknown
 from rbcore.world import PILE_CENTER_XY
 from sim import drops, raycast, shelf
@@ -284,6 +284,7 @@ def run_task(
     config: ConfigDict | None = None,
     out: Path | None = None,
     try_direct: bool = True,
+    recorder: video.Recorder | None = None,
 ) -> TaskResult:
     """Runs the pipeline on one task scene.
 
@@ -296,6 +297,7 @@ def run_task(
       out: Folder for pictures of the key states (None: no pictures).
       try_direct: Plan direct pick-and-place first; False goes straight to the reorientation (tasks already
         known to need one).
+      recorder: Samples the executed states for a video (:class:`rb.video.Recorder`; None: none recorded).
     """
     c = config or default_config()
     validate_config(c)
@@ -310,7 +312,7 @@ def run_task(
     rng = np.random.default_rng(seed)
     q_start = start_configuration(ts.gripper, c)
     d = ts.new_data(q_start)
-    run = task_execution.TaskRun(ts, d, Suction(ts.world), c, Path(out) if out is not None else None)
+    run = task_execution.TaskRun(ts, d, Suction(ts.world), c, Path(out) if out is not None else None, recorder=recorder)
     run.contacts = execute_lib.ContactMonitor(run.m, ts.world.object_geoms[ts.target])
     run.picture("initial", ("overview", "pile"))
     place_offset = shelf.OPENING_DIRECTION * c.primitives.preplace_distance
@@ -373,6 +375,10 @@ def run_task(
             run.pictures.append(
                 selection.write_picture(choice.selection, heightmap, run.out / "selection.png", choice.poses_tried)
             )
+            record = selection.SelectionRecord.of(
+                choice.selection, str(ts.task), ts.gripper.name, choice.poses_tried, choice.pose
+            )
+            run.pictures.append(record.save(run.out / selection.DATA_FILE))  # the same as data, for `rb view`
         if choice is None:
             if not stage:
                 failure, stage = f"no {method} reorientation could be planned", "reorient_plan"

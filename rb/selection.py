@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import functools
 import time
+import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ from ml_collections import ConfigDict
 
 from plan import candidates as cand_lib
 from plan.grasps import GraspSet
-from rbcore.errors import ModelError
+from rbcore.errors import ConfigError, ModelError
 from sim.grippers import GripperSpec
 
 RANKS = ("validity", "joint", "widen")
@@ -298,6 +299,15 @@ def _subset(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(n, size=k, replace=False))
 
 
+def position_scores(poses: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct candidate positions (M, 2) (x, y) of poses (N, 7) and the best of ``scores`` (N,) at each (M,)
+    (the orientations of a grid position share it)."""
+    cells, inverse = np.unique(np.round(poses[:, :2], 6), axis=0, return_inverse=True)
+    best = np.full(len(cells), -np.inf)
+    np.maximum.at(best, inverse.ravel(), scores)
+    return cells, best
+
+
 def write_picture(sel: Selection, heightmap: np.ndarray, path: Path, tried: int | None = None) -> Path:
     """A picture of a selection: the pile heightmap, every candidate position coloured by its best mean pickable
     probability, and the chosen poses numbered in the order they are tried (the first ``tried`` were planned; the
@@ -319,10 +329,7 @@ def write_picture(sel: Selection, heightmap: np.ndarray, path: Path, tried: int 
     hc = raycast.heightmap_config()
     xs, ys = raycast.heightmap_grid(hc)
     half = hc.resolution / 2
-    xy = np.round(sel.all_poses[:, :2], 6)
-    cells, inverse = np.unique(xy, axis=0, return_inverse=True)
-    best = np.full(len(cells), -np.inf)
-    np.maximum.at(best, inverse.ravel(), sel.all_pickable)
+    cells, best = position_scores(sel.all_poses, sel.all_pickable)
     fig, ax = plt.subplots(figsize=(7, 6))
     x0, x1 = min(xs[0], cells[:, 0].min()) - 0.05, max(xs[-1], cells[:, 0].max()) + 0.05
     y0, y1 = min(ys[-1], cells[:, 1].min()) - 0.05, max(ys[0], cells[:, 1].max()) + 0.05
@@ -345,3 +352,87 @@ def write_picture(sel: Selection, heightmap: np.ndarray, path: Path, tried: int 
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+DATA_FILE = "selection.npz"
+
+
+@dataclass(frozen=True)
+class SelectionRecord:
+    """A run's selection as data, written beside its picture (:data:`DATA_FILE`, ``rb run --out DIR``) for viewers.
+
+    The file is an ``.npz`` (no pickles) with one array per attribute, of the same name, shape and meaning (``task``
+    and ``gripper`` as 0-d str arrays, ``tried`` as a 0-d int array).
+
+    Attributes:
+      task: The task it was selected for, ``SEED:FACE:INDEX`` (the target resolved).
+      gripper: Gripper name.
+      candidate_poses: (N, 7) every candidate scored.
+      candidate_scores: (N,) their mean pickable probability (what ``selection.png`` colours them by).
+      poses: (K, 7) the chosen poses in the order they were tried.
+      validity: (K,) their best graspable x placable x reorientable probability.
+      pickable: (K,) their mean pickable probability.
+      length: (K,) their predicted trajectory length (rad).
+      tried: How many of ``poses`` were planned; the last of them, ``poses[tried - 1]``, is the one that planned.
+      chosen: (7,) the pose the object was put down at.
+    """
+
+    task: str
+    gripper: str
+    candidate_poses: np.ndarray
+    candidate_scores: np.ndarray
+    poses: np.ndarray
+    validity: np.ndarray
+    pickable: np.ndarray
+    length: np.ndarray
+    tried: int
+    chosen: np.ndarray
+
+    @staticmethod
+    def of(sel: Selection, task: str, gripper: str, tried: int, chosen: np.ndarray) -> SelectionRecord:
+        """The record of a selection whose ``tried``-th pose (1-based) planned and was put down at ``chosen``."""
+        return SelectionRecord(
+            task=task,
+            gripper=gripper,
+            candidate_poses=sel.all_poses,
+            candidate_scores=sel.all_pickable,
+            poses=sel.poses,
+            validity=sel.validity,
+            pickable=sel.pickable,
+            length=sel.length,
+            tried=int(tried),
+            chosen=np.asarray(chosen, dtype=float),
+        )
+
+    def save(self, path: Path) -> Path:
+        """Writes the record to an ``.npz`` file; returns its path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}
+        np.savez_compressed(path, **arrays)  # type: ignore[arg-type]  # numpy's stub types the first keyword
+        return path
+
+    @staticmethod
+    def load(path: Path) -> SelectionRecord:
+        """Reads a record; raises ConfigError naming the file when it is unreadable or lacks an array."""
+        names = [f.name for f in fields(SelectionRecord)]
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                missing = [n for n in names if n not in z.files]
+                if missing:
+                    raise ConfigError(f"{path} is not a selection record: it lacks {', '.join(missing)}")
+                raw = {n: z[n] for n in names}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise ConfigError(f"{path} cannot be read as a selection record: {type(e).__name__}: {e}") from None
+        return SelectionRecord(
+            task=str(raw["task"]),
+            gripper=str(raw["gripper"]),
+            candidate_poses=raw["candidate_poses"].reshape(-1, 7),
+            candidate_scores=raw["candidate_scores"].reshape(-1),
+            poses=raw["poses"].reshape(-1, 7),
+            validity=raw["validity"].reshape(-1),
+            pickable=raw["pickable"].reshape(-1),
+            length=raw["length"].reshape(-1),
+            tried=int(raw["tried"]),
+            chosen=raw["chosen"].reshape(7),
+        )

@@ -2,9 +2,9 @@
 
 :func:`rb.pipeline.run_task` decides what to plan and in which order; this module holds what it does with a plan
 once made: the mutable state of one task's execution (:class:`TaskRun`: the simulation, the suction cup, the contact
-monitor, the executed motions, the pictures), the clock that charges wall time to planning, the execution of a
-transport (reach, approach with a seek until the cup touches, suction, lift, the put replanned for the grasp actually
-made, insertion, release, retreat) and the wait for a released object to come to rest.
+monitor, the executed motions, the pictures, the video's recorder), the clock that charges wall time to planning, the
+execution of a transport (reach, approach with a seek until the cup touches, suction, lift, the put replanned for the
+grasp actually made, insertion, release, retreat) and the wait for a released object to come to rest.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from ml_collections import ConfigDict
 
 from plan import execute as execute_lib
 from plan import primitives, transport
+from rb import video
 from rbcore.errors import RenderError
 from rbcore.geometry import pose_inv, pose_mul
 from sim import render
@@ -63,6 +64,11 @@ class TaskRun:
     extra_time: float = 0.0
     contacts: execute_lib.ContactMonitor | None = None
     released: dict[str, np.ndarray] = field(default_factory=dict)  # stage -> the target's pose when the cup let go
+    recorder: video.Recorder | None = None  # samples the states of a video (rb.video)
+
+    def __post_init__(self) -> None:
+        if self.recorder is not None:  # the state the run starts from
+            self.recorder(self.m, self.d)
 
     @property
     def m(self) -> mujoco.MjModel:
@@ -79,17 +85,30 @@ class TaskRun:
     def target_pose(self) -> np.ndarray:
         return self.ts.world.object_poses(self.d)[self.ts.target]
 
+    def on_step(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
+        """After every simulation step: the contact monitor and the video's recorder."""
+        if self.contacts is not None:
+            self.contacts(m, d)
+        if self.recorder is not None:
+            self.recorder(m, d)
+
+    def mark_stage(self, stage: str) -> None:
+        """The stage (:data:`rb.video.STAGES`) of what is executed from now on, for the video's captions."""
+        if self.recorder is not None:
+            self.recorder.stage = stage
+
     def move(self, name: str, path: np.ndarray, until=None) -> bool:
         """Executes a path from the arm's current configuration; returns whether ``until`` stopped it."""
+        self.mark_stage(video.motion_stage(name, reoriented="reorient" in self.released))
         path = np.vstack([self.q()[None], np.asarray(path)[1:]])
         traj = execute_lib.time_parametrize(path, self.config.execute, execute_lib.PANDA_MAX_VELOCITY)
-        r = execute_lib.execute(self.m, self.d, traj, self.config.execute, on_step=self.contacts, until=until)
+        r = execute_lib.execute(self.m, self.d, traj, self.config.execute, on_step=self.on_step, until=until)
         self.motions.append(MotionRecord(name, r.duration, traj.length, r.max_tracking_error))
         return r.stopped
 
     def hold(self, seconds: float) -> None:
         """Holds the arm where it is, contacts counted."""
-        execute_lib.hold(self.m, self.d, self.q(), seconds, on_step=self.contacts)
+        execute_lib.hold(self.m, self.d, self.q(), seconds, on_step=self.on_step)
 
     def picture(self, name: str, views: tuple[str, ...] = ("overview",)) -> None:
         if self.out is None or self.notes:
@@ -174,9 +193,10 @@ def settle_target(run: TaskRun) -> float:
     m, d = run.m, run.d
     q = run.q()
     t0 = d.time
+    run.mark_stage("settle")
     steps = max(1, round(params.window / m.opt.timestep))
     while d.time - t0 < params.horizon:
-        execute_lib.hold(m, d, q, steps * m.opt.timestep, on_step=run.contacts)
+        execute_lib.hold(m, d, q, steps * m.opt.timestep, on_step=run.on_step)
         if tracker.update(run.target_pose()[None])[0]:
             break
     return float(d.time - t0)

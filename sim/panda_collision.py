@@ -63,14 +63,18 @@ def hull_geom(link: str) -> str:
     return f"{link}_hull"
 
 
-def source_dir() -> Path:
-    """``pybullet_data/franka_panda`` of the installed pybullet; AssetError saying how to install it if missing."""
+def source_dir(what: str = "the Panda's collision hulls", shipped: Path | None = None) -> Path:
+    """``pybullet_data/franka_panda`` of the installed pybullet; AssetError saying how to install it if missing.
+
+    ``what`` is being built from it and ``shipped`` (default :func:`collision_dir`) holds its built files, for
+    that message.
+    """
     spec = importlib.util.find_spec("pybullet_data")
     if spec is None or not spec.submodule_search_locations:
         raise AssetError(
-            "building the Panda's collision hulls needs the pybullet package (its pybullet_data holds the meshes): "
+            f"building {what} needs the pybullet package (its pybullet_data holds the meshes): "
             'pip install -e ".[assets]" (or pip install pybullet); the built files are shipped in '
-            f"{collision_dir()}, so only a rebuild needs it"
+            f"{collision_dir() if shipped is None else shipped}, so only a rebuild needs it"
         )
     path = Path(next(iter(spec.submodule_search_locations))) / SOURCE_DIR
     if not (path / "meshes" / "collision").is_dir():
@@ -210,14 +214,28 @@ def build(out_dir: Path | None = None, max_faces: int = MAX_HULL_FACES, log: Cal
         "sha256": {hull_file(h.link): _sha256(h.stl) for h in hulls},
     }
     files = {hull_file(h.link): h.stl for h in hulls}
+    write_folder(out, files, licence, {META_FILE: meta}, _readme(meta), log)
+    return meta
+
+
+def write_folder(
+    out: Path,
+    meshes: dict[str, bytes],
+    licence: bytes,
+    meta: dict[str, dict[str, Any]],
+    readme: str,
+    log: Callable[[str], None],
+) -> None:
+    """Writes a built mesh folder: the mesh files, the source's licence, the metadata (file name -> JSON) and the
+    README; logs the count and size."""
+    files = dict(meshes)
     files[LICENCE_FILE] = licence
-    files[META_FILE] = (json.dumps(meta, indent=1) + "\n").encode()
-    files[README_FILE] = _readme(meta).encode()
+    files |= {name: (json.dumps(m, indent=1) + "\n").encode() for name, m in meta.items()}
+    files[README_FILE] = readme.encode()
     out.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
         (out / name).write_bytes(data)
-    log(f"wrote {len(files)} files to {out}")
-    return meta
+    log(f"wrote {len(files)} files ({sum(len(d) for d in files.values()) / 1e6:.2f} MB) to {out}")
 
 
 def _sha256(data: bytes) -> str:

@@ -1,8 +1,9 @@
 """Perception stand-ins by ray casting (no OpenGL): a top-down pile heightmap and a virtual depth camera.
 
 Rays are cast with ``mujoco.mj_multiRay`` against geom groups 0 (table, shelf, bin) and 2 (object visual
-meshes): the robot, whose geoms are all in group 3, is invisible to them, as the original captured the pile with
-the arm out of view. Noise is drawn from an explicit ``np.random.Generator``.
+meshes): the robot, whose geoms are in group 1 (its visual meshes, :mod:`sim.panda_visual`) and groups 3-5, is
+invisible to them, as the original captured the pile with the arm out of view. Noise is drawn from an explicit
+``np.random.Generator``.
 """
 
 from dataclasses import dataclass

@@ -10,8 +10,10 @@ MuJoCo is imported where a scene is rendered, not with this module: the ``rb`` p
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -67,11 +69,30 @@ def render_scene(
 ) -> np.ndarray:
     """Renders the scene from a named view to an (height, width, 3) uint8 image.
 
-    Visual geoms (group 2) and static scenery (group 0) are shown; robot geoms are group 3 and shown where the view
-    draws the robot, object collision hulls (also group 3) only with ``show_collision``.
+    Visual geoms (group 2) and static scenery (group 0) are shown; the robot is shown where the view draws it: its
+    links as their visual meshes (group 1, :mod:`sim.panda_visual`; their collision geoms, group 4, only with
+    ``show_collision``), or as their collision geoms (group 3) where the meshes are not built, and the gripper
+    (group 3). Object collision hulls (also group 3) are shown only with ``show_collision``.
     """
+    with scene_renderer(m, view, width, height, show_collision) as draw:
+        return draw(d)
+
+
+@contextlib.contextmanager
+def scene_renderer(
+    m: mujoco.MjModel,
+    view: str = "overview",
+    width: int = 960,
+    height: int = 720,
+    show_collision: bool = False,
+    shadows: bool = True,
+) -> Iterator[Callable[[mujoco.MjData], np.ndarray]]:
+    """:func:`render_scene`'s renderer kept open for many pictures of one model (the frames of a video): yields
+    ``draw(d) -> (height, width, 3) uint8``; the GL context is made once, not per picture. ``shadows=False``
+    draws without the lights' shadow maps (on a CPU renderer they cost most of a picture's time)."""
     import mujoco
 
+    from sim.panda_visual import LINK_COLLISION_GROUP, VISUAL_GROUP
     from sim.robot import OBJECT_BITS, ROBOT_BITS
 
     if view not in VIEWS:
@@ -82,7 +103,8 @@ def render_scene(
     cam.lookat[:] = v.lookat
     cam.distance, cam.azimuth, cam.elevation = v.distance, v.azimuth, v.elevation
     opt = mujoco.MjvOption()
-    opt.geomgroup[:] = [1, 0, 1, 1, 0, 0]
+    shown = {0: True, 2: True, 3: True, VISUAL_GROUP: v.robot, LINK_COLLISION_GROUP: v.robot and show_collision}
+    opt.geomgroup[:] = [shown.get(group, False) for group in range(len(opt.geomgroup))]
     _sync_gl_backend()
     try:
         renderer = mujoco.Renderer(m, height=height, width=width)
@@ -90,6 +112,7 @@ def render_scene(
         raise RenderError(
             f"no OpenGL backend for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}; {INSTALL_HINT}"
         ) from e
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
     # Object hulls and the robot share group 3; what is not shown is made transparent for the picture only (a geom
     # of alpha 0 is not drawn and casts no shadow).
     group3 = m.geom_group == 3
@@ -98,9 +121,13 @@ def render_scene(
     hidden = np.flatnonzero(hide)
     saved = m.geom_rgba[hidden].copy()
     m.geom_rgba[hidden, 3] = 0.0
-    try:
+
+    def draw(d: mujoco.MjData) -> np.ndarray:
         renderer.update_scene(d, camera=cam, scene_option=opt)
         return renderer.render().copy()
+
+    try:
+        yield draw
     finally:
         m.geom_rgba[hidden] = saved
         renderer.close()

@@ -14,6 +14,7 @@ from ml_collections import ConfigDict
 
 from rbcore.errors import SceneError, unknown
 from sim import objects as object_registry
+from sim import panda_visual
 from sim import robot as robot_lib
 from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel
 from sim.grippers import GripperSpec
@@ -123,9 +124,12 @@ def new_world_spec(
     collision: CollisionModel = COLLISION_MODELS[DEFAULT_COLLISION_MODEL],
 ) -> mujoco.MjSpec:
     """An empty world spec with physics options, lights, the table and (if ``gripper``) the robot, whose links
-    collide as ``collision`` (:func:`sim.robot.robot_spec`)."""
+    collide as ``collision`` (:func:`sim.robot.robot_spec`) and are drawn as the Panda's visual meshes
+    (:func:`sim.panda_visual.use_link_visuals`; as their collision geoms where those are not built)."""
     c = config or default_config()
     spec = robot_lib.robot_spec(gripper, collision) if gripper is not None else mujoco.MjSpec()
+    if gripper is not None:
+        panda_visual.use_link_visuals(spec)
     spec.modelname = "reorientbot"
     spec.option.timestep = c.timestep
     spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{c.integrator.upper()}")

@@ -118,6 +118,7 @@ def test_reorientbot_reorients_and_places(tmp_path):
     assert r.method == "reorientbot" and r.reoriented and r.success, r.failure
     picture = tmp_path / "selection.png"
     assert picture in r.pictures and picture.stat().st_size > 10_000  # the picture of the selection
+    assert tmp_path / "selection.npz" in r.pictures  # the same as data, for `rb view`
     assert r.reorient_planning_time is not None and r.reorient_planning_time > 0
 
 
