@@ -126,7 +126,7 @@ def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config, folder
         Path(args.json).write_text(json.dumps(pipeline.result_to_json(result), indent=1) + "\n")
     if folder is None or recorder is None:
         return 0
-    trajectory = recorder.trajectory()
+    trajectory = recorder.trajectory()._replace(task=str(ts.task), gripper=ts.gripper.name)
     print(f"wrote {trajectory.save(folder / video.TRAJECTORY_FILE)}")
     if not args.no_video:
         stem = folder / video.VIDEO_STEM

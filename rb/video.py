@@ -12,13 +12,15 @@ last :data:`RESULT_SECONDS` the bottom band shows the result (ADD-S, its AUC, su
 the last state held still if the run was shorter.
 
 **Trajectory file** (``trajectory.npz``, :meth:`Trajectory.save`; ``rb run`` writes it to its ``--out`` folder):
-an ``np.savez_compressed`` archive of four arrays, readable with ``np.load(path)`` (no pickles):
+an ``np.savez_compressed`` archive of these arrays, readable with ``np.load(path)`` (no pickles):
 
 * ``time``: (T,) float64, simulated seconds of each sample (one per frame period, the first at the run's start);
 * ``qpos``: (T, nq) float64, the task world's ``qpos`` (:attr:`sim.task.TaskScene.world` ``.model``; the arm's
   joints, the gripper's and every object's free joint, in the model's order);
 * ``stage``: (T,) int64, the stage of each sample, an index into ``stages``;
-* ``stages``: (S,) str, the stage names (:data:`STAGES`).
+* ``stages``: (S,) str, the stage names (:data:`STAGES`);
+* ``task``, ``gripper``: () str, the task (``SEED:FACE:INDEX``) and gripper of the run (``rb run`` writes them;
+  a file without them is still read).
 
 Stages: the motions of :func:`rb.task_execution.execute_transport` are named ``<transport>/<step>``
 (:func:`motion_stage`); the steps up to the lift are the *pick* (the *regrasp* when the place transport follows a
@@ -104,12 +106,16 @@ class Trajectory(NamedTuple):
       qpos: (T, nq) the task world's qpos.
       stage: (T,) index into ``stages``.
       stages: The stage names.
+      task: The run's task (``SEED:FACE:INDEX``), or "" where not known.
+      gripper: The run's gripper, or "" where not known.
     """
 
     time: np.ndarray
     qpos: np.ndarray
     stage: np.ndarray
     stages: tuple[str, ...] = STAGES
+    task: str = ""
+    gripper: str = ""
 
     @property
     def moved(self) -> bool:
@@ -120,20 +126,22 @@ class Trajectory(NamedTuple):
         """Writes the trajectory file; returns its path."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
-            path,
-            time=np.asarray(self.time, dtype=np.float64),
-            qpos=np.asarray(self.qpos, dtype=np.float64),
-            stage=np.asarray(self.stage, dtype=np.int64),
-            stages=np.array(self.stages, dtype=str),
-        )
+        arrays: dict[str, np.ndarray] = {
+            "time": np.asarray(self.time, dtype=np.float64),
+            "qpos": np.asarray(self.qpos, dtype=np.float64),
+            "stage": np.asarray(self.stage, dtype=np.int64),
+            "stages": np.array(self.stages, dtype=str),
+        }
+        arrays |= {k: np.array(v) for k, v in (("task", self.task), ("gripper", self.gripper)) if v}
+        np.savez_compressed(path, allow_pickle=False, **arrays)
         return path
 
     @classmethod
     def load(cls, path: Path) -> Trajectory:
         """Reads a trajectory file."""
         with np.load(Path(path), allow_pickle=False) as z:
-            return cls(z["time"], z["qpos"], z["stage"], tuple(str(s) for s in z["stages"]))
+            known = {k: str(z[k]) for k in ("task", "gripper") if k in z.files}
+            return cls(z["time"], z["qpos"], z["stage"], tuple(str(s) for s in z["stages"]), **known)
 
 
 class Recorder:

@@ -337,6 +337,11 @@ def load_trajectory(path: Path, ts: TaskScene) -> Trajectory:
         raw.stage,
         raw.stages,
     )
+    if (raw.task and raw.task != str(ts.task)) or (raw.gripper and raw.gripper != ts.gripper.name):
+        raise ConfigError(
+            f"{path} was written for task {raw.task or '?'} with the {raw.gripper or '?'} gripper, not {ts.task} "
+            f"with the {ts.gripper.name} gripper"
+        )
     n = len(time)
     nq = ts.world.model.nq
     if time.ndim != 1 or n == 0 or qpos.ndim != 2 or qpos.shape[0] != n or stage.shape != (n,):
@@ -360,7 +365,7 @@ def load_trajectory(path: Path, ts: TaskScene) -> Trajectory:
             f"{path} does not start from the pile of task {ts.task} (object {int(off.argmax())} lies "
             f"{100 * off.max():.0f} cm from its pose): it was written for another task"
         )
-    return Trajectory(time, qpos, stage.astype(int), stages)
+    return Trajectory(time, qpos, stage.astype(int), stages, raw.task, raw.gripper)
 
 
 def load_selection(path: Path, ts: TaskScene) -> SelectionRecord:

@@ -177,13 +177,15 @@ def test_without_opengl_the_run_ends_with_its_result_and_a_one_line_note(quick_r
     assert (tmp_path / video.TRAJECTORY_FILE).is_file() and not list(tmp_path.glob("video.*"))
 
 
-def test_rb_run_writes_a_video_unless_told_not_to(quick_run, tmp_path, capsys):
+def test_rb_run_writes_a_video_unless_told_not_to(quick_run, task_scene, tmp_path, capsys):
     assert cli.main([*quick_run, "--out", str(tmp_path / "a")]) == 0
     if "no video written" in capsys.readouterr().err:
         pytest.skip("no OpenGL backend")
     with imageio.get_reader(tmp_path / "a" / "video.mp4") as reader:
         assert reader.count_frames() == 50  # 0.2 s held, padded to the result's 2 s
-    assert video.Trajectory.load(tmp_path / "a" / video.TRAJECTORY_FILE).time[-1] == pytest.approx(0.2)
+    written = video.Trajectory.load(tmp_path / "a" / video.TRAJECTORY_FILE)
+    assert written.time[-1] == pytest.approx(0.2)
+    assert (written.task, written.gripper) == (str(task_scene.task), task_scene.gripper.name)  # what `rb view` checks
     assert cli.main([*quick_run, "--no-video", "--out", str(tmp_path / "b")]) == 0
     assert sorted(p.name for p in (tmp_path / "b").iterdir()) == [video.TRAJECTORY_FILE]
     assert cli.main([*quick_run, "--no-pictures", "--out", str(tmp_path / "c")]) == 0

@@ -189,6 +189,9 @@ def test_bad_result_folders_are_refused_with_one_line(task_scene, tmp_path):
     refused(rf"qpos has {task_scene.world.model.nq - 7} columns, .* has nq = {task_scene.world.model.nq}")
     write_trajectory(traj, task_scene, shift=0.3)
     refused("does not start from the pile of task")
+    write_trajectory(traj, task_scene)
+    video.Trajectory.load(traj)._replace(task=str(task_scene.task), gripper="l_shape").save(traj)  # same nq
+    refused(rf"was written for task {task_scene.task} with the l_shape gripper, not {task_scene.task} with the i_shape")
     np.savez(traj, time=np.zeros(2), qpos=np.zeros((2, 3)))
     refused("is not a trajectory file: stage is not a file in the archive")
     traj.write_bytes(b"not a zip")
