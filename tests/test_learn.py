@@ -3,6 +3,7 @@
 Tiny sizes on CPU: 4-channel ConvNet on the format's 128 x 128 heightmaps, a few hundred synthetic samples.
 """
 
+import functools
 import hashlib
 import json
 import re
@@ -88,6 +89,9 @@ def test_training_shows_progress_within_the_epoch_and_its_rate_counts_only_the_s
     monkeypatch.setattr(train, "make_steps", timed_steps)
     monkeypatch.setattr(train._Checkpoints, "save", slow_save)
     monkeypatch.setattr(train, "time", SimpleNamespace(perf_counter=lambda: now[0]))
+    # tqdm throttles its redraws on the real clock: where the steps run faster than its 0.1 s (compiled already by
+    # another test of the process), the bar would skip 1/8. Every update is drawn here.
+    monkeypatch.setattr(train, "tqdm", functools.partial(train.tqdm, mininterval=0, miniters=1))
     data = synthetic.write_synthetic(tmp_path / "data", "pickable", {"train": [0, 1, 2, 3], "val": [100]})
     logs: list[str] = []
     train.train_and_evaluate(tiny_config("pickable", data, num_epochs=1), tmp_path / "work", log=logs.append)
