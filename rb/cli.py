@@ -96,19 +96,8 @@ def _pipeline_config(args: argparse.Namespace, gripper: "GripperSpec"):
         config.methods.reorientbot.scorers = args.scorers
     if reorient_methods.base_method(args.method) == "reorientbot":
         selection.load_scorers(gripper, str(config.methods.reorientbot.scorers))
-        _warn_scorer_world(gripper, config)
+        selection.warn_scorer_world(gripper, config)
     return config
-
-
-def _warn_scorer_world(gripper: "GripperSpec", config) -> None:
-    """A warning (not an error: the scores still rank) when the scorers were labelled in another robot's world."""
-    import warnings
-
-    from rb import selection
-
-    off = selection.scorer_world_mismatch(gripper, str(config.methods.reorientbot.scorers), config.robot_collision)
-    if off:
-        warnings.warn(off, stacklevel=2)
 
 
 def _run_pipeline(ts, args: argparse.Namespace, out: Path | None, config, folder: Path | None) -> int:

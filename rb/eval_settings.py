@@ -7,7 +7,6 @@ record they compare against, are kept here apart from the run loop.
 from __future__ import annotations
 
 import json
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -83,11 +82,7 @@ def validate(spec: EvalSpec) -> None:
 
         for g in spec.grippers:  # the scorers' errors (missing, other gripper or kind) before any work
             selection.load_scorers(g, str(spec.config.methods.reorientbot.scorers))
-            off = selection.scorer_world_mismatch(
-                g, str(spec.config.methods.reorientbot.scorers), spec.config.robot_collision
-            )
-            if off:
-                warnings.warn(off, stacklevel=2)
+            selection.warn_scorer_world(g, spec.config)
 
 
 def _settings(spec: EvalSpec) -> dict[str, Any]:

@@ -173,6 +173,16 @@ def scorer_world_mismatch(gripper: GripperSpec, folder: str, robot_collision: st
     )
 
 
+def warn_scorer_world(gripper: GripperSpec, config: ConfigDict) -> None:
+    """Warns (not an error: the scores still rank) when the learned method's scorers of a pipeline ``config``
+    (:func:`rb.pipeline.default_config`) were labelled in another robot's world (:func:`scorer_world_mismatch`)."""
+    import warnings
+
+    off = scorer_world_mismatch(gripper, str(config.methods.reorientbot.scorers), config.robot_collision)
+    if off:
+        warnings.warn(off, stacklevel=3)
+
+
 def select(
     gripper: GripperSpec,
     class_name: str,
