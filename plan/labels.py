@@ -25,6 +25,7 @@ import numpy as np
 from ml_collections import ConfigDict
 
 from plan.planning_scene import PlanningScene
+from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel
 from sim.grippers import GripperSpec
 
 if TYPE_CHECKING:
@@ -80,6 +81,7 @@ class PickableLabeller:
       heightmap: (128, 128) pile heightmap *without* the target.
       config: :func:`default_config`.
       shelf_config: The scene's shelf (:func:`sim.shelf.default_config` if None).
+      collision: The robot's collision model (:mod:`sim.collision_models`), the execution world's.
     """
 
     def __init__(
@@ -89,6 +91,7 @@ class PickableLabeller:
         heightmap: np.ndarray,
         config: ConfigDict | None = None,
         shelf_config: ConfigDict | None = None,
+        collision: CollisionModel = COLLISION_MODELS[DEFAULT_COLLISION_MODEL],
     ):
         from plan.primitives import MotionContext
 
@@ -99,6 +102,7 @@ class PickableLabeller:
             target_class=target_class,
             T_world_target=np.array(_AWAY),
             shelf_config=shelf_config,
+            collision=collision,
         )
         # The scene's motion stack; only its checker and IK are used, with the generator each label() call brings.
         ctx = MotionContext.for_scene(scene, np.random.default_rng(0), margin=self.config.margin)

@@ -26,6 +26,7 @@ from ml_collections import ConfigDict
 from rbcore.dataset import schema
 from rbcore.errors import ConfigError, unknown
 from sim import objects, settle_engines, shelf
+from sim.collision_models import CollisionModel
 from sim.grippers import GripperSpec
 
 
@@ -80,6 +81,7 @@ class PickablePrep:
     goal_normals: np.ndarray  # (G, 3)
     goal_pose: np.ndarray  # (7,) where the target goes on the shelf (the regrasp checks)
     row: tuple[tuple[str, np.ndarray], ...]  # the shelf row's objects (class, pose)
+    collision: CollisionModel  # the robot's collision model in the labels' planning scenes (the task scene's)
 
 
 def pickable_prepare(
@@ -126,6 +128,7 @@ def pickable_prepare(
         goal_normals=goal.normals,
         goal_pose=np.asarray(ts.goal.goal_pose, float),
         row=tuple((ts.goal.class_name, np.asarray(p, float)) for p in ts.goal.row_poses),
+        collision=ts.collision,
     )
     return prep, scene_hm, stats
 
@@ -142,7 +145,12 @@ def pickable_label(prep: PickablePrep, settled, c: ConfigDict) -> dict[str, np.n
         raise ConfigError(unknown("pickable check", check, labels.PICKABLE_CHECKS))
     if check == "approach":
         labeller = labels.PickableLabeller(
-            prep.gripper, prep.class_name, prep.heightmap, c.labels, shelf_config=prep.shelf_config
+            prep.gripper,
+            prep.class_name,
+            prep.heightmap,
+            c.labels,
+            shelf_config=prep.shelf_config,
+            collision=prep.collision,
         )
     else:  # its own generator for IK and RRT, so that both regrasp checks draw the same grasps
         u = prep.unit
@@ -192,6 +200,7 @@ def _regrasp_context(prep: PickablePrep, c: ConfigDict, rng: np.random.Generator
         T_world_target=prep.init_pose,
         static_objects=prep.row,
         shelf_config=prep.shelf_config,
+        collision=prep.collision,
     )
     ctx = primitives.MotionContext.for_scene(scene, rng, c.primitives)
     return ctx, shelf.OPENING_DIRECTION * c.primitives.preplace_distance
@@ -252,6 +261,7 @@ def reorientable_unit(
         T_world_target=T_init,
         static_objects=tuple((ts.goal.class_name, p) for p in ts.goal.row_poses),
         shelf_config=ts.shelf_config,
+        collision=ts.collision,
     )
     ctx = primitives.MotionContext.for_scene(scene, rng, c.primitives)
     g_idx = rng.integers(0, len(grasps), c.pairs_per_unit)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -139,27 +140,41 @@ def test_unknown_robot_collision_is_rejected_before_any_work(tmp_path, tiny_conf
 
 
 def test_the_labels_scenes_use_the_configs_robot_collision(tiny_config, monkeypatch):
+    """The task scene and every planning scene a label is planned in (the approach test, the regrasp checks, the
+    reorientable chain) collide the robot with the config's model."""
+    from plan import primitives
     from sim import task
 
-    built = []
-    real = task.build_task_scene
+    built, planned = [], []
+    real_task, real_ctx = task.build_task_scene, primitives.MotionContext.for_scene
 
-    def recording(*args, **kwargs):
-        ts = real(*args, **kwargs)
+    def recording_task(*args, **kwargs):
+        ts = real_task(*args, **kwargs)
         built.append(ts.collision.name)
         return ts
 
-    monkeypatch.setattr(task, "build_task_scene", recording)
+    def recording_ctx(scene, *args, **kwargs):
+        planned.append(scene.collision.name)
+        return real_ctx(scene, *args, **kwargs)
+
+    monkeypatch.setattr(task, "build_task_scene", recording_task)
+    monkeypatch.setattr(primitives.MotionContext, "for_scene", staticmethod(recording_ctx))
     unit = next(datagen.units(tiny_config))
     for kind, c in [("pickable", tiny_config), ("reorientable", datagen.default_reorientable_config())]:
         c = c.copy_and_resolve_references()
         c.robot_collision = "meshes"
         if kind == "pickable":
-            datagen_units.pickable_prepare(unit, c, grippers.gripper(c.gripper))
+            prep, _, _ = datagen_units.pickable_prepare(unit, c, grippers.gripper(c.gripper))
+            assert prep is not None
+            unsettled = SimpleNamespace(settled=np.zeros(len(prep.released), bool), poses=prep.released)
+            for check in ("approach", "regrasp"):  # labels nothing (no drop settled), builds the check's scene
+                c.labels.check = check
+                datagen_units.pickable_label(prep, unsettled, c)
         else:
             c.pairs_per_unit = 1
             datagen_units.reorientable_unit(unit, c, grippers.gripper(c.gripper))
     assert built == ["meshes", "meshes"]
+    assert planned == ["meshes", "meshes", "meshes"]
 
 
 def test_missing_pile_seeds_are_listed_before_any_work(tmp_path, tiny_config):
