@@ -158,9 +158,12 @@ def execute_transport(
     def touching(m: mujoco.MjModel, d: mujoco.MjData) -> bool:
         return run.suction.touching(d) == target
 
-    if not run.move(f"{stage}/approach", plan.pick.approach, until=touching):
-        # The hulls the simulation collides with need not coincide with the sampled visual surface: drive on
-        # along the suction axis until the cup touches (the original drives 8-12 cm until contact).
+    run.move(f"{stage}/approach", plan.pick.approach, until=touching)
+    mujoco.mj_forward(run.m, run.d)
+    if not touching(run.m, run.d):
+        # The hulls the simulation collides with need not coincide with the sampled visual surface, and a cup that
+        # touched may have lost the contact while the arm came to rest (the object pushed away, the cup bounced
+        # off): drive on along the suction axis until the cup touches (the original drives 8-12 cm until contact).
         with PlanningClock(run):
             q = run.q_plan()
             seek = primitives.straight_line(

@@ -1,6 +1,8 @@
 """End-to-end tests of rb.pipeline and the `rb run` / `rb demo` commands on small tasks."""
 
+import contextlib
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -266,3 +268,79 @@ def test_the_result_table_explains_its_columns():
     for column in ("direct", "reor.", "placed", "AUC", "ok", "plan s", "exec s", "traj rad"):
         assert column in head and f"{column}: " in legend, column
     assert f"AUC > {SUCCESS_AUC:g}" in legend and "sum |dq|" in legend
+
+
+class _PickRun:
+    """A TaskRun stand-in for execute_transport's pick: records the motions, and the cup touches the target only
+    while ``contact`` says so (the approach can stop on a touch that is lost before the suction turns on)."""
+
+    def __init__(self, contact_after_approach: bool):
+        import mujoco
+
+        self.m = mujoco.MjModel.from_xml_string("<mujoco/>")
+        self.d = mujoco.MjData(self.m)
+        self.ts = type("TS", (), {"target": 3})()
+        self.planning_time = 0.0
+        self.released: dict[str, np.ndarray] = {}
+        self.moves: list[str] = []
+        self.contact = False
+        self.contact_after_approach = contact_after_approach
+        run = self
+
+        class _Cup:
+            def touching(self, d):
+                return run.ts.target if run.contact else None
+
+            def grasp(self, m, d):
+                return self.touching(d)
+
+            @contextlib.contextmanager
+            def letting_go(self, d):
+                yield
+
+        self.suction = _Cup()
+
+    def move(self, name, path, until=None):
+        self.moves.append(name.split("/")[1])
+        stage = self.moves[-1]
+        if stage == "approach":  # touched on the way, then (maybe) lost the contact while coming to rest
+            self.contact = True
+            stopped = until(self.m, self.d)
+            self.contact = self.contact_after_approach
+            return stopped
+        if stage == "seek":
+            self.contact = True
+            return until(self.m, self.d)
+        return False
+
+    def q_plan(self):
+        return np.zeros(7)
+
+    def picture(self, name):
+        pass
+
+    def target_pose(self):
+        return np.array([0, 0, 0, 1.0, 0, 0, 0])
+
+
+@pytest.mark.parametrize("kept", [True, False])
+def test_a_pick_whose_touch_was_lost_drives_on_until_contact(monkeypatch, kept):
+    """The approach stops at the first touch; if the cup has lost it when the arm comes to rest (object pushed
+    away, cup bounced off), the seek drives on along the suction axis instead of turning suction on in the air."""
+    run = _PickRun(contact_after_approach=kept)
+    monkeypatch.setattr(primitives, "straight_line", lambda ctx, q, T: np.zeros((2, 7)))
+    monkeypatch.setattr(primitives, "translate_local", lambda T, v: T)
+    monkeypatch.setattr(task_execution, "_tcp_pose", lambda m, d: np.array([0, 0, 0, 1.0, 0, 0, 0]))
+    monkeypatch.setattr(task_execution.transport, "replan_put", lambda *a: None)
+    ik = SimpleNamespace(fk=lambda q: np.zeros(7))
+    ctx = SimpleNamespace(ik=ik, config=primitives.default_config())
+    path = np.zeros((2, 7))
+    plan = SimpleNamespace(
+        to_pregrasp=path,
+        pick=SimpleNamespace(approach=path, lift=path),
+        transfer=path,
+        put=SimpleNamespace(insert=path),
+    )
+    assert task_execution.execute_transport(run, ctx, plan, np.zeros(7), np.zeros(3), "reorient") == ""
+    pick = ["reach", "approach", "lift"] if kept else ["reach", "approach", "seek", "lift"]
+    assert run.moves == [*pick, "transfer", "insert", "retreat"]
