@@ -45,6 +45,13 @@ def default_config() -> ConfigDict:
     c.release_interval = 0.4
     c.timestep = 0.002  # the world's timestep, so a loaded pile stays at rest
     c.max_settle_time = 4.0
+    # The window test passes an object that creeps slower than its tolerance per window (a slow slide, an object
+    # tipping over an edge), and a task started from such a pile sees it move: in 5 of the 200 evaluation piles made
+    # without this test, the target moved > 1 cm within 2 s of a task's start. Each settle ends only when, after the
+    # window test has passed, no object moves more than ``still_tol`` (m) over ``still_time`` (s); 0 s: off. With it,
+    # 1 of the 200 targets moves so (an object balanced on an edge can stay still for seconds before it tips).
+    c.still_time = 1.0
+    c.still_tol = 0.002
     c.table_margin = 0.0
     c.min_z = -0.02
     # The original's containment rule: an object whose collision hull does not lie inside the square of this
@@ -153,6 +160,8 @@ def validate_config(c: ConfigDict) -> None:
         raise SceneError(f"bin_size {c.bin_size} leaves no room inside a drop margin of {c.drop_margin}")
     if c.timestep <= 0 or c.release_interval <= 0:
         raise SceneError("timestep and release_interval must be positive")
+    if c.get("still_time", 0.0) < 0 or c.get("still_tol", 1.0) <= 0:
+        raise SceneError(f"still_time must be >= 0 and still_tol > 0, got {c.still_time} and {c.still_tol}")
 
 
 def draw(seed: int, c: ConfigDict) -> DropPlan:
@@ -215,14 +224,25 @@ def in_keep_box(classes: Sequence[str], poses: np.ndarray, c: ConfigDict) -> np.
 
 
 def _settle(world: scene.World, d: mujoco.MjData, c: ConfigDict, params: SettleParams) -> bool:
+    """Steps until every object passes the window test and then stays still (``still_time``, ``still_tol``), or
+    until ``max_settle_time``; returns whether it settled."""
     m = world.model
     steps = max(1, round(params.window / c.timestep))
+    still_time = float(c.get("still_time", 0.0))
+    still_steps = max(1, round(still_time / c.timestep))
     tracker = WindowSettle(world.n_objects, params)
     t_end = d.time + c.max_settle_time
     while d.time < t_end:
         mujoco.mj_step(m, d, nstep=steps)
-        if tracker.update(world.object_poses(d)).all():
+        if not tracker.update(world.object_poses(d)).all():
+            continue
+        if still_time <= 0:
             return True
+        before = world.object_poses(d)[:, :3]
+        mujoco.mj_step(m, d, nstep=still_steps)
+        if np.linalg.norm(world.object_poses(d)[:, :3] - before, axis=1).max() <= c.still_tol:
+            return True
+        tracker = WindowSettle(world.n_objects, params)  # something crept: the window test starts over
     return False
 
 

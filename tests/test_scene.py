@@ -55,6 +55,32 @@ def test_the_original_keep_box_removes_what_slid_away_and_resettles_the_rest():
     assert pile.in_keep_box(spread.classes, spread.poses, off).all()  # off: nothing is outside
 
 
+def _moved_after(p: pile.Pile, c, seconds: float) -> float:
+    """The largest displacement (m) of a pile's objects over ``seconds`` once it is loaded at rest."""
+    world = pile.build_pile_world(p.classes, c, with_bin=False, visuals=False)
+    d = mujoco.MjData(world.model)
+    world.set_object_poses(d, p.poses)
+    mujoco.mj_step(world.model, d, nstep=round(seconds / c.timestep))
+    return float(np.linalg.norm(world.object_poses(d)[:, :3] - p.poses[:, :3], axis=1).max())
+
+
+def test_a_pile_that_creeps_past_the_window_test_settles_on():
+    # Evaluation pile 1036: the window test alone passed while objects still slid (the target then moved 6.5 cm
+    # within a second of the task's start); the still test settles on until nothing moves 2 mm in a second.
+    window_only = pile.default_config()
+    window_only.still_time = 0.0
+    c = pile.default_config()
+    assert (c.still_time, c.still_tol) == (1.0, 0.002)
+    crept, still = pile.simulate_pile(1036, window_only), pile.simulate_pile(1036, c)
+    assert crept.settled and still.settled
+    assert _moved_after(crept, window_only, 2.0) > 0.01
+    assert _moved_after(still, c, 2.0) < 0.005
+    bad = pile.default_config()
+    bad.still_tol = 0.0
+    with pytest.raises(SceneError, match="still_tol"):
+        pile.simulate_pile(0, bad)
+
+
 def test_seed_changes_the_pile(small_pile_config, small_pile):
     other = pile.simulate_pile(4, small_pile_config)
     assert other.classes != small_pile.classes or not np.allclose(other.poses, small_pile.poses)
