@@ -136,15 +136,35 @@ def check_settings(spec: EvalSpec) -> None:
         return
     before = _upgrade_settings(json.loads(path.read_text()), spec.out)
     keys = sorted(k for k in now if k != "methods" and before.get(k) != now[k])
-    keys += [f"methods.{m}" for m, block in now["methods"].items() if before["methods"].get(m, block) != block]
+    keys += [f"methods.{m}" for m, block in now["methods"].items() if not _same_block(before["methods"].get(m), block)]
     if keys:
         raise ConfigError(
             f"{spec.out} was evaluated with other settings ({', '.join(keys)} differ; see {path}); "
             "resume with the same ones or use another --out"
         )
-    merged = {**before, "methods": {**before["methods"], **now["methods"]}}
+    blocks = {m: _merged_block(before["methods"].get(m), block) for m, block in now["methods"].items()}
+    merged = {**before, "methods": {**before["methods"], **blocks}}
     if merged != before:
         path.write_text(json.dumps(merged, indent=1) + "\n")
+
+
+def _same_block(before: dict[str, Any] | None, now: dict[str, Any]) -> bool:
+    """Whether a method's block in the folder (None: not there yet) admits this run's: the same settings, and the
+    same scorer weights for every gripper both name (a run of one gripper resumes a folder of two)."""
+    if before is None:
+        return True
+    weights_before, weights_now = before.get("scorer_weights", {}), now.get("scorer_weights", {})
+    rest = {k: v for k, v in before.items() if k != "scorer_weights"} == {
+        k: v for k, v in now.items() if k != "scorer_weights"
+    }
+    return rest and all(weights_before[g] == w for g, w in weights_now.items() if g in weights_before)
+
+
+def _merged_block(before: dict[str, Any] | None, now: dict[str, Any]) -> dict[str, Any]:
+    """A method's block after this run: the folder's, with the scorer weights of the grippers it adds."""
+    if before is None or "scorer_weights" not in now:
+        return now
+    return {**now, "scorer_weights": {**before.get("scorer_weights", {}), **now["scorer_weights"]}}
 
 
 def _upgrade_settings(before: dict[str, Any], out: Path) -> dict[str, Any]:

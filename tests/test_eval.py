@@ -183,6 +183,27 @@ def test_a_resume_with_other_scorer_weights_is_refused(tmp_path):
         eval_settings.check_settings(spec)
 
 
+def test_a_folder_of_both_grippers_resumes_with_one_and_gains_the_other(tmp_path):
+    from dataclasses import replace
+
+    both = replace(
+        _spec(tmp_path), methods=("reorientbot",), grippers=tuple(map(grippers.gripper, ("i_shape", "l_shape")))
+    )
+    one = replace(both, grippers=(grippers.gripper("i_shape"),))
+    eval_settings.check_settings(one)
+    eval_settings.check_settings(both)  # the L-shape's weights join the block
+    weights = json.loads((tmp_path / "settings.json").read_text())["methods"]["reorientbot"]["scorer_weights"]
+    assert set(weights) == {"i_shape", "l_shape"}
+    eval_settings.check_settings(one)  # and a run of one gripper resumes the folder of both
+    weights["l_shape"]["pickable"] = "0" * 64
+    saved = json.loads((tmp_path / "settings.json").read_text())
+    saved["methods"]["reorientbot"]["scorer_weights"] = weights
+    (tmp_path / "settings.json").write_text(json.dumps(saved))
+    eval_settings.check_settings(one)  # another gripper's weights do not bind this run
+    with pytest.raises(ConfigError, match=r"methods\.reorientbot differ"):
+        eval_settings.check_settings(both)
+
+
 def test_settings_of_the_first_format_are_upgraded(tmp_path):
     from dataclasses import replace
 
