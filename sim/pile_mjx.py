@@ -3,7 +3,8 @@
 The protocol is that of :mod:`sim.pile` (same draws, release schedule, window settle test, bin removal), written
 for ONE pile and batched with ``jax.vmap`` at :func:`simulate_batch`. MJX compiles one program per model, and a
 model fixes the class composition, so batching pays only for piles that share their classes (e.g. benchmarks or
-datasets of fixed composition); mixed-composition piles go through the process pool of :mod:`sim.pile`.
+datasets of fixed composition); mixed-composition piles go through the process pool of :mod:`sim.pile`. Two steps
+of the C protocol are not batched here: the containment rule (``keep_box``) and the still test (``still_time``).
 """
 
 import time
