@@ -95,9 +95,11 @@ def test_heuristic_reorientation_end_to_end():
 
 
 def _spread_pile(seed: int, config=None):
-    """A pile simulated without the original's containment rule (the scenes these tests were chosen in)."""
+    """A pile simulated without the original's containment rule and the still test (the scenes these tests were
+    chosen in)."""
     c = (config or pile.default_config()).copy_and_resolve_references()
     c.keep_box = 0.0
+    c.still_time = 0.0
     return pile.simulate_pile(seed, c)
 
 
