@@ -31,7 +31,7 @@ Other lines are checked with margin 0, free space (RRT) with the checker's margi
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from ml_collections import ConfigDict
@@ -77,6 +77,13 @@ def default_config() -> ConfigDict:
 
 
 PICK_CHECKS = ("all", "static")
+
+
+def with_restarts(config: ConfigDict, ik_restarts: int) -> ConfigDict:
+    """A copy of a primitives config (:func:`default_config`) with ``ik_restarts`` IK restarts."""
+    c = config.copy_and_resolve_references()
+    c.ik_restarts = int(ik_restarts)
+    return c
 
 
 @dataclass
@@ -142,6 +149,22 @@ class MotionContext:
             config=config or default_config(),
             target_class=scene.target_class or "",
             put_cache={} if put_cache is None else put_cache,
+        )
+
+    def with_restarts(self, ik_restarts: int) -> MotionContext:
+        """The same scene, IK, planner, generator and RRT log, searched with ``ik_restarts`` IK restarts.
+
+        Only the plans found are carried over from this context's caches: a pick or put that failed with less IK
+        effort may plan with more.
+        """
+        return replace(
+            self,
+            config=with_restarts(self.config, ik_restarts),
+            n_rrt=0,
+            put_cache={k: v for k, v in self.put_cache.items() if v is not None},
+            pick_cache={k: v for k, v in self.pick_cache.items() if v is not None},
+            axis_cache={k: v for k, v in self.axis_cache.items() if v},
+            last_failure="",
         )
 
     def rrt(self, q_start: np.ndarray, q_goal: np.ndarray) -> PlanResult:

@@ -82,6 +82,7 @@ def default_config() -> ConfigDict:
     c.execute = execute_lib.default_config()
     c.methods = reorient_methods.default_config()
     c.regrasp_ik_restarts = 8  # IK restarts of the regrasp after a reorientation (the search before uses fewer)
+    c.regrasp_retry_restarts = 32  # where that regrasp does not plan, it is searched again with these
     c.settle_max = 3.0  # s, letting the reoriented object come to rest
     c.final_hold = 2.0  # s after the final release before scoring (the original: 480 steps at 1/240 s)
     c.diagnose = True  # when direct pick-and-place does not plan, diagnose each goal grasp's failing stage
@@ -239,14 +240,8 @@ def _context(
         collision=ts.collision,
     )
     prim = run.config.primitives
-    config = prim if ik_restarts is None else _with_restarts(prim, ik_restarts)
+    config = prim if ik_restarts is None else primitives.with_restarts(prim, ik_restarts)
     return primitives.MotionContext.for_scene(ps, rng, config, put_cache=put_cache), hm
-
-
-def _with_restarts(primitives_config: ConfigDict, ik_restarts: int) -> ConfigDict:
-    c = primitives_config.copy_and_resolve_references()
-    c.ik_restarts = int(ik_restarts)
-    return c
 
 
 def goal_grasps(ts: TaskScene, d: mujoco.MjData, rng: np.random.Generator, config: ConfigDict) -> grasps_lib.GraspSet:
@@ -405,6 +400,11 @@ def run_task(
                     plan = transport.plan_transport(
                         ctx, T1, goal_pose, goal, place_offset, run.q_plan(), list(choice.place_order), HOME_Q
                     )
+                    if plan is None and c.regrasp_retry_restarts > c.regrasp_ik_restarts:
+                        ctx = ctx.with_restarts(c.regrasp_retry_restarts)
+                        plan = transport.plan_transport(
+                            ctx, T1, goal_pose, goal, place_offset, run.q_plan(), list(choice.place_order), HOME_Q
+                        )
                 reorient_success = plan is not None
                 if plan is None:
                     failure, stage = "regrasp: no goal grasp could be planned on the reoriented object", "regrasp_plan"

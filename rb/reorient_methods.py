@@ -254,16 +254,56 @@ def pickable_pile_grasps(
 
 
 def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> ReorientChoice | NoReorientation | None:
-    """The learned selection (see the module docstring and :mod:`rb.selection`)."""
-    from rb import selection
+    """The learned selection (see the module docstring and :mod:`rb.selection`).
 
+    Searched with the context's IK effort first; where that finds no pickable pile grasp, or no pose that passes the
+    regrasp screen and plans, the search is repeated with ``retry_restarts`` IK restarts (the plans found carried
+    over), so that the harder search costs time only on the tasks that need it.
+    """
     picks = job.pick_grasps(None)
+    selections: dict[tuple[int, ...], Any] = {}  # by the pickable pile grasps: scored once
+    choice = _search_reorientbot(ctx, job, picks, selections)
+    more = int(job.config.reorientbot.retry_restarts)
+    if more > int(ctx.config.ik_restarts) and _choice_rank(choice) < 2:
+        retry = _search_reorientbot(ctx.with_restarts(more), job, picks, selections)
+        if _choice_rank(retry) > _choice_rank(choice):
+            choice = retry
+    return choice
+
+
+def _choice_rank(choice: ReorientChoice | NoReorientation | None) -> int:
+    """2: a planned pose the screen passed (or no screen), 1: one planned unscreened, 0: none."""
+    if not isinstance(choice, ReorientChoice):
+        return 0
+    return 1 if choice.screened is False else 2
+
+
+def _search_reorientbot(
+    ctx: primitives.MotionContext,
+    job: ReorientJob,
+    picks: grasps_lib.GraspSet,
+    selections: dict[tuple[int, ...], Any],
+) -> ReorientChoice | NoReorientation | None:
+    """One search of :func:`plan_reorientbot` with the context's IK effort; ``selections`` keeps the scorers'
+    selections by the pickable pile grasps they were made with."""
+
     usable = pickable_pile_grasps(ctx, job.T_world_obj, picks)
     if not usable:
         return NoReorientation(
             "reorient_pick", f"none of the {len(picks)} grasps on the target in the pile can be picked"
         )
-    sel = selection.select(
+    if tuple(usable) not in selections:
+        selections[tuple(usable)] = _select(job, picks, usable)
+    sel = selections[tuple(usable)]
+    if sel is None:
+        return None
+    return _plan_selection(ctx, job, picks, usable, sel)
+
+
+def _select(job: ReorientJob, picks: grasps_lib.GraspSet, usable: list[int]) -> Any:
+    from rb import selection
+
+    return selection.select(
         job.ts.gripper,
         job.ts.target_class,
         job.scene_heightmap,
@@ -275,8 +315,14 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
         job.config.reorientbot,
         pickable_picks=usable,
     )
-    if sel is None:
-        return None
+
+
+def _plan_selection(
+    ctx: primitives.MotionContext, job: ReorientJob, picks: grasps_lib.GraspSet, usable: list[int], sel: Any
+) -> ReorientChoice | NoReorientation:
+    """Screens and plans a selection's poses in order (see the module docstring)."""
+    from rb import selection
+
     above = _above(job)
     c = job.config.reorientbot
     first: list[int | None] = [None] * len(sel.poses)  # per pose, the goal grasp that passed the screen

@@ -77,6 +77,10 @@ def default_config() -> ConfigDict:
     # When no pose of the pool passes the screen: plan the top_k best by validity unscreened (the paper's rule)
     # rather than give up; the screen's 8 goal grasps and predicted rest are not the regrasp's 20 and real rest.
     c.screen_fallback = True
+    # Where the search with the primitives' IK restarts finds no pickable pile grasp, or no pose that passes the
+    # regrasp screen and plans, it is repeated with this many (rb.reorient_methods.plan_reorientbot); <= the
+    # primitives' ik_restarts: no retry.
+    c.retry_restarts = 32
     c.scorers = ""  # folder holding pickable_<gripper>/ and reorientable_<gripper>/; empty: assets/scorers
     return c
 

@@ -121,3 +121,22 @@ def test_segment_samples_in_bisection_order():
     assert seen[0] == pytest.approx(0.5)  # the midpoint first
     assert sorted(seen) == pytest.approx([k / 10 for k in range(1, 10)])  # every inner sample once
     assert not _segment_free(np.zeros(7), np.full(7, 1.0), 0.1, lambda q: q[0] < 0.85)
+
+
+def test_a_context_with_more_ik_restarts_keeps_only_the_plans_found():
+    from plan import primitives
+
+    ctx = primitives.MotionContext.for_scene(PlanningScene(boxes=(WALL,)), np.random.default_rng(0))
+    ok = object()
+    ctx.pick_cache.update({b"found": ok, b"failed": None})
+    ctx.put_cache.update({b"found": ok, b"failed": None})
+    ctx.axis_cache.update({b"found": True, b"failed": False})
+    ctx.rrt_times.append(0.1)
+    harder = ctx.with_restarts(32)
+    assert harder.config.ik_restarts == 32 and ctx.config.ik_restarts == primitives.default_config().ik_restarts
+    for cache in ("pick_cache", "put_cache", "axis_cache"):
+        assert list(getattr(harder, cache)) == [b"found"], cache
+        assert len(getattr(ctx, cache)) == 2, cache  # the first context's caches are untouched
+    assert harder.checker is ctx.checker and harder.ik is ctx.ik and harder.rng is ctx.rng
+    harder.rrt_times.append(0.2)
+    assert ctx.rrt_times == [0.1, 0.2]  # one log of the RRT queries

@@ -224,11 +224,13 @@ def test_bench_selection_times_the_real_selection():
     assert r["scoring_s_median"] == pytest.approx(row["scoring_s"], abs=1e-4)
 
 
-def _screen_job(monkeypatch, fallback, passes, plans, **overrides):
+def _screen_job(monkeypatch, fallback, passes, plans, harder=None, **overrides):
     """plan_reorientbot on a 12-pose pool (validity order, lengths decreasing) with the pile grasps, the selection,
-    the screen (``passes(pose index)``: a goal grasp or None) and the transport (``plans``: its plan or None)
-    stubbed; ``overrides``: of the reorientbot config. Returns (the method's result, the poses screened, the poses
-    planned, the config)."""
+    the screen (``passes(pose index)``: a goal grasp or None; ``harder``: the same with 32 or more IK restarts,
+    default ``passes``) and the transport (``plans``: its plan or None) stubbed; ``overrides``: of the reorientbot
+    config (no retry with more IK restarts unless ``retry_restarts`` is given). Returns (the method's result, the
+    poses screened, the poses planned, the config); the IK efforts of the searches are ``config.efforts``."""
+    harder = harder or passes
     from dataclasses import fields
     from types import SimpleNamespace
 
@@ -250,18 +252,20 @@ def _screen_job(monkeypatch, fallback, passes, plans, **overrides):
 
     def screen(ctx, job, R, gi):
         screened.append(int(R[0]))
-        return passes(int(R[0]))
+        return passes(int(R[0])) if ctx.config.ik_restarts < 32 else harder(int(R[0]))
 
     def transport(ctx, T, R, *a, **k):
         planned.append(int(R[0]))
         return plans
 
-    monkeypatch.setattr(rm, "pickable_pile_grasps", lambda ctx, T, picks: [0])
-    monkeypatch.setattr(selection, "select", lambda *a, **k: sel)
+    efforts, scored = [], []
+    monkeypatch.setattr(rm, "pickable_pile_grasps", lambda ctx, T, picks: efforts.append(ctx.config.ik_restarts) or [0])
+    monkeypatch.setattr(selection, "select", lambda *a, **k: scored.append(1) or sel)
     monkeypatch.setattr(rm, "regrasp_screen", screen)
     monkeypatch.setattr(rm.transport_lib, "plan_transport", transport)
     c = rm.default_config()
     c.reorientbot.screen_fallback = fallback
+    c.reorientbot.retry_restarts = 0  # no retry unless asked for
     c.reorientbot.update(overrides)
     job = rm.ReorientJob(
         **{f.name: None for f in fields(rm.ReorientJob)}
@@ -273,7 +277,21 @@ def _screen_job(monkeypatch, fallback, passes, plans, **overrides):
             "primitives_config": rm.primitives.default_config(),
         }
     )
-    return rm.plan_reorientbot(None, job), screened, planned, c
+    out = rm.plan_reorientbot(_EffortContext(4), job)
+    c.efforts, c.scored = efforts, len(scored)
+    return out, screened, planned, c
+
+
+class _EffortContext:
+    """A motion context stand-in that knows only its IK effort (``config.ik_restarts``)."""
+
+    def __init__(self, ik_restarts):
+        from plan import primitives
+
+        self.config = primitives.with_restarts(primitives.default_config(), ik_restarts)
+
+    def with_restarts(self, n):
+        return _EffortContext(n)
 
 
 @pytest.mark.parametrize("fallback", [True, False])
@@ -324,3 +342,22 @@ def test_screened_poses_that_do_not_plan_say_so(monkeypatch):
     out, _, planned, _ = _screen_job(monkeypatch, True, lambda i: 0, None)
     assert isinstance(out, rm.NoReorientation) and out.screened is True and "passed the regrasp screen" in out.reason
     assert len(planned) == 10
+
+
+@pytest.mark.parametrize(
+    "harder,screened_ok,searches",
+    [
+        (None, True, [4]),  # pose 3 passes with 4 restarts: no retry
+        (lambda i: 0 if i == 3 else None, True, [4, 32]),  # only the harder search's screen passes
+        (lambda i: None, False, [4, 32]),  # neither passes: the first search's unscreened plan is kept
+    ],
+)
+def test_a_search_without_a_screened_plan_is_repeated_with_more_ik_restarts(monkeypatch, harder, screened_ok, searches):
+    from rb import reorient_methods as rm
+
+    passes = (lambda i: 0 if i == 3 else None) if harder is None else (lambda i: None)
+    out, _, planned, c = _screen_job(monkeypatch, True, passes, object(), harder=harder, retry_restarts=32)
+    assert c.efforts == searches
+    assert isinstance(out, rm.ReorientChoice) and out.screened is screened_ok
+    assert c.scored == 1  # the same pickable pile grasps: scored once
+    assert planned[-1] == (3 if screened_ok else 9)
