@@ -262,10 +262,11 @@ def plan_reorientbot(ctx: primitives.MotionContext, job: ReorientJob) -> Reorien
     """
     picks = job.pick_grasps(None)
     selections: dict[tuple[int, ...], Any] = {}  # by the pickable pile grasps: scored once
-    choice = _search_reorientbot(ctx, job, picks, selections)
-    more = int(job.config.reorientbot.retry_restarts)
+    c = job.config.reorientbot
+    choice = _search_reorientbot(ctx, job, picks, selections, int(c.screen_pool_max))
+    more = int(c.retry_restarts)
     if more > int(ctx.config.ik_restarts) and _choice_rank(choice) < 2:
-        retry = _search_reorientbot(ctx.with_restarts(more), job, picks, selections)
+        retry = _search_reorientbot(ctx.with_restarts(more), job, picks, selections, int(c.retry_screen_pool))
         if _choice_rank(retry) > _choice_rank(choice):
             choice = retry
     return choice
@@ -283,9 +284,10 @@ def _search_reorientbot(
     job: ReorientJob,
     picks: grasps_lib.GraspSet,
     selections: dict[tuple[int, ...], Any],
+    screen_limit: int,
 ) -> ReorientChoice | NoReorientation | None:
-    """One search of :func:`plan_reorientbot` with the context's IK effort; ``selections`` keeps the scorers'
-    selections by the pickable pile grasps they were made with."""
+    """One search of :func:`plan_reorientbot` with the context's IK effort, screening at most ``screen_limit``
+    poses; ``selections`` keeps the scorers' selections by the pickable pile grasps they were made with."""
 
     usable = pickable_pile_grasps(ctx, job.T_world_obj, picks)
     if not usable:
@@ -297,7 +299,7 @@ def _search_reorientbot(
     sel = selections[tuple(usable)]
     if sel is None:
         return None
-    return _plan_selection(ctx, job, picks, usable, sel)
+    return _plan_selection(ctx, job, picks, usable, sel, screen_limit)
 
 
 def _select(job: ReorientJob, picks: grasps_lib.GraspSet, usable: list[int]) -> Any:
@@ -318,9 +320,14 @@ def _select(job: ReorientJob, picks: grasps_lib.GraspSet, usable: list[int]) -> 
 
 
 def _plan_selection(
-    ctx: primitives.MotionContext, job: ReorientJob, picks: grasps_lib.GraspSet, usable: list[int], sel: Any
+    ctx: primitives.MotionContext,
+    job: ReorientJob,
+    picks: grasps_lib.GraspSet,
+    usable: list[int],
+    sel: Any,
+    screen_limit: int,
 ) -> ReorientChoice | NoReorientation:
-    """Screens and plans a selection's poses in order (see the module docstring)."""
+    """Screens (at most ``screen_limit`` of) and plans a selection's poses in order (see the module docstring)."""
     from rb import selection
 
     above = _above(job)
@@ -330,7 +337,7 @@ def _plan_selection(
     if c.screen_regrasp:
         passed: dict[int, int] = {}  # row -> the goal grasp that passed
         block = int(c.screen_pool)
-        for k, R in enumerate(sel.poses):
+        for k, R in enumerate(sel.poses[:screen_limit]):
             if k >= block and k % block == 0 and passed:
                 break  # beyond the first block only while none has passed
             fit = regrasp_screen(ctx, job, R, [int(i) for i in sel.goal_order[k][: int(c.screen_goal_grasps)]])
@@ -339,9 +346,9 @@ def _plan_selection(
                 if len(passed) == int(c.top_k):
                     break
         if not passed and not c.screen_fallback:
-            return NoReorientation(
-                "reorient_plan", f"none of the {len(sel.poses)} best poses passed the regrasp screen from its rest"
-            )
+            n = min(len(sel.poses), screen_limit)
+            why = f"none of the {n} best poses passed the regrasp screen from its rest"
+            return NoReorientation("reorient_plan", why)
         # None passed: the top_k by validity (the pool's first rows), unscreened, as without the screen.
         candidates = list(passed) if passed else list(range(min(int(c.top_k), len(sel.poses))))
         rows = selection.trying_order(sel, candidates, bool(c.use_length))

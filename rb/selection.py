@@ -81,6 +81,7 @@ def default_config() -> ConfigDict:
     # regrasp screen and plans, it is repeated with this many (rb.reorient_methods.plan_reorientbot); <= the
     # primitives' ik_restarts: no retry.
     c.retry_restarts = 32
+    c.retry_screen_pool = 32  # poses the retry screens (its IK effort makes each screen dearer)
     c.scorers = ""  # folder holding pickable_<gripper>/ and reorientable_<gripper>/; empty: assets/scorers
     return c
 

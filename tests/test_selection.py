@@ -361,3 +361,14 @@ def test_a_search_without_a_screened_plan_is_repeated_with_more_ik_restarts(monk
     assert isinstance(out, rm.ReorientChoice) and out.screened is screened_ok
     assert c.scored == 1  # the same pickable pile grasps: scored once
     assert planned[-1] == (3 if screened_ok else 9)
+
+
+def test_the_retry_screens_only_its_pool(monkeypatch):
+    from rb import reorient_methods as rm
+
+    harder = lambda i: 0 if i == 7 else None  # noqa: E731 - passes only beyond the retry's pool of 5
+    out, screened, _, c = _screen_job(
+        monkeypatch, True, lambda i: None, object(), harder=harder, retry_restarts=32, retry_screen_pool=5
+    )
+    assert c.efforts == [4, 32] and screened == list(range(12)) + list(range(5))
+    assert isinstance(out, rm.ReorientChoice) and out.screened is False
