@@ -51,13 +51,16 @@ def default_pickable_config() -> ConfigDict:
     c.grasps_per_candidate = 2
     # Settling engine of the released candidates (sim.settle_engines.ENGINES), each with its default physics: "c"
     # (MuJoCo C in each worker, the world's physics), "planar" (MuJoCo C in each worker, one drop per planar group,
-    # the batched engines' physics) or "mjx" (each round's drops batched by class on the default JAX device, e.g.
-    # a GPU, in the main process, with the batched engines' physics); see settle_engine.
+    # the batched engines' physics), "mjx" (each round's drops batched by class on the default JAX device, e.g.
+    # a GPU, in the main process, with the batched engines' physics) or "warp" (the same on MuJoCo Warp's
+    # preferred device; pip install 'reorientbot[warp]'); see settle_engine.
     c.settle_engine = "c"
-    mjx = settle_engines.default_config().mjx
-    c.mjx_units_per_round = 256  # units whose drops are settled together (mjx)
-    c.mjx_batch = mjx.batch  # MJX slots per class (mjx)
-    c.mjx_queue = mjx.queue  # drops per compiled MJX call: one compilation per class serves any count (mjx)
+    engines = settle_engines.default_config()
+    c.mjx_units_per_round = 256  # units whose drops are settled together (the batched engines: mjx, warp)
+    c.mjx_batch = engines.mjx.batch  # MJX slots per class (mjx)
+    c.mjx_queue = engines.mjx.queue  # drops per compiled MJX call: one compilation per class serves any count (mjx)
+    c.warp_batch = engines.warp.batch  # Warp worlds per class (warp)
+    c.warp_queue = engines.warp.queue  # drops per prepared Warp queue (warp)
     c.shard_size = 4096
     # The robot's collision model in the labels' scenes (sim.collision_models), as the pipeline's robot_collision:
     # labels predict execution only in the world the planner plans and executes in.
@@ -72,7 +75,7 @@ def default_reorientable_config() -> ConfigDict:
     """As the pickable config, with (grasp in the pile, candidate) pairs per unit instead of drops."""
     c = default_pickable_config()
     del c.candidates_per_unit, c.grasps_per_candidate, c.labels
-    del c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue
+    del c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue, c.warp_batch, c.warp_queue
     c.pairs_per_unit = 32
     c.preput = 0.10
     c.primitives.ik_restarts = 8  # labels search harder than the online pipeline (fewer false negatives)
@@ -143,7 +146,8 @@ def _work(
     return unit, samples, hm, stats, time.perf_counter() - t
 
 
-ENGINE_ONLY = ("mjx_units_per_round", "mjx_batch", "mjx_queue")  # how drops are batched, not what they give
+# How drops are batched, not what they give.
+ENGINE_ONLY = ("mjx_units_per_round", "mjx_batch", "mjx_queue", "warp_batch", "warp_queue")
 
 
 def identity(c: ConfigDict) -> dict:
@@ -162,6 +166,7 @@ def settle_engine_config(c: ConfigDict) -> ConfigDict:
     e = settle_engines.default_config()
     e.name = c.settle_engine
     e.mjx.batch, e.mjx.queue = c.mjx_batch, c.mjx_queue
+    e.warp.batch, e.warp.queue = c.warp_batch, c.warp_queue
     return e
 
 
@@ -171,8 +176,9 @@ def settle_engine(c: ConfigDict) -> settle_engines.Engine:
         return settle_engines.make_engine(settle_engine_config(c))
     except ConfigError as e:
         where = f"settle_engine={c.settle_engine!r}"
-        if c.settle_engine == "mjx":
-            where += f", mjx_batch={c.mjx_batch}, mjx_queue={c.mjx_queue}"
+        if c.settle_engine in ("mjx", "warp"):
+            prefix = c.settle_engine
+            where += f", {prefix}_batch={c[prefix + '_batch']}, {prefix}_queue={c[prefix + '_queue']}"
         raise ConfigError(f"{where}: {e}") from e
 
 
@@ -197,7 +203,7 @@ def _pickable_rounds(
     engine: settle_engines.Engine,
     piles: dict[int, object],
 ) -> Iterator[tuple[Unit, dict[str, np.ndarray], np.ndarray | None]]:
-    """Pickable units in rounds of ``mjx_units_per_round`` for a batched engine (MJX on the default JAX device):
+    """Pickable units in rounds of ``mjx_units_per_round`` for a batched engine (MJX or MuJoCo Warp on a device):
     scenes and candidates in the pool, every round's drops settled by class in this process, labels in the pool.
     Pipelined: while the engine settles round k, the pool labels round k - 1 and prepares round k + 1, so neither
     the device nor the CPU cores wait for the other's whole round. Units come out in order."""

@@ -3,13 +3,15 @@
 A settle engine takes drops of one object class -- release poses -- and says where they came to rest
 (:class:`sim.drops.DropResult`, in the poses' order). The engines answer the same question at different costs:
 MuJoCo C one drop after another (``"c"``, :func:`sim.drops.settle_c`, the reference), MJX continuous batching on a
-JAX device (``"mjx"``, :class:`sim.settle_mjx.SettleEngine`), and one MuJoCo C simulation per group of releases
+JAX device (``"mjx"``, :class:`sim.settle_mjx.SettleEngine`), the same on MuJoCo Warp (``"warp"``,
+:class:`sim.settle_warp.SettleEngine`, a GPU or Warp's CPU device), and one MuJoCo C simulation per group of releases
 equal up to a planar motion (``"planar"``, :func:`sim.planar.settle_planar`). docs/BENCHMARKS.md compares their
 speed and agreement.
 
 A caller chooses once, at its boundary: :func:`make_engine` builds an engine from one nested config
-(:func:`default_config`) and the engine is passed down as a value. Building the MJX engine imports JAX; nothing
-else here does, so CPU-only callers never pay JAX's start-up.
+(:func:`default_config`) and the engine is passed down as a value. Building the MJX engine imports JAX, building the
+Warp engine imports Warp (an optional extra, :data:`INSTALL_WARP`); nothing else here does, so CPU-only callers
+never pay either's start-up.
 """
 
 import dataclasses
@@ -26,7 +28,9 @@ from sim import drops, planar
 from sim.settle import SettleParams
 
 if TYPE_CHECKING:
-    from sim import settle_mjx
+    from sim import settle_mjx, settle_warp
+
+INSTALL_WARP = "pip install 'reorientbot[warp]'"  # warp-lang, for the Warp engine
 
 
 class Engine(Protocol):
@@ -67,6 +71,14 @@ def default_config() -> ConfigDict:
     c.mjx.windows_per_call = 1
     c.mjx.tail_shrink = 8  # tail stages (sim.settle_mjx.SettleEngine); 1: none
     c.mjx.min_tail_batch = 512
+    c.warp = ConfigDict()
+    c.warp.batch = 4096  # slots (Warp worlds) simulated at once
+    c.warp.queue = 8192  # drops per queue: its buffers and graphs are prepared once per class
+    c.warp.tail_shrink = 8  # tail stages (sim.settle_warp.SettleEngine); 1: none
+    c.warp.min_tail_batch = 512
+    c.warp.windows_per_launch = 1  # windows per graph launch between the host's looks at the counters
+    c.warp.device = ""  # a Warp device ("cpu", "cuda:0"); empty: Warp's preferred one (a GPU where there is one)
+    c.warp.graph = True  # each window captured as a graph (a CUDA graph on a GPU); False: kernels launched one by one
     return c
 
 
@@ -114,39 +126,100 @@ class PlanarEngine:
         return out.result
 
 
-class MjxEngine:
+class _PerClass:
+    """A batched engine: one device engine per object class (``_build``), built at its first drops and kept, every
+    call going through its buffers for ``queue`` drops."""
+
+    batched: ClassVar[bool] = True
+
+    def __init__(self, params: SettleParams, physics: ConfigDict, batch: int, queue: int, what: str):
+        if batch < 1 or queue < 1:
+            raise ConfigError(f"the {what} engine needs batch >= 1 slots and queue >= 1 drops, got {batch}, {queue}")
+        self.params = params
+        self.physics = physics
+        self.batch = int(batch)
+        self.queue = int(queue)
+        self._engines: dict = {}
+
+    def _build(self, class_name: str):
+        raise NotImplementedError
+
+    def _for_class(self, class_name: str):
+        if class_name not in self._engines:
+            self._engines[class_name] = self._build(class_name)
+        return self._engines[class_name]
+
+    def settle(self, class_name: str, poses: np.ndarray) -> drops.DropResult:
+        """Settles drops released at ``poses`` (N, 7), in order."""
+        return self._for_class(class_name).settle(poses, queue=self.queue)
+
+
+class MjxEngine(_PerClass):
     """MJX continuous batching on the default JAX device: one compiled :class:`sim.settle_mjx.SettleEngine` per
     object class, built at its first drops and kept, every call going through its program for ``queue`` drops."""
 
     name: ClassVar[str] = "mjx"
-    batched: ClassVar[bool] = True
 
     def __init__(self, params: SettleParams, physics: ConfigDict, mjx: ConfigDict):
         from sim import settle_mjx
 
         settle_mjx.check_cpu_batch(mjx.batch)  # before any work: a class's engine is built at its first drops
-        if mjx.queue < 1:
-            raise ConfigError(f"the MJX queue must be >= 1 drops, got {mjx.queue}")
-        self.params = params
-        self.physics = physics
-        self.batch = int(mjx.batch)
-        self.queue = int(mjx.queue)
+        super().__init__(params, physics, mjx.batch, mjx.queue, "MJX")
         self._options = {k: int(mjx[k]) for k in ("windows_per_call", "tail_shrink", "min_tail_batch")}
-        self._engines: dict[str, settle_mjx.SettleEngine] = {}
+
+    def _build(self, class_name: str) -> "settle_mjx.SettleEngine":
+        from sim import settle_mjx
+
+        return settle_mjx.SettleEngine(class_name, self.batch, self.params, self.physics, **self._options)
 
     def for_class(self, class_name: str) -> "settle_mjx.SettleEngine":
         """The class's compiled engine (built on first use; its ``compile`` and ``stage_log`` serve benchmarks)."""
-        if class_name not in self._engines:
-            from sim import settle_mjx
+        return self._for_class(class_name)
 
-            self._engines[class_name] = settle_mjx.SettleEngine(
-                class_name, self.batch, self.params, self.physics, **self._options
+
+class WarpEngine(_PerClass):
+    """MuJoCo Warp continuous batching on a Warp device: one :class:`sim.settle_warp.SettleEngine` per object
+    class, built at its first drops and kept, every call going through its buffers and graphs for ``queue`` drops.
+
+    Raises:
+      ConfigError: warp-lang is not installed (with :data:`INSTALL_WARP`), an unknown device, or sizes below 1.
+    """
+
+    name: ClassVar[str] = "warp"
+
+    def __init__(self, params: SettleParams, physics: ConfigDict, warp: ConfigDict):
+        try:
+            from sim import settle_warp
+        except ModuleNotFoundError as e:
+            if e.name != "warp":
+                raise
+            raise ConfigError(f"the warp settle engine needs warp-lang: {INSTALL_WARP}") from None
+        super().__init__(params, physics, warp.batch, warp.queue, "Warp")
+        if warp.tail_shrink < 1 or warp.min_tail_batch < 1 or warp.windows_per_launch < 1:
+            raise ConfigError(
+                "the Warp engine needs tail_shrink, min_tail_batch and windows_per_launch >= 1, got "
+                f"{warp.tail_shrink}, {warp.min_tail_batch}, {warp.windows_per_launch}"
             )
-        return self._engines[class_name]
+        self.device = settle_warp.warp_device(warp.device)  # before any work: an unknown device fails here
+        self._options = {k: int(warp[k]) for k in ("tail_shrink", "min_tail_batch", "windows_per_launch")}
+        self._graph = bool(warp.graph)
 
-    def settle(self, class_name: str, poses: np.ndarray) -> drops.DropResult:
-        """Settles drops released at ``poses`` (N, 7), in order."""
-        return self.for_class(class_name).settle(poses, queue=self.queue)
+    def _build(self, class_name: str) -> "settle_warp.SettleEngine":
+        from sim import settle_warp
+
+        return settle_warp.SettleEngine(
+            class_name,
+            self.batch,
+            self.params,
+            self.physics,
+            device=str(self.device),
+            graph=self._graph,
+            **self._options,
+        )
+
+    def for_class(self, class_name: str) -> "settle_warp.SettleEngine":
+        """The class's engine (built on first use; its ``compile`` and ``stage_log`` serve benchmarks)."""
+        return self._for_class(class_name)
 
 
 class EngineEntry(NamedTuple):
@@ -163,12 +236,19 @@ def _build_mjx(c: ConfigDict, params: SettleParams, physics: ConfigDict, executo
     return MjxEngine(params, physics, c.mjx)
 
 
+def _build_warp(c: ConfigDict, params: SettleParams, physics: ConfigDict, executor: Executor | None) -> Engine:
+    if executor is not None:
+        raise ConfigError("the warp settle engine runs on its Warp device; it takes no executor")
+    return WarpEngine(params, physics, c.warp)
+
+
 # The MuJoCo C engines label with the world's physics (what executed releases rest in), the batched ones with
 # drops.batched_config (a plane: unchanged by planar moves, and cheap solver caps on a device).
 ENGINES: dict[str, EngineEntry] = {
     "c": EngineEntry(lambda c, p, ph, ex: CEngine(p, ph, ex, c.chunks), drops.default_config),
     "mjx": EngineEntry(_build_mjx, drops.batched_config),
     "planar": EngineEntry(lambda c, p, ph, ex: PlanarEngine(p, ph, ex, c.chunks), drops.batched_config),
+    "warp": EngineEntry(_build_warp, drops.batched_config),
 }
 NAMES = tuple(ENGINES)
 

@@ -21,6 +21,7 @@ from rbcore.errors import ConfigError
 from sim import drops
 from sim.mjx_import import mjx
 from sim.settle import SettleParams
+from sim.settle_batched import StageRun, queue_size, queues, tail_stages
 
 CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see check_cpu_batch)
 
@@ -33,14 +34,6 @@ def check_cpu_batch(batch: int) -> None:
             f"(jax 0.10, 2 cores: 4096 slots never finished, at 0 % CPU); use at most {CPU_MAX_BATCH} slots, a GPU, "
             "or MuJoCo C (settle engine 'c', sim.drops.settle_c; faster on CPUs)"
         )
-
-
-class StageRun(NamedTuple):
-    """One stage of one :meth:`SettleEngine.settle` queue: its slots, the drops busy as it began, wall seconds."""
-
-    slots: int
-    busy_at_start: int
-    seconds: float
 
 
 class _Slots(NamedTuple):
@@ -56,9 +49,6 @@ class _Slots(NamedTuple):
     settled: jax.Array  # (N,)
     left: jax.Array  # (N,)
     t_rest: jax.Array  # (N,)
-
-
-_REST_POSE = np.array([0.4, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0])  # padding rows of a queue (never handed to a slot)
 
 
 def _quat_angle(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -91,10 +81,7 @@ class SettleEngine:
         tail_shrink: int = 8,
         min_tail_batch: int = 512,
     ):
-        if batch < 1:
-            raise ValueError(f"batch must be >= 1, got {batch}")
-        if tail_shrink < 1 or min_tail_batch < 1:
-            raise ValueError(f"tail_shrink and min_tail_batch must be >= 1, got {tail_shrink}, {min_tail_batch}")
+        self.stages = tail_stages(batch, tail_shrink, min_tail_batch)  # slots per stage: the batch, then the tails
         check_cpu_batch(batch)
         self.class_name = class_name
         self.batch = batch
@@ -106,9 +93,6 @@ class SettleEngine:
         self.vadr = int(self.world.object_dof_adr[0])
         self.window_steps = max(1, round(params.window / self.world.model.opt.timestep))
         self.windows_per_call = windows_per_call
-        self.stages = [batch]  # slots per stage: the batch, then the tail stages
-        while tail_shrink > 1 and self.stages[-1] // tail_shrink >= min_tail_batch:
-            self.stages.append(self.stages[-1] // tail_shrink)
         self._compiled: dict[int, list[Any]] = {}
         self.stage_log: list[StageRun] = []  # the stages the last settle() ran, in order
         self.compile_seconds = 0.0
@@ -263,17 +247,12 @@ class SettleEngine:
         unused), so one compilation serves every count.
         """
         poses = drops.check_poses(poses)
-        if queue is not None and queue < 1:
-            raise ValueError(f"queue must be >= 1, got {queue}")
-        size = queue or max(1, len(poses))
+        size = queue_size(len(poses), queue)
         self.compile(size)
         self.stage_log = []
         d0 = self._initial()
         out = []
-        for start in range(0, max(1, len(poses)), size):
-            chunk = poses[start : start + size]
-            k = len(chunk)
-            padded = np.concatenate([chunk, np.tile(_REST_POSE, (size - k, 1))]) if k < size else chunk
+        for padded, k in queues(poses, size):
             q = jax.device_put(jnp.asarray(padded, dtype=d0.qpos.dtype))
             s = self._settle_queue(d0, q, k)
             out.append(

@@ -1,6 +1,7 @@
 """The settle-engine interface and registry: names, errors, and the MuJoCo C engines against their functions.
 
-The MJX engine through the interface is tested in tests/test_settle_engine.py, beside its one compiled program.
+The MJX engine through the interface is tested in tests/test_settle_engine.py, beside its one compiled program; the
+Warp engine in tests/test_settle_warp.py (here: what selecting it says where warp-lang is missing).
 """
 
 import subprocess
@@ -38,15 +39,15 @@ def poses() -> np.ndarray:
 
 
 def test_registry_names_engines_and_their_physics():
-    assert settle_engines.NAMES == ("c", "mjx", "planar")
+    assert settle_engines.NAMES == ("c", "mjx", "planar", "warp")
     assert settle_engines.default_physics("c").to_dict() == drops.default_config().to_dict()
-    for name in ("mjx", "planar"):
+    for name in ("mjx", "planar", "warp"):
         assert settle_engines.default_physics(name).to_dict() == drops.batched_config().to_dict()
     for call in (
         lambda: settle_engines.make_engine(_config("bullet")),
         lambda: settle_engines.default_physics("bullet"),
     ):
-        with pytest.raises(ConfigError, match=r"unknown settle engine 'bullet'; known: c, mjx, planar"):
+        with pytest.raises(ConfigError, match=r"unknown settle engine 'bullet'; known: c, mjx, planar, warp"):
             call()
 
 
@@ -76,17 +77,31 @@ def test_planar_engine_is_settle_planar(poses):
         settle_engines.make_engine(_config("planar", physics=drops.default_config()))
 
 
-def test_mjx_engine_refuses_an_executor():
-    with ThreadPoolExecutor(1) as pool, pytest.raises(ConfigError, match="no executor"):
-        settle_engines.make_engine(_config("mjx"), executor=pool)
+def test_the_batched_engines_refuse_an_executor():
+    with ThreadPoolExecutor(1) as pool:
+        for name in ("mjx", "warp"):
+            with pytest.raises(ConfigError, match="no executor"):
+                settle_engines.make_engine(_config(name), executor=pool)
 
 
-def test_the_c_engines_do_not_import_jax():
+def test_the_warp_engine_without_warp_says_how_to_install_it(monkeypatch):
+    """Where warp-lang is missing (here: hidden), selecting the Warp engine names the extra to install."""
+    import sim
+
+    monkeypatch.setitem(sys.modules, "warp", None)  # `import warp` now raises ModuleNotFoundError
+    monkeypatch.delitem(sys.modules, "sim.settle_warp", raising=False)
+    monkeypatch.delattr(sim, "settle_warp", raising=False)
+    with pytest.raises(ConfigError, match=r"warp-lang: pip install 'reorientbot\[warp\]'"):
+        settle_engines.make_engine(_config("warp"))
+
+
+def test_the_c_engines_do_not_import_jax_or_warp():
     code = (
         "import sys\n"
         "from sim import settle_engines as s\n"
         "for name in ('c', 'planar'):\n"
         "    c = s.default_config(); c.name = name; s.make_engine(c)\n"
         "assert 'jax' not in sys.modules, 'jax imported'\n"
+        "assert 'warp' not in sys.modules, 'warp imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -73,13 +73,27 @@ BENCHMARKS: dict[str, Benchmark] = {
         ),
         Benchmark(
             "settle",
-            "settles/s of the MJX settle engine and of MuJoCo C in a warmed pool, and their resting-face agreement",
+            "settles/s of a batched settle engine (MJX or MuJoCo Warp) and of MuJoCo C in a warmed pool, and their "
+            "resting-face agreement",
             settle.bench_settle,
-            (arg("--n", "drops per class", type=int, default=32, action=_COUNT), _BATCH, _CLASSES, _WORKERS),
+            (
+                arg("--n", "drops per class", type=int, default=32, action=_COUNT),
+                _BATCH,
+                _CLASSES,
+                _WORKERS,
+                arg("--engine", "the batched engine timed", choices=settle.BATCHED, default="mjx"),
+                arg(
+                    "--c-drops",
+                    "first drops also settled by MuJoCo C, for the agreement (default: 200 per worker)",
+                    type=int,
+                    default=None,
+                    action=_COUNT,
+                ),
+            ),
         ),
         Benchmark(
             "settle-sweep",
-            "MJX settles/s under drop-physics variants and their agreement with MuJoCo C (or env-steps/s)",
+            "MJX (or Warp) settles/s under drop-physics variants and their agreement with MuJoCo C (or env-steps/s)",
             settle_sweep.bench_settle_sweep,
             (
                 arg("--n", "drops per class", type=int, default=40960, action=_COUNT),
@@ -114,6 +128,7 @@ BENCHMARKS: dict[str, Benchmark] = {
                     action=_COUNT,
                 ),
                 arg("--min-tail-batch", "SettleEngine min_tail_batch", type=int, default=512, action=_COUNT),
+                arg("--engine", "the batched engine swept", choices=settle.BATCHED, default="mjx"),
             ),
         ),
         Benchmark(

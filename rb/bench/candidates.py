@@ -49,7 +49,7 @@ def bench_candidates(
     out: dict[str, dict] = {}
     for name in classes or objects.TARGET_CLASSES:
         rows: dict[str, list] = {"euler": [], "uniform": []}
-        engine = settle.mjx_engine(mjx_batch, 40_960) if mjx_batch > 0 else None
+        engine = settle.batched_engine("mjx", mjx_batch, 40_960) if mjx_batch > 0 else None
         if engine is not None:
             engine.for_class(name).compile(40_960)  # every pile's Euler candidates go through this program (untimed)
         with settle.warm_pool(workers, name, drops.random_drop_poses(name, 1, rng)[0]) as pool:

@@ -1,5 +1,6 @@
-"""Settles/s of the MJX settle engine against MuJoCo C in a warmed process pool, and what both benchmarks of
-settling (this and :mod:`rb.bench.candidates`) share: engines on one physics and pools warmed before timing.
+"""Settles/s of a batched settle engine (MJX or MuJoCo Warp) against MuJoCo C in a warmed process pool, and what
+both benchmarks of settling (this and :mod:`rb.bench.candidates`) share: engines on one physics and pools warmed
+before timing.
 
 Every engine settles with the batched engines' physics (:func:`sim.drops.batched_config`), so that the engines are
 compared on the same drops and the same world.
@@ -33,60 +34,111 @@ def warm_pool(workers: int, class_name: str, pose):
     return pool
 
 
+BATCHED = ("mjx", "warp")  # the batched settle engines a benchmark can time (sim.settle_engines)
+
+
 def engine_config(name: str, chunks: int = 1, batch: int = 1, queue: int = 1):
     """A settle engine config (:func:`sim.settle_engines.default_config`); every engine with the batched engines'
-    physics (:func:`sim.drops.batched_config`), so that MuJoCo C settles what the MJX and planar engines do."""
+    physics (:func:`sim.drops.batched_config`), so that MuJoCo C settles what the MJX, Warp and planar engines do;
+    ``batch`` and ``queue`` for the batched engines."""
     from sim import drops, settle_engines
 
     c = settle_engines.default_config()
     c.name, c.physics, c.chunks = name, drops.batched_config(), chunks
     c.mjx.batch, c.mjx.queue = batch, queue
+    c.warp.batch, c.warp.queue = batch, queue
     return c
 
 
-def mjx_engine(batch: int, queue: int):
-    """The MJX settle engine of ``batch`` slots and ``queue`` drops per compiled call."""
+def batched_engine(name: str, batch: int, queue: int):
+    """The batched settle engine ``name`` (:data:`BATCHED`) of ``batch`` slots and ``queue`` drops per queue."""
     from sim import settle_engines
 
-    engine = settle_engines.make_engine(engine_config("mjx", batch=batch, queue=queue))
-    assert isinstance(engine, settle_engines.MjxEngine)
+    engine = settle_engines.make_engine(engine_config(name, batch=batch, queue=queue))
+    assert isinstance(engine, settle_engines.MjxEngine | settle_engines.WarpEngine)
     return engine
 
 
-def bench_settle(n: int, batch: int, classes: list[str] | None, workers: int | None) -> dict:
-    """Settles/s of the MJX engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool.
+def _device(engine) -> tuple[str, str]:
+    """(device, card) of a batched engine: its device's name, and what it is (the GPU's name, or the CPU)."""
+    from sim import settle_engines
 
-    ``classes``: None for the target classes.
-    """
+    if isinstance(engine, settle_engines.WarpEngine):
+        from sim import settle_warp
+
+        return str(engine.device), settle_warp.card(engine.device)
     import jax
+
+    d = jax.devices()[0]
+    return str(d), str(d.device_kind) if d.platform == "gpu" else f"CPU ({os.cpu_count()} cores)"
+
+
+def bench_settle(
+    n: int, batch: int, classes: list[str] | None, workers: int | None, engine: str = "mjx", c_drops: int | None = None
+) -> dict:
+    """Settles/s of a batched engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool,
+    and their resting-face agreement on the first ``c_drops`` drops (None: 200 per worker).
+
+    ``classes``: None for the target classes. Besides the per-class figures, ``records`` holds one record per
+    engine and class: engine, class, card, drops, slots, settles_per_s, face_agreement (with MuJoCo C).
+    """
     import numpy as np
 
+    from rbcore.errors import ConfigError, unknown
     from sim import drops, objects, settle_engines
 
+    if engine not in BATCHED:
+        raise ConfigError(unknown("batched settle engine", engine, BATCHED))
     workers = workers or os.cpu_count() or 1
+    n_c = min(n, c_drops if c_drops is not None else 200 * workers)
     out: dict[str, dict] = {}
-    engine = mjx_engine(batch, max(1, n))
+    records: list[dict] = []
+    batched = batched_engine(engine, batch, max(1, n))
+    device, card = _device(batched)
     for name in classes or objects.TARGET_CLASSES:
         poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
-        compile_s = engine.for_class(name).compile(max(1, n))
+        compile_s = batched.for_class(name).compile(max(1, n))
         t = time.perf_counter()
-        r = engine.settle(name, poses)
-        mjx_s = time.perf_counter() - t
-        n_c = min(n, 200 * workers)
+        r = batched.settle(name, poses)
+        batched_s = time.perf_counter() - t
         with warm_pool(workers, name, poses[0]) as pool:
             c_engine = settle_engines.make_engine(engine_config("c", chunks=workers), executor=pool)
             t = time.perf_counter()
             ref = c_engine.settle(name, poses[:n_c])
             c_s = time.perf_counter() - t
-        faces_c = drops.resting_face(ref.poses)
+        agreement = round(float(np.mean(drops.resting_face(r.poses[:n_c]) == drops.resting_face(ref.poses))), 4)
+        rate = round(n / batched_s, 1)
         out[name] = {
-            "mjx_compile_s": round(compile_s, 1),
-            "mjx_settles_per_s": round(n / mjx_s, 1),
-            "mjx_timeout_fraction": round(float(r.timed_out.mean()), 4),
-            "mjx_mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
+            f"{engine}_compile_s": round(compile_s, 1),
+            f"{engine}_settles_per_s": rate,
+            f"{engine}_timeout_fraction": round(float(r.timed_out.mean()), 4),
+            f"{engine}_mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
             "c_pool_settles_per_s": round(n_c / c_s, 1),
-            "face_agreement_mjx_vs_c": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
-            "mjx_stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.for_class(name).stage_log],
+            f"face_agreement_{engine}_vs_c": agreement,
+            f"{engine}_stages": [
+                [x.slots, x.busy_at_start, round(x.seconds, 3)] for x in batched.for_class(name).stage_log
+            ],
         }
+        records.append(
+            {
+                "engine": engine,
+                "class": name,
+                "card": card,
+                "drops": n,
+                "slots": batch,
+                "settles_per_s": rate,
+                "face_agreement": agreement,
+            }
+        )
         progress(name, out[name])
-    return {"device": str(jax.devices()[0]), "n": n, "batch": batch, "c_workers": workers, "per_class": out}
+    return {
+        "engine": engine,
+        "device": device,
+        "card": card,
+        "n": n,
+        "batch": batch,
+        "c_workers": workers,
+        "c_drops": n_c,
+        "per_class": out,
+        "records": records,
+    }

@@ -1,8 +1,9 @@
-"""Settles/s of the MJX engine under drop-physics variants, and how often each agrees with the default physics.
+"""Settles/s of a batched engine (MJX, or MuJoCo Warp with ``--engine warp``) under drop-physics variants, and how
+often each agrees with the default physics.
 
 Each variant overrides fields of :func:`sim.drops.batched_config` (``timestep``, ``cone``, ``impratio``,
 ``iterations``, ``ls_iterations``, ``max_contact_points``, ``collision``). Per class, the same ``--n`` drops
-(:func:`sim.drops.random_drop_poses`, seed 0) are settled by MJX with each variant; the first ``200 x workers``
+(:func:`sim.drops.random_drop_poses`, seed 0) are settled by the engine with each variant; the first ``200 x workers``
 are also settled once by MuJoCo C with the default physics (or ``--reference``'s overrides) in a process pool,
 and each variant's resting faces are compared with those (the labels' physics). Prints one JSON object per
 (class, variant) as it goes.
@@ -17,6 +18,7 @@ import functools
 import json
 import os
 import time
+from typing import Any
 
 from rb.bench.registry import progress
 from rb.config import apply_overrides
@@ -62,22 +64,46 @@ def bench_settle_sweep(
     step_cost: int,
     tail_shrink: int | None,
     min_tail_batch: int,
+    engine: str = "mjx",
 ) -> dict:
-    """Per class and variant: MJX settles/s and resting-face agreement with the MuJoCo C reference (``n`` drops,
-    ``batch`` slots; the engine's ``tail_shrink`` and ``min_tail_batch``); with ``step_cost`` > 0, env-steps/s of
-    that many steps per variant instead (:func:`env_steps_per_s`). ``workers``: the reference's processes (None: all
-    cores)."""
-    import jax
+    """Per class and variant: settles/s of a batched engine (``engine``: MJX or MuJoCo Warp) and its resting-face
+    agreement with the MuJoCo C reference (``n`` drops, ``batch`` slots; the engine's ``tail_shrink`` and
+    ``min_tail_batch``); with ``step_cost`` > 0, MJX env-steps/s of that many steps per variant instead
+    (:func:`env_steps_per_s`). ``workers``: the reference's processes (None: all cores)."""
     import numpy as np
 
+    from rb.bench.settle import BATCHED
+    from rbcore.errors import ConfigError, unknown
     from rbcore.process_pool import spawn_pool
-    from sim import drops, settle_mjx
+    from sim import drops
 
+    if engine not in BATCHED:
+        raise ConfigError(unknown("batched settle engine", engine, BATCHED))
+    if step_cost and engine != "mjx":
+        raise ConfigError("--step-cost times MJX steps; it takes no --engine other than mjx")
+    batched_module: Any
+    if engine == "warp":
+        from sim import settle_warp as batched_module
+
+        device = str(batched_module.warp_device())
+    else:
+        import jax
+
+        from sim import settle_mjx as batched_module
+
+        device = str(jax.devices()[0])
     workers = workers or os.cpu_count() or 1
     variants = [parse_variant(v) for v in variant] or [("default", [])]
     _, ref_overrides = parse_variant(f"reference:{reference}")
     ref_config = apply_overrides(drops.batched_config(), ref_overrides)
-    results: dict = {"device": str(jax.devices()[0]), "n": n, "batch": batch, "reference": ref_overrides, "runs": []}
+    results: dict = {
+        "engine": engine,
+        "device": device,
+        "n": n,
+        "batch": batch,
+        "reference": ref_overrides,
+        "runs": [],
+    }
     if step_cost:
         for name in classes:
             for vname, overrides in variants:
@@ -98,10 +124,10 @@ def bench_settle_sweep(
             tail: dict[str, int] = {"min_tail_batch": min_tail_batch}
             if tail_shrink is not None:
                 tail["tail_shrink"] = tail_shrink
-            engine = settle_mjx.SettleEngine(name, batch=batch, config=config, **tail)  # type: ignore[arg-type]
-            compile_s = engine.compile(n)
+            batched = batched_module.SettleEngine(name, batch=batch, config=config, **tail)  # type: ignore[arg-type]
+            compile_s = batched.compile(n)
             t = time.perf_counter()
-            r = engine.settle(poses)
+            r = batched.settle(poses)
             seconds = time.perf_counter() - t
             row = {
                 "class": name,
@@ -113,7 +139,7 @@ def bench_settle_sweep(
                 "left_table_fraction": round(float(r.left_table.mean()), 4),
                 "mean_time_to_rest_s": round(float(r.time_to_rest.mean()), 3),
                 "face_agreement_vs_c_reference": round(float(np.mean(drops.resting_face(r.poses[:n_c]) == faces_c)), 4),
-                "stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in engine.stage_log],
+                "stages": [[x.slots, x.busy_at_start, round(x.seconds, 3)] for x in batched.stage_log],
             }
             results["runs"].append(row)
             progress(json.dumps(row))
