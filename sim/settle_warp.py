@@ -83,6 +83,15 @@ class _Slots:
     prev: wp.array2d[float]  # (S, 7) pose at the last window boundary
 
 
+@wp.struct
+class _State:
+    """The state of a stage's worlds that a drop carries (views of its mujoco_warp Data's arrays)."""
+
+    qpos: wp.array2d[float]
+    qvel: wp.array2d[float]
+    qacc_warmstart: wp.array2d[float]  # the solver's warm start
+
+
 @wp.func
 @no_type_check  # Warp's kernel language, compiled by Warp: not Python that mypy can type
 def _release(
@@ -91,17 +100,15 @@ def _release(
     r: _Rules,
     q: _Queue,
     s: _Slots,
-    qpos: wp.array2d[float],
-    qvel: wp.array2d[float],
-    qacc_warmstart: wp.array2d[float],
+    w: _State,
 ):
     """Puts slot i's object at rest at queue row ``row`` (the state a drop starts from) and clears its history."""
     for j in range(7):
-        qpos[i, r.qadr + j] = q.poses[row, j]
+        w.qpos[i, r.qadr + j] = q.poses[row, j]
         s.prev[i, j] = q.poses[row, j]
-    for j in range(qvel.shape[1]):
-        qvel[i, j] = 0.0
-        qacc_warmstart[i, j] = 0.0
+    for j in range(w.qvel.shape[1]):
+        w.qvel[i, j] = 0.0
+        w.qacc_warmstart[i, j] = 0.0
     s.quiet[i] = 0
     s.windows[i] = 0
 
@@ -112,9 +119,7 @@ def _start(
     r: _Rules,
     q: _Queue,
     s: _Slots,
-    qpos: wp.array2d[float],
-    qvel: wp.array2d[float],
-    qacc_warmstart: wp.array2d[float],
+    w: _State,
 ):
     """A queue's first stage: slot i holds drop i; slots beyond the drops hold a copy of a row, results unused."""
     i = wp.tid()
@@ -122,7 +127,7 @@ def _start(
     if i == 0:
         q.count[_HEAD] = wp.min(s.drop.shape[0], n_valid)
     s.drop[i] = wp.where(i < n_valid, i, -1)
-    _release(i, wp.min(i, q.poses.shape[0] - 1), r, q, s, qpos, qvel, qacc_warmstart)
+    _release(i, wp.min(i, q.poses.shape[0] - 1), r, q, s, w)
 
 
 @wp.kernel
@@ -137,9 +142,7 @@ def _window_end(
     r: _Rules,
     q: _Queue,
     s: _Slots,
-    qpos: wp.array2d[float],
-    qvel: wp.array2d[float],
-    qacc_warmstart: wp.array2d[float],
+    w: _State,
 ):
     """After a window: the settle test of each busy slot; a finished drop's result, and its slot refilled."""
     i = wp.tid()
@@ -148,44 +151,44 @@ def _window_end(
         return
     moved = 0.0
     for j in range(3):
-        delta = qpos[i, r.qadr + j] - s.prev[i, j]
+        delta = w.qpos[i, r.qadr + j] - s.prev[i, j]
         moved += delta * delta
     dot = 0.0
     for j in range(3, 7):
-        dot += qpos[i, r.qadr + j] * s.prev[i, j]
+        dot += w.qpos[i, r.qadr + j] * s.prev[i, j]
     finite = True
     for j in range(7):
-        if not wp.isfinite(qpos[i, r.qadr + j]):
+        if not wp.isfinite(w.qpos[i, r.qadr + j]):
             finite = False
     turned = 2.0 * wp.acos(wp.clamp(wp.abs(dot), -1.0, 1.0))
     still = wp.sqrt(moved) < r.pos_tol and turned < r.rot_tol
     quiet = wp.where(still, s.quiet[i] + 1, 0)
     windows = s.windows[i] + 1
-    x = qpos[i, r.qadr + 0]
-    y = qpos[i, r.qadr + 1]
-    z = qpos[i, r.qadr + 2]
+    x = w.qpos[i, r.qadr + 0]
+    y = w.qpos[i, r.qadr + 1]
+    z = w.qpos[i, r.qadr + 2]
     off = wp.abs(x - r.center[0]) > r.half[0] or wp.abs(y - r.center[1]) > r.half[1] or z < r.min_z
     rest = quiet >= r.n_windows
     if rest or off or windows >= r.max_windows or not finite:
         for j in range(7):
-            q.pose[d, j] = qpos[i, r.qadr + j]
+            q.pose[d, j] = w.qpos[i, r.qadr + j]
         q.settled[d] = wp.where(rest and not off, 1, 0)
         q.left[d] = wp.where(off, 1, 0)
         q.windows[d] = windows
         k = wp.atomic_add(q.count, _HEAD, 1)  # slots take the next drops in any order: each drop is on its own
         if k < q.count[_N_VALID]:
             s.drop[i] = k
-            _release(i, k, r, q, s, qpos, qvel, qacc_warmstart)
+            _release(i, k, r, q, s, w)
             wp.atomic_add(q.count, _BUSY, 1)
         else:
             s.drop[i] = -1
             if not finite:  # an empty slot still steps: not with a non-finite state
-                _release(i, q.poses.shape[0] - 1, r, q, s, qpos, qvel, qacc_warmstart)
+                _release(i, q.poses.shape[0] - 1, r, q, s, w)
     else:
         s.quiet[i] = quiet
         s.windows[i] = windows
         for j in range(7):
-            s.prev[i, j] = qpos[i, r.qadr + j]
+            s.prev[i, j] = w.qpos[i, r.qadr + j]
         wp.atomic_add(q.count, _BUSY, 1)
 
 
@@ -197,20 +200,16 @@ def _gather(
     keep: wp.array[int],
     n_keep: int,
     src: _Slots,
-    src_qpos: wp.array2d[float],
-    src_qvel: wp.array2d[float],
-    src_qacc_warmstart: wp.array2d[float],
+    src_w: _State,
     dst: _Slots,
-    dst_qpos: wp.array2d[float],
-    dst_qvel: wp.array2d[float],
-    dst_qacc_warmstart: wp.array2d[float],
+    dst_w: _State,
 ):
     """A tail stage's slot j takes over busy slot ``keep[j]`` of the previous stage: its drop, history and
     state (positions, velocities, the solver's warm start); slots from ``n_keep`` on are empty."""
     j = wp.tid()
     if j >= n_keep:
         dst.drop[j] = -1
-        _release(j, q.poses.shape[0] - 1, r, q, dst, dst_qpos, dst_qvel, dst_qacc_warmstart)
+        _release(j, q.poses.shape[0] - 1, r, q, dst, dst_w)
         return
     i = keep[j]
     dst.drop[j] = src.drop[i]
@@ -218,11 +217,11 @@ def _gather(
     dst.windows[j] = src.windows[i]
     for k in range(7):
         dst.prev[j, k] = src.prev[i, k]
-    for k in range(src_qpos.shape[1]):
-        dst_qpos[j, k] = src_qpos[i, k]
-    for k in range(src_qvel.shape[1]):
-        dst_qvel[j, k] = src_qvel[i, k]
-        dst_qacc_warmstart[j, k] = src_qacc_warmstart[i, k]
+    for k in range(src_w.qpos.shape[1]):
+        dst_w.qpos[j, k] = src_w.qpos[i, k]
+    for k in range(src_w.qvel.shape[1]):
+        dst_w.qvel[j, k] = src_w.qvel[i, k]
+        dst_w.qacc_warmstart[j, k] = src_w.qacc_warmstart[i, k]
 
 
 # Host code holds the structs as Any: their fields are Warp arrays, whose Python methods mypy does not see.
@@ -348,7 +347,7 @@ class SettleEngine:
 
     def _window(self, q: Any, data: Any, s: Any) -> None:
         """The launches of ``windows_per_launch`` windows of one stage (recorded into its graph, or run)."""
-        state = [self._rules, q, s, *_state(data)]
+        state = [self._rules, q, s, _state(data)]
         for _ in range(self.windows_per_launch):
             for _ in range(self.window_steps):
                 mjw.step(self.model, data)
@@ -399,7 +398,7 @@ class SettleEngine:
         for stage in stages:
             stage.data.overflow.zero_()
         r = self._rules
-        wp.launch(_start, dim=first.data.nworld, inputs=[r, q, first.slots, *_state(first.data)])
+        wp.launch(_start, dim=first.data.nworld, inputs=[r, q, first.slots, _state(first.data)])
         busy = min(self.batch, k)
         for i, stage in enumerate(stages):
             if i > 0:
@@ -409,7 +408,7 @@ class SettleEngine:
                 wp.launch(
                     _gather,
                     dim=stage.data.nworld,
-                    inputs=[r, q, keep, busy, prev.slots, *_state(prev.data), stage.slots, *_state(stage.data)],
+                    inputs=[r, q, keep, busy, prev.slots, _state(prev.data), stage.slots, _state(stage.data)],
                 )
             stop_at = self.stages[i + 1] if i + 1 < len(self.stages) else -1
             t = time.perf_counter()
@@ -455,6 +454,8 @@ class SettleEngine:
         return drops.DropResult.concatenate(out)
 
 
-def _state(data: Any) -> list:
-    """A world's state that a drop carries: positions, velocities, the solver's warm start."""
-    return [data.qpos, data.qvel, data.qacc_warmstart]
+def _state(data: Any) -> Any:
+    """The :class:`_State` of a mujoco_warp Data."""
+    w: Any = _State()
+    w.qpos, w.qvel, w.qacc_warmstart = data.qpos, data.qvel, data.qacc_warmstart
+    return w

@@ -265,10 +265,12 @@ def test_the_settle_engine_fields_choose_one_engine(tiny_config):
         c.settle_engine = name
         e = datagen.settle_engine_config(c)
         assert e.name == name and (e.mjx.batch, e.mjx.queue) == (c.mjx_batch, c.mjx_queue)
+        assert (e.warp.batch, e.warp.queue) == (c.warp_batch, c.warp_queue)
         ids[name] = datagen.identity(c)
         assert set(ids[name]) == (set(c.to_dict()) - set(datagen.ENGINE_ONLY)) | {"drop_physics"}
     assert ids["c"]["drop_physics"] == drops.default_config().to_dict()
-    assert ids["mjx"]["drop_physics"] == ids["planar"]["drop_physics"] == drops.batched_config().to_dict()
+    for name in ("mjx", "planar", "warp"):
+        assert ids[name]["drop_physics"] == drops.batched_config().to_dict()
     c.settle_engine = "planar"
     assert isinstance(datagen.settle_engine(c), settle_engines.PlanarEngine)
 

@@ -182,3 +182,17 @@ def test_the_settle_bench_writes_the_issue_records():
     assert record["settles_per_s"] > 0
     with pytest.raises(ConfigError, match="unknown batched settle engine 'c'; known: mjx, warp"):
         settle.bench_settle(n=n, batch=2, classes=[name], workers=1, engine="c")
+
+
+def test_datagen_selects_the_warp_engine_with_its_fields():
+    """--config.settle_engine=warp: the engine of the registry with the config's warp_batch and warp_queue; a bad
+    size names those fields."""
+    from rb import datagen
+
+    c = datagen.default_pickable_config()
+    c.settle_engine, c.warp_batch, c.warp_queue = "warp", 8, 16
+    engine = datagen.settle_engine(c)
+    assert isinstance(engine, settle_engines.WarpEngine) and (engine.batch, engine.queue) == (8, 16)
+    c.warp_batch = 0
+    with pytest.raises(ConfigError, match="settle_engine='warp', warp_batch=0, warp_queue=16"):
+        datagen.settle_engine(c)
