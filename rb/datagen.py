@@ -61,6 +61,9 @@ def default_pickable_config() -> ConfigDict:
     c.mjx_queue = engines.mjx.queue  # drops per compiled MJX call: one compilation per class serves any count (mjx)
     c.warp_batch = engines.warp.batch  # Warp worlds per class (warp)
     c.warp_queue = engines.warp.queue  # drops per prepared Warp queue (warp)
+    # Local devices each round's drops are split over (mjx: JAX devices, warp: CUDA GPUs), each running the batch;
+    # 0: all of them. The labels are the same on any count.
+    c.settle_devices = engines.devices
     c.shard_size = 4096
     # The robot's collision model in the labels' scenes (sim.collision_models), as the pipeline's robot_collision:
     # labels predict execution only in the world the planner plans and executes in.
@@ -76,6 +79,7 @@ def default_reorientable_config() -> ConfigDict:
     c = default_pickable_config()
     del c.candidates_per_unit, c.grasps_per_candidate, c.labels
     del c.settle_engine, c.mjx_units_per_round, c.mjx_batch, c.mjx_queue, c.warp_batch, c.warp_queue
+    del c.settle_devices
     c.pairs_per_unit = 32
     c.preput = 0.10
     c.primitives.ik_restarts = 8  # labels search harder than the online pipeline (fewer false negatives)
@@ -147,7 +151,7 @@ def _work(
 
 
 # How drops are batched, not what they give.
-ENGINE_ONLY = ("mjx_units_per_round", "mjx_batch", "mjx_queue", "warp_batch", "warp_queue")
+ENGINE_ONLY = ("mjx_units_per_round", "mjx_batch", "mjx_queue", "warp_batch", "warp_queue", "settle_devices")
 
 
 def identity(c: ConfigDict) -> dict:
@@ -167,6 +171,7 @@ def settle_engine_config(c: ConfigDict) -> ConfigDict:
     e.name = c.settle_engine
     e.mjx.batch, e.mjx.queue = c.mjx_batch, c.mjx_queue
     e.warp.batch, e.warp.queue = c.warp_batch, c.warp_queue
+    e.devices = c.settle_devices
     return e
 
 
@@ -179,6 +184,7 @@ def settle_engine(c: ConfigDict) -> settle_engines.Engine:
         if c.settle_engine in ("mjx", "warp"):
             prefix = c.settle_engine
             where += f", {prefix}_batch={c[prefix + '_batch']}, {prefix}_queue={c[prefix + '_queue']}"
+            where += f", settle_devices={c.settle_devices}"
         raise ConfigError(f"{where}: {e}") from e
 
 

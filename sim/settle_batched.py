@@ -2,11 +2,13 @@
 
 Both run ``batch`` slots of one object class at once, refill a slot whose drop has finished with the next drop of
 a fixed-size queue on the device, and, once the queue is empty, move the slots still busy to smaller batches
-(*tail stages*). The sizes of those stages, the record of what each stage ran, and how a call's drops are cut into
-queues (the last one padded with rows no slot takes) are the same for both, and stated here once. Nothing here
-imports JAX or Warp.
+(*tail stages*). The sizes of those stages, the record of what each stage ran, the horizon in windows, how a call's
+drops are cut into queues (the last one padded with rows no slot takes) and into contiguous parts, one per device,
+are the same for both, and stated here once. Nothing here imports JAX or Warp.
 """
 
+import itertools
+import math
 from collections.abc import Iterator
 from typing import NamedTuple
 
@@ -38,6 +40,26 @@ def tail_stages(batch: int, tail_shrink: int, min_tail_batch: int) -> list[int]:
     while tail_shrink > 1 and stages[-1] // tail_shrink >= min_tail_batch:
         stages.append(stages[-1] // tail_shrink)
     return stages
+
+
+def horizon_windows(horizon: float, window_time: float) -> int:
+    """Windows a drop runs before it reaches the horizon: MuJoCo C's loop (:func:`sim.drops.settle_c`) runs windows
+    while the time is below ``horizon - 1e-9``. Counting windows, not summing float time, makes a drop's decision
+    independent of when (and in which slot) it was released."""
+    return max(1, math.ceil((horizon - 1e-9) / window_time))
+
+
+def device_parts(n_drops: int, n_devices: int) -> list[slice]:
+    """A call's drops cut into ``n_devices`` contiguous parts, in order, their sizes differing by at most one (the
+    first parts the larger): device i settles drops ``parts[i]``, and the results concatenated in device order are
+    in the drops' order."""
+    if n_devices < 1:
+        raise ValueError(f"n_devices must be >= 1, got {n_devices}")
+    size, extra = divmod(n_drops, n_devices)
+    bounds = [0]
+    for i in range(n_devices):
+        bounds.append(bounds[-1] + size + (i < extra))
+    return [slice(a, b) for a, b in itertools.pairwise(bounds)]
 
 
 def queue_size(n_poses: int, queue: int | None) -> int:

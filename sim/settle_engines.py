@@ -9,7 +9,9 @@ equal up to a planar motion (``"planar"``, :func:`sim.planar.settle_planar`). do
 speed and agreement.
 
 A caller chooses once, at its boundary: :func:`make_engine` builds an engine from one nested config
-(:func:`default_config`) and the engine is passed down as a value. Building the MJX engine imports JAX, building the
+(:func:`default_config`) and the engine is passed down as a value. The batched engines spread each call's drops over
+``devices`` local devices (0: all of them, :mod:`sim.devices`), one contiguous part each, continuously batched on
+its own; the results are those of one device. Building the MJX engine imports JAX, building the
 Warp engine imports Warp (an optional extra, :data:`INSTALL_WARP`); nothing else here does, so CPU-only callers
 never pay either's start-up.
 """
@@ -25,6 +27,7 @@ from ml_collections import ConfigDict
 
 from rbcore.errors import ConfigError, unknown
 from sim import drops, planar
+from sim.devices import jax_devices
 from sim.settle import SettleParams
 
 if TYPE_CHECKING:
@@ -65,19 +68,22 @@ def default_config() -> ConfigDict:
     c.physics = None  # a drop_world config; None: the engine's default_physics
     c.params = ConfigDict(dataclasses.asdict(SettleParams()))  # the window settle test (sim.settle.SettleParams)
     c.chunks = 1  # c, planar with an executor: each call's simulations split into this many parts on it
+    c.devices = 0  # mjx, warp: local devices the drops are split over, each running batch slots; 0: all of them
     c.mjx = ConfigDict()
-    c.mjx.batch = 4096  # slots simulated at once
+    c.mjx.batch = 4096  # slots simulated at once on each device
     c.mjx.queue = 8192  # drops per compiled call: one compilation per class serves any count
     c.mjx.windows_per_call = 1
     c.mjx.tail_shrink = 8  # tail stages (sim.settle_mjx.SettleEngine); 1: none
     c.mjx.min_tail_batch = 512
     c.warp = ConfigDict()
-    c.warp.batch = 4096  # slots (Warp worlds) simulated at once
+    c.warp.batch = 4096  # slots (Warp worlds) simulated at once on each device
     c.warp.queue = 8192  # drops per queue: its buffers and graphs are prepared once per class
     c.warp.tail_shrink = 8  # tail stages (sim.settle_warp.SettleEngine); 1: none
     c.warp.min_tail_batch = 512
     c.warp.windows_per_launch = 1  # windows per graph launch between the host's looks at the counters
-    c.warp.device = ""  # a Warp device ("cpu", "cuda:0"); empty: Warp's preferred one (a GPU where there is one)
+    # One Warp device ("cpu", "cuda:0"; then devices is 0 or 1); empty: the devices' first CUDA GPUs (Warp's CPU
+    # device where there is none)
+    c.warp.device = ""
     c.warp.graph = True  # each window captured as a graph (a CUDA graph on a GPU); False: kernels launched one by one
     return c
 
@@ -155,22 +161,31 @@ class _PerClass:
 
 
 class MjxEngine(_PerClass):
-    """MJX continuous batching on the default JAX device: one compiled :class:`sim.settle_mjx.SettleEngine` per
-    object class, built at its first drops and kept, every call going through its program for ``queue`` drops."""
+    """MJX continuous batching on local JAX devices: one compiled :class:`sim.settle_mjx.SettleEngine` per object
+    class, built at its first drops and kept, every call going through its program for ``queue`` drops per device.
+
+    Raises:
+      ConfigError: a device count that is negative or above the local devices, too many slots on the CPU, or sizes
+        below 1.
+    """
 
     name: ClassVar[str] = "mjx"
 
-    def __init__(self, params: SettleParams, physics: ConfigDict, mjx: ConfigDict):
+    def __init__(self, params: SettleParams, physics: ConfigDict, mjx: ConfigDict, devices: int = 0):
         from sim import settle_mjx
 
-        settle_mjx.check_cpu_batch(mjx.batch)  # before any work: a class's engine is built at its first drops
+        # Before any work: a class's engine is built at its first drops.
+        self.devices = jax_devices(devices, "devices")
+        settle_mjx.check_cpu_batch(mjx.batch * len(self.devices))
         super().__init__(params, physics, mjx.batch, mjx.queue, "MJX")
         self._options = {k: int(mjx[k]) for k in ("windows_per_call", "tail_shrink", "min_tail_batch")}
 
     def _build(self, class_name: str) -> "settle_mjx.SettleEngine":
         from sim import settle_mjx
 
-        return settle_mjx.SettleEngine(class_name, self.batch, self.params, self.physics, **self._options)
+        return settle_mjx.SettleEngine(
+            class_name, self.batch, self.params, self.physics, devices=self.devices, **self._options
+        )
 
     def for_class(self, class_name: str) -> "settle_mjx.SettleEngine":
         """The class's compiled engine (built on first use; its ``compile`` and ``stage_log`` serve benchmarks)."""
@@ -178,16 +193,19 @@ class MjxEngine(_PerClass):
 
 
 class WarpEngine(_PerClass):
-    """MuJoCo Warp continuous batching on a Warp device: one :class:`sim.settle_warp.SettleEngine` per object
-    class, built at its first drops and kept, every call going through its buffers and graphs for ``queue`` drops.
+    """MuJoCo Warp continuous batching on Warp devices: per object class, one :class:`sim.settle_warp.SettleEngine`
+    (one device) or a :class:`sim.settle_warp.DeviceSplit` of one per device, built at its first drops and kept,
+    every call going through its buffers and graphs for ``queue`` drops per device.
 
     Raises:
-      ConfigError: warp-lang is not installed (with :data:`INSTALL_WARP`), an unknown device, or sizes below 1.
+      ConfigError: warp-lang is not installed (with :data:`INSTALL_WARP`), an unknown device, a device count that
+        is negative or above the devices there are (one on a machine without a CUDA GPU), several devices without
+        graphs, or sizes below 1.
     """
 
     name: ClassVar[str] = "warp"
 
-    def __init__(self, params: SettleParams, physics: ConfigDict, warp: ConfigDict):
+    def __init__(self, params: SettleParams, physics: ConfigDict, warp: ConfigDict, devices: int = 0):
         try:
             from sim import settle_warp
         except ModuleNotFoundError as e:
@@ -200,25 +218,37 @@ class WarpEngine(_PerClass):
                 "the Warp engine needs tail_shrink, min_tail_batch and windows_per_launch >= 1, got "
                 f"{warp.tail_shrink}, {warp.min_tail_batch}, {warp.windows_per_launch}"
             )
-        self.device = settle_warp.warp_device(warp.device)  # before any work: an unknown device fails here
-        self._options = {k: int(warp[k]) for k in ("tail_shrink", "min_tail_batch", "windows_per_launch")}
+        # Before any work: an unknown device or a bad count fails here.
+        self.devices = settle_warp.warp_devices(devices, warp.device, "devices")
+        self.device = self.devices[0]
         self._graph = bool(warp.graph)
+        if len(self.devices) > 1 and not self._graph:
+            raise ConfigError(
+                f"the Warp engine on {len(self.devices)} devices needs warp.graph=True: kernels launched one by one "
+                "go to Warp's current device, one per process"
+            )
+        self._options = {k: int(warp[k]) for k in ("tail_shrink", "min_tail_batch", "windows_per_launch")}
 
-    def _build(self, class_name: str) -> "settle_warp.SettleEngine":
+    def _build(self, class_name: str) -> "settle_warp.SettleEngine | settle_warp.DeviceSplit":
         from sim import settle_warp
 
-        return settle_warp.SettleEngine(
-            class_name,
-            self.batch,
-            self.params,
-            self.physics,
-            device=str(self.device),
-            graph=self._graph,
-            **self._options,
-        )
+        engines = [
+            settle_warp.SettleEngine(
+                class_name,
+                self.batch,
+                self.params,
+                self.physics,
+                device=str(device),
+                graph=self._graph,
+                **self._options,
+            )
+            for device in self.devices
+        ]
+        return engines[0] if len(engines) == 1 else settle_warp.DeviceSplit(engines)
 
-    def for_class(self, class_name: str) -> "settle_warp.SettleEngine":
-        """The class's engine (built on first use; its ``compile`` and ``stage_log`` serve benchmarks)."""
+    def for_class(self, class_name: str) -> "settle_warp.SettleEngine | settle_warp.DeviceSplit":
+        """The class's engine: of one device, or one per device (built on first use; its ``compile`` and
+        ``stage_log`` serve benchmarks)."""
         return self._for_class(class_name)
 
 
@@ -233,13 +263,13 @@ class EngineEntry(NamedTuple):
 def _build_mjx(c: ConfigDict, params: SettleParams, physics: ConfigDict, executor: Executor | None) -> Engine:
     if executor is not None:
         raise ConfigError("the mjx settle engine runs on the JAX device; it takes no executor")
-    return MjxEngine(params, physics, c.mjx)
+    return MjxEngine(params, physics, c.mjx, c.devices)
 
 
 def _build_warp(c: ConfigDict, params: SettleParams, physics: ConfigDict, executor: Executor | None) -> Engine:
     if executor is not None:
         raise ConfigError("the warp settle engine runs on its Warp device; it takes no executor")
-    return WarpEngine(params, physics, c.warp)
+    return WarpEngine(params, physics, c.warp, c.devices)
 
 
 # The MuJoCo C engines label with the world's physics (what executed releases rest in), the batched ones with

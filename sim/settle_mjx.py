@@ -6,9 +6,16 @@ at once, and a slot whose drop has finished (settled, left the table, or reached
 next drop of the queue on the device, so the GPU never idles on finished drops. Once the queue is empty, the
 slots still busy are moved to smaller batches (*tail stages*, ``tail_shrink``): the last, slowest drops no longer
 step a whole batch of finished slots. Runs on CPU (tests, tiny batches) and GPU with the same code.
+
+On several devices (``devices``), each device runs that loop on its own slots and its own contiguous part of the
+drops: one program for all of them, ``jax.shard_map`` over a :class:`jax.sharding.Mesh` of the devices, in which
+nothing is exchanged between devices, so each device's ``while_loop`` refills and stops on its own. A drop's result
+depends only on its release pose (its slot is reset, and its windows are counted, not read off the slot's clock),
+and every device runs the one-device program on its slots, so the results are those of one device, in order.
 """
 
 import time
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -21,7 +28,7 @@ from rbcore.errors import ConfigError
 from sim import drops
 from sim.mjx_import import mjx
 from sim.settle import SettleParams
-from sim.settle_batched import StageRun, queue_size, queues, tail_stages
+from sim.settle_batched import PAD_POSE, StageRun, device_parts, horizon_windows, queue_size, queues, tail_stages
 
 CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see check_cpu_batch)
 
@@ -36,19 +43,23 @@ def check_cpu_batch(batch: int) -> None:
         )
 
 
+_AXIS = "device"  # the mesh axis the slots and queues are split along
+
+
 class _Slots(NamedTuple):
-    """Loop state: per-slot data and bookkeeping, per-drop results, and the queue head."""
+    """Loop state of one device: per-slot data and bookkeeping, per-drop results, and the queue head. Across
+    devices, every field is the devices' fields concatenated (``head`` one entry per device)."""
 
     data: mjx.Data  # (B,) batched
     drop: jax.Array  # (B,) drop index held by each slot, -1 when empty
     quiet: jax.Array  # (B,) consecutive quiet windows
     prev: jax.Array  # (B, 7) pose at the last window boundary
-    start: jax.Array  # (B,) sim time at release
+    windows: jax.Array  # (B,) windows since release
     head: jax.Array  # () next drop to hand out
     poses: jax.Array  # (N, 7) results
     settled: jax.Array  # (N,)
     left: jax.Array  # (N,)
-    t_rest: jax.Array  # (N,)
+    t_rest: jax.Array  # (N,) windows from release to the decision
 
 
 def _quat_angle(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -69,6 +80,8 @@ class SettleEngine:
         one more compiled program). 1 turns tail stages off. The results are the same either way: a drop's state
         moves with it, and each slot is simulated on its own.
       min_tail_batch: Smallest tail stage.
+      devices: JAX devices, each running ``batch`` slots on its own contiguous part of each call's drops (None:
+        the default device). The results are those of one device.
     """
 
     def __init__(
@@ -80,9 +93,13 @@ class SettleEngine:
         windows_per_call: int = 1,
         tail_shrink: int = 8,
         min_tail_batch: int = 512,
+        devices: Sequence[jax.Device] | None = None,
     ):
         self.stages = tail_stages(batch, tail_shrink, min_tail_batch)  # slots per stage: the batch, then the tails
-        check_cpu_batch(batch)
+        self.devices = list(devices) if devices else jax.devices()[:1]
+        check_cpu_batch(batch * len(self.devices))
+        self.mesh = jax.sharding.Mesh(np.array(self.devices), (_AXIS,))
+        self._split = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec(_AXIS))
         self.class_name = class_name
         self.batch = batch
         self.params = params
@@ -92,6 +109,8 @@ class SettleEngine:
         self.qadr = int(self.world.object_qpos_adr[0])
         self.vadr = int(self.world.object_dof_adr[0])
         self.window_steps = max(1, round(params.window / self.world.model.opt.timestep))
+        self.window_time = self.window_steps * self.world.model.opt.timestep
+        self.max_windows = horizon_windows(params.horizon, self.window_time)
         self.windows_per_call = windows_per_call
         self._compiled: dict[int, list[Any]] = {}
         self.stage_log: list[StageRun] = []  # the stages the last settle() ran, in order
@@ -116,12 +135,12 @@ class SettleEngine:
             drop=drop0,
             quiet=jnp.zeros(b, jnp.int32),
             prev=queue[jnp.clip(first, 0, n - 1)],
-            start=data0.time,
+            windows=jnp.zeros(b, jnp.int32),
             head=jnp.minimum(b, n_valid).astype(jnp.int32),
             poses=queue,
             settled=jnp.zeros(n, bool),
             left=jnp.zeros(n, bool),
-            t_rest=jnp.zeros(n, queue.dtype),
+            t_rest=jnp.zeros(n, jnp.int32),
         )
 
     def _body(self, s: _Slots, queue: jax.Array, n_valid: jax.Array) -> _Slots:
@@ -138,16 +157,16 @@ class SettleEngine:
             _quat_angle(pose[:, 3:], s.prev[:, 3:]) < p.rot_tol
         )
         quiet = jnp.where(still, s.quiet + self.windows_per_call, 0)
-        elapsed = d.time - s.start
+        windows = s.windows + self.windows_per_call
         active = s.drop >= 0
         off = (jnp.abs(pose[:, 0] - tx) > hx) | (jnp.abs(pose[:, 1] - ty) > hy) | (pose[:, 2] < self.config.min_z)
         rest = quiet >= p.n_windows
-        finished = active & (rest | off | (elapsed >= p.horizon - 1e-6) | ~jnp.isfinite(pose).all(axis=1))
+        finished = active & (rest | off | (windows >= self.max_windows) | ~jnp.isfinite(pose).all(axis=1))
         where = jnp.where(finished, s.drop, n)  # out-of-range rows are dropped by the scatter
         poses = s.poses.at[where].set(pose, mode="drop")
         settled = s.settled.at[where].set(rest & ~off, mode="drop")
         left = s.left.at[where].set(off, mode="drop")
-        t_rest = s.t_rest.at[where].set(elapsed, mode="drop")
+        t_rest = s.t_rest.at[where].set(windows, mode="drop")
         # Refill finished slots from the queue, in slot order.
         rank = jnp.cumsum(finished) - 1
         new = s.head + rank
@@ -161,7 +180,7 @@ class SettleEngine:
             drop=drop,
             quiet=jnp.where(finished, 0, quiet),
             prev=jnp.where(take[:, None], fresh, pose),
-            start=jnp.where(take, d.time, s.start),
+            windows=jnp.where(finished, 0, windows),
             head=jnp.minimum(s.head + jnp.sum(finished), n_valid).astype(jnp.int32),
             poses=poses,
             settled=settled,
@@ -198,31 +217,43 @@ class SettleEngine:
                     drop=prev.drop[order],
                     quiet=prev.quiet[order],
                     prev=prev.prev[order],
-                    start=prev.start[order],
+                    windows=prev.windows[order],
                 )
             return self._loop(s, queue, n_valid, stop_at)
 
-        return program
+        def per_device(prev, d0, queue, n_valid):
+            """The program on one device's shard: its slots, its queue, its (1,) count and head."""
+            if prev is not None:
+                prev = prev._replace(head=prev.head[0])
+            s = program(prev, d0, queue, n_valid[0])
+            return s._replace(head=s.head[None])
+
+        spec = jax.sharding.PartitionSpec(_AXIS)
+        # No device reads another's data, so each device's while_loop runs its own number of iterations.
+        return jax.shard_map(per_device, mesh=self.mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
     def _initial(self) -> mjx.Data:
+        """Every device's ``batch`` slots at the world's initial state, (devices x batch,) split over the mesh."""
         d = mujoco.MjData(self.world.model)
         mujoco.mj_forward(self.world.model, d)
         d0 = mjx.put_data(self.world.model, d)
-        return jax.device_put(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (self.batch, *x.shape)), d0))
+        slots = len(self.devices) * self.batch
+        return jax.device_put(jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (slots, *x.shape)), d0), self._split)
 
     def compile(self, n: int) -> float:
-        """Compiles the programs (the batch and its tail stages) for a queue of ``n`` drops ahead of time; returns
-        seconds (0 if cached)."""
+        """Compiles the programs (the batch and its tail stages) for a queue of ``n`` drops per device ahead of
+        time; returns seconds (0 if cached)."""
         if n in self._compiled:
             return 0.0
         t = time.perf_counter()
         d0 = self._initial()
-        queue = jax.ShapeDtypeStruct((n, 7), d0.qpos.dtype)
-        count = jax.ShapeDtypeStruct((), jnp.int32)
+        queue = jax.ShapeDtypeStruct((len(self.devices) * n, 7), d0.qpos.dtype)
+        count = jax.ShapeDtypeStruct((len(self.devices),), jnp.int32)
         programs: list[Any] = []
         state: Any = None
         for i in range(len(self.stages)):
-            lowered = jax.jit(self._stage(i)).lower(state, d0, queue, count)
+            program = jax.jit(self._stage(i), in_shardings=self._split, out_shardings=self._split)
+            lowered = program.lower(state, d0, queue, count)
             programs.append(lowered.compile())
             state = lowered.out_info  # the next stage's input
         self._compiled[n] = programs
@@ -230,37 +261,50 @@ class SettleEngine:
         self.compile_seconds += elapsed
         return elapsed
 
-    def _settle_queue(self, d0: mjx.Data, queue: jax.Array, n_valid: int) -> _Slots:
+    def _settle_queue(self, d0: mjx.Data, queue: jax.Array, counts: list[int], size: int) -> _Slots:
+        """Runs the stages on one queue of ``size`` rows per device, ``counts`` of them drops on each device."""
         s: Any = None
-        for size, program in zip(self.stages, self._compiled[queue.shape[0]], strict=True):
-            busy = min(self.batch, n_valid) if s is None else int(jnp.sum(s.drop >= 0))
+        n_valid = jax.device_put(np.array(counts, np.int32), self._split)
+        for slots, program in zip(self.stages, self._compiled[size], strict=True):
+            busy = sum(min(self.batch, k) for k in counts) if s is None else int(jnp.sum(s.drop >= 0))
             t = time.perf_counter()
-            s = jax.block_until_ready(program(s, d0, queue, jnp.int32(n_valid)))
-            self.stage_log.append(StageRun(size, busy, time.perf_counter() - t))
+            s = jax.block_until_ready(program(s, d0, queue, n_valid))
+            self.stage_log.append(StageRun(slots * len(self.devices), busy, time.perf_counter() - t))
         return s
 
     def settle(self, poses: np.ndarray, queue: int | None = None) -> drops.DropResult:
         """Settles drops released at poses (N, 7); returns their results in the same order.
 
-        With ``queue``, the drops go through the program compiled for ``queue`` drops, ``queue`` at a time; the last
-        call's unused rows are padding that no slot takes (slots left without a drop still step, their results
-        unused), so one compilation serves every count.
+        The drops are cut into one contiguous part per device (:func:`sim.settle_batched.device_parts`). With
+        ``queue``, each device's part goes through the program compiled for ``queue`` drops per device, ``queue`` at
+        a time; the last call's unused rows are padding that no slot takes (slots left without a drop still step,
+        their results unused), so one compilation serves every count. ``stage_log`` counts the slots and busy drops
+        of all devices together.
         """
         poses = drops.check_poses(poses)
-        size = queue_size(len(poses), queue)
+        per_device = [poses[part] for part in device_parts(len(poses), len(self.devices))]
+        size = queue_size(max(len(p) for p in per_device), queue)
         self.compile(size)
         self.stage_log = []
         d0 = self._initial()
-        out = []
-        for padded, k in queues(poses, size):
-            q = jax.device_put(jnp.asarray(padded, dtype=d0.qpos.dtype))
-            s = self._settle_queue(d0, q, k)
-            out.append(
-                drops.DropResult(
-                    poses=np.asarray(s.poses, dtype=float)[:k],
-                    settled=np.asarray(s.settled)[:k],
-                    left_table=np.asarray(s.left)[:k],
-                    time_to_rest=np.asarray(s.t_rest, dtype=float)[:k],
-                )
+        parts = [list(queues(p, size)) for p in per_device]
+        empty = (np.tile(PAD_POSE, (size, 1)), 0)  # a device whose part has fewer queues than another's
+        out: list[list[drops.DropResult]] = [[] for _ in per_device]
+        for j in range(max(len(p) for p in parts)):
+            rows, counts = zip(*(p[j] if j < len(p) else empty for p in parts), strict=True)
+            q = jax.device_put(np.concatenate(rows).astype(d0.qpos.dtype), self._split)
+            s = self._settle_queue(d0, q, list(counts), size)
+            # Each field is the devices' queues one after another: (devices, size, ...).
+            final, settled, left, windows = (
+                np.asarray(x).reshape(len(counts), size, *x.shape[1:]) for x in (s.poses, s.settled, s.left, s.t_rest)
             )
-        return drops.DropResult.concatenate(out)
+            for i, k in enumerate(counts):
+                out[i].append(
+                    drops.DropResult(
+                        poses=final[i, :k].astype(float),
+                        settled=settled[i, :k],
+                        left_table=left[i, :k],
+                        time_to_rest=windows[i, :k] * self.window_time,
+                    )
+                )
+        return drops.DropResult.concatenate([r for device in out for r in device])

@@ -12,14 +12,19 @@ The window is captured once per stage as a graph (``wp.ScopedCapture``) and repl
 CUDA graph on a GPU; Warp records and replays graphs on its CPU device too, which is how the tests run this path.
 The host only reads three counters after each launch, to know when a stage is done.
 
+On several GPUs, :class:`DeviceSplit` runs one engine per device, each on its own contiguous part of a call's drops,
+from a host thread of its own. Warp's current device is one per process, so everything those threads launch names
+its device; what relies on the current device (building the worlds, capturing the graphs) runs first, in one thread.
+
 Importing this module imports Warp; callers that may run without it go through :mod:`sim.settle_engines`, which
 says how to install it.
 """
 
 import contextlib
-import math
 import sys
 import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple, no_type_check
 
 import mujoco
@@ -29,8 +34,9 @@ from ml_collections import ConfigDict
 
 from rbcore.errors import ConfigError
 from sim import drops
+from sim.devices import choose
 from sim.settle import SettleParams
-from sim.settle_batched import StageRun, queue_size, queues, tail_stages
+from sim.settle_batched import StageRun, device_parts, horizon_windows, queue_size, queues, tail_stages
 
 # Warp logs its start-up and every kernel it compiles at INFO level on stdout, where `rb` commands print JSON.
 wp.config.log_level = wp.LOG_WARNING
@@ -258,6 +264,25 @@ def warp_device(name: str | None = None) -> Any:
         raise ConfigError(f"no Warp device {name!r} here ({e}); devices: {known}") from None
 
 
+def warp_devices(count: int, name: str = "", field: str = "devices") -> list[Any]:
+    """The Warp devices a count of them gives (:mod:`sim.devices`): with ``name``, that one device (``count`` 0 or
+    1); otherwise the first ``count`` CUDA devices (0: all), or Warp's CPU device where there is no GPU (Warp has
+    one CPU device, so only 0 or 1 there).
+
+    Raises:
+      ConfigError: an unknown device, or a count that is negative, above the devices there are, or above 1 with
+        ``name``.
+    """
+    if name:
+        if count not in (0, 1):
+            raise ConfigError(f"{field}={count} with Warp device {name!r}: one named device is 0 or 1 devices")
+        return [warp_device(name)]
+    cuda = list(wp.get_cuda_devices())
+    if cuda:
+        return choose(count, cuda, field, "Warp CUDA devices")
+    return choose(count, [wp.get_device("cpu")], field, "Warp device, its CPU device (no CUDA GPU here)")
+
+
 def card(dev: Any) -> str:
     """What a Warp device is, for benchmark records: the GPU's name, or the CPU with its core count."""
     import os
@@ -330,7 +355,7 @@ class SettleEngine:
         self._rules.rot_tol = params.rot_tol
         self._rules.n_windows = params.n_windows
         # MuJoCo C's loop (sim.drops.settle_c) runs windows while the time is below horizon - 1e-9.
-        self._rules.max_windows = max(1, math.ceil((params.horizon - 1e-9) / self.window_time))
+        self._rules.max_windows = horizon_windows(params.horizon, self.window_time)
         self._rules.center = wp.vec2(tx, ty)
         self._rules.half = wp.vec2(hx, hy)
         self._rules.min_z = self.config.min_z
@@ -386,7 +411,8 @@ class SettleEngine:
             if stage.graph is not None:
                 wp.capture_launch(stage.graph)
             else:
-                self._window(q, stage.data, stage.slots)
+                with wp.ScopedDevice(self.device):
+                    self._window(q, stage.data, stage.slots)
             head, n_valid, busy = (int(v) for v in q.count.numpy())
             if busy == 0 or (head >= n_valid and busy <= stop_at):
                 return busy
@@ -398,17 +424,19 @@ class SettleEngine:
         for stage in stages:
             stage.data.overflow.zero_()
         r = self._rules
-        wp.launch(_start, dim=first.data.nworld, inputs=[r, q, first.slots, _state(first.data)])
+        dev = self.device  # named at every launch: the current device is the process's (see DeviceSplit)
+        wp.launch(_start, dim=first.data.nworld, inputs=[r, q, first.slots, _state(first.data)], device=dev)
         busy = min(self.batch, k)
         for i, stage in enumerate(stages):
             if i > 0:
                 prev = stages[i - 1]
                 drop = prev.slots.drop.numpy()
-                keep: Any = wp.array(np.flatnonzero(drop >= 0).astype(np.int32), dtype=int)
+                keep: Any = wp.array(np.flatnonzero(drop >= 0).astype(np.int32), dtype=int, device=dev)
                 wp.launch(
                     _gather,
                     dim=stage.data.nworld,
                     inputs=[r, q, keep, busy, prev.slots, _state(prev.data), stage.slots, _state(stage.data)],
+                    device=dev,
                 )
             stop_at = self.stages[i + 1] if i + 1 < len(self.stages) else -1
             t = time.perf_counter()
@@ -440,18 +468,75 @@ class SettleEngine:
         self.stage_log = []
         q, stages = self._queues[size]
         out = []
-        with wp.ScopedDevice(self.device):
-            for rows, k in queues(poses, size):
-                self._settle_queue(q, stages, rows, k)
-                out.append(
-                    drops.DropResult(
-                        poses=q.pose.numpy()[:k].astype(float),
-                        settled=q.settled.numpy()[:k].astype(bool),
-                        left_table=q.left.numpy()[:k].astype(bool),
-                        time_to_rest=q.windows.numpy()[:k] * self.window_time,
-                    )
+        for rows, k in queues(poses, size):
+            self._settle_queue(q, stages, rows, k)
+            out.append(
+                drops.DropResult(
+                    poses=q.pose.numpy()[:k].astype(float),
+                    settled=q.settled.numpy()[:k].astype(bool),
+                    left_table=q.left.numpy()[:k].astype(bool),
+                    time_to_rest=q.windows.numpy()[:k] * self.window_time,
                 )
+            )
         return drops.DropResult.concatenate(out)
+
+
+class DeviceSplit:
+    """One :class:`SettleEngine` per Warp device, each settling a contiguous part of every call's drops
+    (:func:`sim.settle_batched.device_parts`) from a host thread of its own; the results in the drops' order.
+
+    Each engine's worlds are simulated on their own (see :class:`SettleEngine`), so the results are those of one
+    engine given all the drops.
+
+    Args:
+      engines: Engines of one class and one batch, one per device (two on one device share it: the tests run two
+        on Warp's CPU device), each replaying graphs.
+
+    Raises:
+      ValueError: no engines, engines of other classes or batches, or without graphs.
+    """
+
+    def __init__(self, engines: Sequence[SettleEngine]):
+        if not engines:
+            raise ValueError("DeviceSplit needs at least one engine")
+        first = engines[0]
+        if any((e.class_name, e.batch, e.stages) != (first.class_name, first.batch, first.stages) for e in engines):
+            raise ValueError("DeviceSplit's engines must settle one class in one batch")
+        for e in engines:
+            if not e.use_graph:
+                raise ValueError(
+                    "DeviceSplit's engines replay graphs: kernels launched one by one from Python go "
+                    "to Warp's current device, one per process"
+                )
+        self.engines = list(engines)
+        self.class_name, self.batch, self.stages = first.class_name, first.batch, first.stages
+        self.devices = [e.device for e in engines]
+
+    @property
+    def stage_log(self) -> list[StageRun]:
+        """The stages the last settle() ran: each device's, device after device."""
+        return [r for e in self.engines for r in e.stage_log]
+
+    @property
+    def compile_seconds(self) -> float:
+        """Seconds spent preparing queues, all devices together."""
+        return sum(e.compile_seconds for e in self.engines)
+
+    def compile(self, n: int) -> float:
+        """Prepares a queue of ``n`` drops on every device, one after another (capturing relies on the current
+        device); returns seconds."""
+        return sum(e.compile(n) for e in self.engines)
+
+    def settle(self, poses: np.ndarray, queue: int | None = None) -> drops.DropResult:
+        """Settles drops released at poses (N, 7), device i the i-th contiguous part; returns the results in the
+        poses' order. ``queue`` is each engine's (:meth:`SettleEngine.settle`)."""
+        poses = drops.check_poses(poses)
+        parts = [poses[part] for part in device_parts(len(poses), len(self.engines))]
+        size = queue_size(max(len(p) for p in parts), queue)
+        self.compile(size)  # here, not in the threads
+        with ThreadPoolExecutor(len(self.engines)) as pool:
+            results = list(pool.map(lambda e, p: e.settle(p, queue=size), self.engines, parts))
+        return drops.DropResult.concatenate(results)
 
 
 def _state(data: Any) -> Any:

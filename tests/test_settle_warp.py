@@ -127,6 +127,22 @@ def test_tail_stages_give_the_same_results_as_one_batch(settled):
     assert all(0 < r.busy_at_start <= r.slots for r in log[1:])
 
 
+def test_a_device_split_is_one_engine_in_order(settled):
+    """DeviceSplit (one engine per GPU, each from its own thread) here with two engines sharing the CPU device: each
+    settles its contiguous half of the drops in queues of 4, and the results, concatenated, are one engine's."""
+    from sim import settle_warp
+
+    name = CLASSES[0]
+    poses, one_engine, _ = settled[name]
+    engines = [settle_warp.SettleEngine(name, SLOTS, tail_shrink=1, device="cpu") for _ in range(2)]
+    split = settle_warp.DeviceSplit(engines)
+    _assert_same(split.settle(poses, queue=4), one_engine)
+    # Each engine: 6 drops, a queue of 4 and one of 2.
+    assert [(r.slots, r.busy_at_start) for r in split.stage_log] == [(SLOTS, 4), (SLOTS, 2)] * 2
+    with pytest.raises(ValueError, match="replay graphs"):
+        settle_warp.DeviceSplit([settle_warp.SettleEngine(name, SLOTS, device="cpu", graph=False)])
+
+
 def test_timeout_and_leaving_the_table():
     name = CLASSES[0]
     params = SettleParams(horizon=0.3)
@@ -170,10 +186,22 @@ def test_the_settle_bench_writes_the_issue_records():
     name, n = CLASSES[0], 4
     r = settle.bench_settle(n=n, batch=2, classes=[name], workers=1, engine="warp", c_drops=3)
     (record,) = r["records"]
-    assert set(record) == {"engine", "class", "card", "drops", "slots", "settles_per_s", "face_agreement"}
-    device = settle_warp.warp_device()  # the bench runs on Warp's preferred device
+    assert set(record) == {
+        "engine",
+        "class",
+        "card",
+        "drops",
+        "devices",
+        "slots_per_device",
+        "slots",
+        "settles_per_s",
+        "face_agreement",
+    }
+    device = settle_warp.warp_devices(0)[0]  # the bench runs on all of Warp's devices, the first named
     assert (record["engine"], record["class"], record["card"]) == ("warp", name, settle_warp.card(device))
-    assert (record["drops"], record["slots"], r["c_drops"]) == (n, 2, 3)
+    n_devices = len(settle_warp.warp_devices(0))
+    assert (record["devices"], record["slots_per_device"], record["slots"]) == (n_devices, 2, 2 * n_devices)
+    assert (record["drops"], r["c_drops"]) == (n, 3)
     poses = _poses(name, n, seed=0)[:3]
     c = _config(batch=2, device=str(device))
     faces = [drops.resting_face(settle_engines.make_engine(c).settle(name, poses).poses)]

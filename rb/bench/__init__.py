@@ -89,6 +89,14 @@ BENCHMARKS: dict[str, Benchmark] = {
                     default=None,
                     action=_COUNT,
                 ),
+                arg(
+                    "--devices",
+                    "local devices (JAX's for mjx, CUDA GPUs for warp) the drops are split over, each running "
+                    "--batch slots on its contiguous part (default 0: all)",
+                    type=int,
+                    default=0,
+                    action=bounded(0),
+                ),
             ),
         ),
         Benchmark(

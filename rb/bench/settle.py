@@ -37,50 +37,60 @@ def warm_pool(workers: int, class_name: str, pose):
 BATCHED = ("mjx", "warp")  # the batched settle engines a benchmark can time (sim.settle_engines)
 
 
-def engine_config(name: str, chunks: int = 1, batch: int = 1, queue: int = 1):
+def engine_config(name: str, chunks: int = 1, batch: int = 1, queue: int = 1, devices: int = 1):
     """A settle engine config (:func:`sim.settle_engines.default_config`); every engine with the batched engines'
     physics (:func:`sim.drops.batched_config`), so that MuJoCo C settles what the MJX, Warp and planar engines do;
-    ``batch`` and ``queue`` for the batched engines."""
+    ``batch`` (per device), ``queue`` and ``devices`` (0: all local ones) for the batched engines."""
     from sim import drops, settle_engines
 
     c = settle_engines.default_config()
-    c.name, c.physics, c.chunks = name, drops.batched_config(), chunks
+    c.name, c.physics, c.chunks, c.devices = name, drops.batched_config(), chunks, devices
     c.mjx.batch, c.mjx.queue = batch, queue
     c.warp.batch, c.warp.queue = batch, queue
     return c
 
 
-def batched_engine(name: str, batch: int, queue: int):
-    """The batched settle engine ``name`` (:data:`BATCHED`) of ``batch`` slots and ``queue`` drops per queue."""
+def batched_engine(name: str, batch: int, queue: int, devices: int = 1):
+    """The batched settle engine ``name`` (:data:`BATCHED`) of ``batch`` slots and ``queue`` drops per queue on
+    each of ``devices`` local devices (0: all)."""
     from sim import settle_engines
 
-    engine = settle_engines.make_engine(engine_config(name, batch=batch, queue=queue))
+    engine = settle_engines.make_engine(engine_config(name, batch=batch, queue=queue, devices=devices))
     assert isinstance(engine, settle_engines.MjxEngine | settle_engines.WarpEngine)
     return engine
 
 
-def _device(engine) -> tuple[str, str]:
-    """(device, card) of a batched engine: its device's name, and what it is (the GPU's name, or the CPU)."""
+def _devices(engine) -> tuple[list[str], str]:
+    """(devices, card) of a batched engine: its devices' names, and what the first is (the GPU's name, or the
+    CPU)."""
     from sim import settle_engines
 
     if isinstance(engine, settle_engines.WarpEngine):
         from sim import settle_warp
 
-        return str(engine.device), settle_warp.card(engine.device)
-    import jax
-
-    d = jax.devices()[0]
-    return str(d), str(d.device_kind) if d.platform == "gpu" else f"CPU ({os.cpu_count()} cores)"
+        return [str(d) for d in engine.devices], settle_warp.card(engine.device)
+    d = engine.devices[0]
+    return [str(x) for x in engine.devices], str(
+        d.device_kind
+    ) if d.platform == "gpu" else f"CPU ({os.cpu_count()} cores)"
 
 
 def bench_settle(
-    n: int, batch: int, classes: list[str] | None, workers: int | None, engine: str = "mjx", c_drops: int | None = None
+    n: int,
+    batch: int,
+    classes: list[str] | None,
+    workers: int | None,
+    engine: str = "mjx",
+    c_drops: int | None = None,
+    devices: int = 0,
 ) -> dict:
-    """Settles/s of a batched engine per class (``n`` drops, ``batch`` slots) and of MuJoCo C in a process pool,
-    and their resting-face agreement on the first ``c_drops`` drops (None: 200 per worker).
+    """Settles/s of a batched engine per class (``n`` drops, ``batch`` slots on each of ``devices`` local
+    devices, 0: all) and of MuJoCo C in a process pool, and their resting-face agreement on the first ``c_drops``
+    drops (None: 200 per worker).
 
     ``classes``: None for the target classes. Besides the per-class figures, ``records`` holds one record per
-    engine and class: engine, class, card, drops, slots, settles_per_s, face_agreement (with MuJoCo C).
+    engine and class: engine, class, card, drops, devices, slots_per_device, slots (all devices'),
+    settles_per_s, face_agreement (with MuJoCo C).
     """
     import numpy as np
 
@@ -93,13 +103,15 @@ def bench_settle(
     n_c = min(n, c_drops if c_drops is not None else 200 * workers)
     out: dict[str, dict] = {}
     records: list[dict] = []
-    batched = batched_engine(engine, batch, max(1, n))
-    device, card = _device(batched)
+    batched = batched_engine(engine, batch, max(1, n), devices)
+    names, card = _devices(batched)
+    n_devices = len(names)
+    queue = max(1, -(-n // n_devices))  # each device's part of the drops in one queue
     for name in classes or objects.TARGET_CLASSES:
         poses = drops.random_drop_poses(name, n, np.random.default_rng(0))
-        compile_s = batched.for_class(name).compile(max(1, n))
+        compile_s = batched.for_class(name).compile(queue)
         t = time.perf_counter()
-        r = batched.settle(name, poses)
+        r = batched.for_class(name).settle(poses, queue=queue)
         batched_s = time.perf_counter() - t
         with warm_pool(workers, name, poses[0]) as pool:
             c_engine = settle_engines.make_engine(engine_config("c", chunks=workers), executor=pool)
@@ -125,7 +137,9 @@ def bench_settle(
                 "class": name,
                 "card": card,
                 "drops": n,
-                "slots": batch,
+                "devices": n_devices,
+                "slots_per_device": batch,
+                "slots": batch * n_devices,
                 "settles_per_s": rate,
                 "face_agreement": agreement,
             }
@@ -133,7 +147,8 @@ def bench_settle(
         progress(name, out[name])
     return {
         "engine": engine,
-        "device": device,
+        "device": names[0],
+        "devices": names,
         "card": card,
         "n": n,
         "batch": batch,
