@@ -13,6 +13,10 @@ Workdir layout::
 A run killed at any point restarts from its latest checkpoint: the data order of epoch ``e`` is drawn from
 ``np.random.default_rng([seed, e])`` and an epoch has a fixed number of steps, so the resumed run skips the
 batches already seen and continues exactly where the saved step was.
+
+On several local devices (``devices``), each batch is split over them and the state replicated
+(:mod:`learn.data_parallel`); the batch size, the data order and the updates stay those of one device (up to the
+order of float sums), and a checkpoint resumes on any device count (it is restored into the new run's placement).
 """
 
 import dataclasses
@@ -32,6 +36,7 @@ from flax import struct
 from ml_collections import ConfigDict
 from tqdm import tqdm
 
+from learn.data_parallel import DataParallel, data_parallel
 from learn.metrics import EvalMetrics, HeadMetrics, binary_metrics, plot_curves, read_metrics
 from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
 from learn.scorer import LABELS_COLLISION_BEFORE_THE_FIELD
@@ -64,6 +69,8 @@ def default_config() -> ConfigDict:
       best_metric: Validation metric that picks the best checkpoint (higher is better); "" for the kind's default
         (``val/<last head>/auroc``).
       length_loss_weight: Weight of the L1 trajectory-length loss (reorientable).
+      devices: Local JAX devices each batch is split over (data parallel; ``batch_size`` must be a multiple); 0: all
+        of them.
       model: :class:`learn.models.ModelSpec` fields (defaults from there): channels, mlp_features, grasp_world and the
         normalisation constants.
     """
@@ -83,6 +90,7 @@ def default_config() -> ConfigDict:
     c.max_checkpoints = 2
     c.best_metric = ""
     c.length_loss_weight = 1.0
+    c.devices = 0
     defaults = {f.name: f.default for f in dataclasses.fields(ModelSpec)}
     c.model = ConfigDict({k: defaults[k] for k in _SPEC_FROM_CONFIG})
     return c
@@ -186,18 +194,22 @@ def make_steps(
 
 
 def evaluate(
-    spec: ModelSpec, params, data: ShardDataset, eval_step
+    spec: ModelSpec, params, data: ShardDataset, eval_step, parallel: DataParallel | None = None
 ) -> tuple[float, dict[str, HeadMetrics], float | None]:
-    """(mean loss, per-head metrics, length L1 on reorientable positives) over a split."""
+    """(mean loss, per-head metrics, length L1 on reorientable positives) over a split; with ``parallel``, each
+    batch placed on its mesh (``params`` replicated there)."""
     probs, labels, lengths, pred_lengths, masks, losses, sizes = [], [], [], [], [], [], []
     for batch in data:
         targets = batch_targets(batch, spec.kind)
-        p, pl, l = eval_step(params, batch_inputs(batch), targets)
+        inputs = batch_inputs(batch)
+        if parallel is not None:
+            inputs, targets = parallel.put_eval_batch((inputs, targets), len(targets[0]))
+        p, pl, l = eval_step(params, inputs, targets)
         probs.append(np.asarray(p))
-        labels.append(targets[0])
-        lengths.append(targets[1])
-        masks.append(targets[2])
-        pred_lengths.append(np.asarray(pl) if pl is not None else targets[1])
+        labels.append(np.asarray(targets[0]))
+        lengths.append(np.asarray(targets[1]))
+        masks.append(np.asarray(targets[2]))
+        pred_lengths.append(np.asarray(pl) if pl is not None else lengths[-1])
         losses.append(float(l))
         sizes.append(len(targets[0]))
     if not sizes:
@@ -325,6 +337,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     spec = model_spec(config, len(manifest["classes"]))
     metric = config.best_metric or f"val/{spec.heads[-1]}/auroc"
     _refuse_another_run(workdir, config, scheduled)
+    parallel = data_parallel(config.devices, config.batch_size)
 
     def make_train(epoch: int) -> ShardDataset:
         return ShardDataset(
@@ -357,7 +370,8 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         float(config.weight_decay),
     )
     params = init_params(spec, jax.random.key(config.seed))
-    state = TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params))
+    # Replicated on the mesh: also the template a checkpoint is restored into, whatever mesh wrote it.
+    state = parallel.put_state(TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params)))
     # Training starts: only now is the workdir written, so that a start that failed leaves nothing to refuse.
     workdir.mkdir(parents=True, exist_ok=True)
     (workdir / "config.json").write_text(config.to_json(indent=1) + "\n")
@@ -368,6 +382,11 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     start_step = int(state.step)
     if start_step:
         log(f"resumed from {workdir / 'checkpoints' / str(start_step)}")
+    if parallel.size > 1:
+        log(
+            f"data parallel on {parallel.size} devices ({parallel.mesh.devices.flat[0].platform}): "
+            f"{config.batch_size // parallel.size} samples each of every batch of {config.batch_size}"
+        )
     metrics_path = workdir / "metrics.jsonl"
     rows = read_metrics(metrics_path, start_step)
     metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -383,7 +402,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         if step > 0 and step % steps_per_epoch == 0 and not (rows and rows[-1]["step"] == step):
             # An epoch ended (in this call, or in a killed one before its evaluation was logged).
             train_loss = float(np.mean([float(x) for x in losses])) if losses else float("nan")
-            val_loss, heads, length_l1 = evaluate(spec, state.params, val, eval_step)
+            val_loss, heads, length_l1 = evaluate(spec, state.params, val, eval_step, parallel)
             m = EvalMetrics(step, step // steps_per_epoch, train_loss, val_loss, heads, length_l1)
             history.append(m)
             row = m.flat()
@@ -413,7 +432,8 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         for i, batch in enumerate(make_train(epoch)):
             if i < skip:
                 continue
-            state, loss = train_step(state, batch_inputs(batch), batch_targets(batch, spec.kind))
+            inputs, targets = parallel.put_batch((batch_inputs(batch), batch_targets(batch, spec.kind)))
+            state, loss = train_step(state, inputs, targets)
             losses.append(loss)
             if len(losses) == 1:  # the rate's clock starts when the first step is done
                 jax.block_until_ready(loss)
