@@ -483,7 +483,8 @@ class SettleEngine:
 
 class DeviceSplit:
     """One :class:`SettleEngine` per Warp device, each settling a contiguous part of every call's drops
-    (:func:`sim.settle_batched.device_parts`) from a host thread of its own; the results in the drops' order.
+    (:func:`sim.settle_batched.device_parts`) from a host thread of its own (engines sharing a device: one after
+    another); the results in the drops' order.
 
     Each engine's worlds are simulated on their own (see :class:`SettleEngine`), so the results are those of one
     engine given all the drops.
@@ -534,8 +535,13 @@ class DeviceSplit:
         parts = [poses[part] for part in device_parts(len(poses), len(self.engines))]
         size = queue_size(max(len(p) for p in parts), queue)
         self.compile(size)  # here, not in the threads
-        with ThreadPoolExecutor(len(self.engines)) as pool:
-            results = list(pool.map(lambda e, p: e.settle(p, queue=size), self.engines, parts))
+        if len({str(d) for d in self.devices}) < len(self.engines):
+            # Engines sharing a device (the tests' two on the CPU) settle one after another: launches on one device
+            # from several host threads at once are not safe (a CI run crashed in them).
+            results = [e.settle(p, queue=size) for e, p in zip(self.engines, parts, strict=True)]
+        else:
+            with ThreadPoolExecutor(len(self.engines)) as pool:
+                results = list(pool.map(lambda e, p: e.settle(p, queue=size), self.engines, parts))
         return drops.DropResult.concatenate(results)
 
 
