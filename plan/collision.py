@@ -10,6 +10,8 @@ and primitives query thousands of times per plan; the scene's description and co
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import replace
 from typing import NamedTuple
 
@@ -26,6 +28,7 @@ from plan.planning_scene import (
     build_planning_spec,
     pile_field,
 )
+from plan.self_collision_pairs import is_gripper_geom
 from rbcore.errors import SceneError, require_finite
 from rbcore.geometry import pose_mul
 from sim import objects as object_registry
@@ -105,6 +108,13 @@ class CollisionChecker:
             dtype=int,
         )
         self._pile_ignored = False
+        # Geoms of the gripper (not the arm's links, not a held object): what may touch the target at the end of an
+        # approach (:meth:`spare_gripper`).
+        is_gripper = np.array([is_gripper_geom(n) for n in self._names], dtype=bool)
+        is_target = np.zeros(m.ngeom, dtype=bool)
+        is_target[self._target_geoms] = True
+        self._spared = np.outer(is_gripper, is_target) | np.outer(is_target, is_gripper)  # (ngeom, ngeom) pairs
+        self._gripper_spared = False
         self._hf: tuple[np.ndarray, float, float, float] | None = None
         if ps.heightmap is not None:  # the height field as built (dilated), image convention
             hc = ps.heightmap_config or raycast.heightmap_config()
@@ -194,6 +204,21 @@ class CollisionChecker:
         self.data.mocap_quat[self._target_mocap] = T[3:]
         self._enable(self._target_geoms, True)
 
+    @contextlib.contextmanager
+    def spare_gripper(self) -> Iterator[None]:
+        """Within the block, contacts between the gripper's geoms and the target's hulls are not counted; the arm's
+        links stay checked against the target, and everything else as before.
+
+        The end of a pick's approach: the cup has to meet the target's convex hulls, which stand proud of the
+        object's surface, while a link that strikes the target there would push it away from the cup.
+        """
+        before = self._gripper_spared
+        self._gripper_spared = True
+        try:
+            yield
+        finally:
+            self._gripper_spared = before
+
     # ---------------------------------------------------------------- checks
 
     def _collide(self, q: np.ndarray, margin: float | None) -> int:
@@ -208,10 +233,19 @@ class CollisionChecker:
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_collision(self.model, d)
         self.n_checks += 1
-        n = d.ncon
-        if n == 0:
+        if d.ncon == 0:
             return 0
-        return int(np.count_nonzero(d.contact.dist[:n] < used))
+        return int(np.count_nonzero(self._counted(used)))
+
+    def _counted(self, used: float) -> np.ndarray:
+        """(ncon,) which of the last check's contacts count: closer than ``used``, less the gripper-target pairs
+        while the gripper is spared."""
+        d = self.data
+        close = d.contact.dist[: d.ncon] < used
+        if self._gripper_spared:
+            g = d.contact.geom[: d.ncon]
+            close &= ~self._spared[g[:, 0], g[:, 1]]
+        return close
 
     def is_valid(self, q: np.ndarray, margin: float | None = None) -> bool:
         """Whether q (7,) is within the limits and collision-free with ``margin`` (default: the checker's)."""
@@ -235,7 +269,7 @@ class CollisionChecker:
         out = tuple(int(i) for i in np.flatnonzero((q < JOINT_LIMITS[:, 0]) | (q > JOINT_LIMITS[:, 1])))
         n_close = self._collide(q, used)
         d = self.data
-        close = d.contact.dist[: d.ncon] < used
+        close = self._counted(used) if d.ncon else np.zeros(0, dtype=bool)
         geoms = d.contact.geom[: d.ncon][close].tolist()
         pairs = sorted({tuple(sorted((self._names[a], self._names[b]))) for a, b in geoms})
         min_dist = float(d.contact.dist[: d.ncon][close].min()) if n_close else float("inf")

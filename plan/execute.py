@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
+from plan.self_collision_pairs import is_gripper_geom, is_robot_geom
 from sim.robot import N_JOINTS, actuator_ids, joint_dof_adr, joint_qpos_adr
 from sim.robot import max_velocity as model_max_velocity
 
@@ -272,8 +273,8 @@ class ContactMonitor:
     def __init__(self, m: mujoco.MjModel, target_geoms: np.ndarray):
         names = [m.geom(i).name for i in range(m.ngeom)]
         self._names = names
-        self._robot = np.array([n.startswith(("panda/", "gripper/")) for n in names])
-        self._gripper = np.array([n.startswith("gripper/") for n in names])
+        self._robot = np.array([is_robot_geom(n) for n in names])
+        self._gripper = np.array([is_gripper_geom(n) for n in names])
         self._target = np.zeros(m.ngeom, dtype=bool)
         self._target[np.asarray(target_geoms, dtype=int)] = True
         self.steps = 0

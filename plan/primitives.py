@@ -16,15 +16,15 @@ before any IK (:func:`reachable_approach`); a grasp axis without a collision-fre
 tried at fixed yaws (:func:`pregrasp_axis_feasible`); picks and puts are cached per planning context, so the
 many (grasp, pose) combinations of a reorientation search plan each pick and each put once.
 
-Straight-line motions are chains of full-pose IK solutions ``cartesian_step`` apart, each seeded by the
-previous one (a jump of more than ``max_joint_step`` rejects the line), checked segment by segment. Contact is
-expected at the ends of some lines, so: the last ``contact_free`` m of an approach are checked without the
-target; a lift is checked for the robot at margin 0 and, from ``lift_free`` m on, for the held object with
-``lift_penetration`` m of penetration tolerated (an object wedged in a pile starts in contact with its neighbours,
-and drags past them; the original tolerated 1-2 cm and checked no lift at all). The held object's first
-``lift_free`` = 0.15 m are not checked, on the true geometry as on the pile's 2.5-D height field (whose columns make
-the space under and beside the neighbours solid): the suction lift pulls the object out of its pile, pushing
-neighbours aside.
+Straight-line motions are chains of full-pose IK solutions ``cartesian_step`` apart, each seeded by the previous one
+(a jump of more than ``max_joint_step`` rejects the line), checked segment by segment. Contact is expected at the
+ends of some lines, so: in the last ``contact_free`` m of an approach the gripper may touch the target (the arm's
+links may not: a link that strikes the target pushes it off the cup); a lift is checked for the robot at margin 0
+and, from ``lift_free`` m on, for the held object with ``lift_penetration`` m of penetration tolerated (an object
+wedged in a pile starts in contact with its neighbours, and drags past them; the original tolerated 1-2 cm and
+checked no lift at all). The held object's first ``lift_free`` = 0.15 m are not checked, on the true geometry as on
+the pile's 2.5-D height field (whose columns make the space under and beside the neighbours solid): the suction lift
+pulls the object out of its pile, pushing neighbours aside.
 Other lines are checked with margin 0, free space (RRT) with the checker's margin.
 """
 
@@ -374,9 +374,9 @@ def _plan_pick_checked(
     n_free = int(np.floor((c.pregrasp_distance - c.contact_free) / c.cartesian_step))
     if not _line_valid(ctx, approach, 0, n_free, margin=-float(c.pick_penetration)):
         return None
-    set_checker_state(ctx, None, None)
-    if not _line_valid(ctx, approach, n_free, margin=-float(c.pick_penetration)):
-        return None
+    with ctx.checker.spare_gripper():
+        if not _line_valid(ctx, approach, n_free, margin=-float(c.pick_penetration)):
+            return None
     q_grasp = approach[-1]
     T_tcp_obj = pose_mul(pose_inv(ctx.ik.fk(q_grasp)), T_world_obj)
     ctx.last_failure = "pick_lift"

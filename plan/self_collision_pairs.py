@@ -27,7 +27,7 @@ import numpy as np
 from rbcore.paths import panda_dir
 from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, CollisionModel
 from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
-from sim.robot import JOINT_LIMITS, N_JOINTS, joint_qpos_adr, robot_spec
+from sim.robot import GRIPPER_PREFIX, JOINT_LIMITS, N_JOINTS, joint_qpos_adr, robot_spec
 
 _CAPSULES = COLLISION_MODELS[DEFAULT_COLLISION_MODEL]
 
@@ -102,7 +102,12 @@ class SelfCollision:
 
 def is_robot_geom(name: str) -> bool:
     """Whether a planning-model geom belongs to the robot (the Panda or its gripper)."""
-    return name.startswith(("panda/", "gripper/"))
+    return name.startswith(("panda/", GRIPPER_PREFIX))
+
+
+def is_gripper_geom(name: str) -> bool:
+    """Whether a planning-model geom belongs to the gripper (not to the Panda's links or a held object)."""
+    return name.startswith(GRIPPER_PREFIX)
 
 
 def derive_self_collision(

@@ -14,6 +14,7 @@ from sim.collision_models import COLLISION_MODELS, DEFAULT_COLLISION_MODEL, Coll
 from sim.grippers import DEFAULT_GRIPPER, GRIPPERS, GripperSpec
 
 N_JOINTS = 7
+GRIPPER_PREFIX = "gripper/"  # names of the gripper's bodies and geoms in the world (attached to the flange)
 HOME_Q = np.array([0.0, -np.pi / 4, 0.0, -np.pi / 2, 0.0, np.pi / 4, np.pi / 4])
 
 # Vendor modified-DH parameters (Craig): rows (a, d, alpha) for joints 1..7 and the flange.
@@ -101,7 +102,7 @@ def robot_spec(
     _COLLISION_EDITS[collision.name](panda)
     world.attach(panda, prefix="panda/", frame=world.worldbody.add_frame())
     flange = world.body("panda/flange")
-    world.attach(mujoco.MjSpec.from_file(str(panda_dir() / g.mjcf)), prefix="gripper/", frame=flange.add_frame())
+    world.attach(mujoco.MjSpec.from_file(str(panda_dir() / g.mjcf)), prefix=GRIPPER_PREFIX, frame=flange.add_frame())
     return world
 
 

@@ -133,6 +133,21 @@ def test_target_hulls_and_removal(ik):
     assert not cc.check(q, margin=0.0).valid
 
 
+def test_spare_gripper_lets_only_the_gripper_touch_the_target(ik):
+    T_target = np.array([0.5, 0.0, 0.05, 1.0, 0.0, 0.0, 0.0])
+    cc = CollisionChecker(PlanningScene(target_class="003_cracker_box", T_world_target=T_target, shelf=False))
+    cup_in = _q_at(ik, (0.5, 0.0, 0.08))  # only the gripper's geoms reach into the box
+    arm_in = _q_at(ik, (0.5, 0.0, 0.0))  # link 7 does too
+    assert not cc.is_valid(cup_in, margin=0.0) and not cc.is_valid(arm_in, margin=0.0)
+    with cc.spare_gripper():
+        assert cc.is_valid(cup_in, margin=0.0)
+        report = cc.check(arm_in, margin=0.0)
+        assert not report.valid and report.pairs
+        assert all(a.startswith("panda/link") and "target/" in b for a, b in report.pairs)
+    assert not cc.is_valid(cup_in, margin=0.0)  # counted again after the block
+    assert cc.check(cup_in, margin=0.0).pairs
+
+
 def test_held_object(ik):
     cc = CollisionChecker(PlanningScene(shelf=False))
     q = _q_at(ik, (0.5, 0.0, 0.1))
