@@ -28,7 +28,7 @@ from plan.planning_scene import (
     build_planning_spec,
     pile_field,
 )
-from plan.self_collision_pairs import is_gripper_geom
+from plan.self_collision_pairs import gripper_target_contacts, is_gripper_geom
 from rbcore.errors import SceneError, require_finite
 from rbcore.geometry import pose_mul
 from sim import objects as object_registry
@@ -110,10 +110,9 @@ class CollisionChecker:
         self._pile_ignored = False
         # Geoms of the gripper (not the arm's links, not a held object): what may touch the target at the end of an
         # approach (:meth:`spare_gripper`).
-        is_gripper = np.array([is_gripper_geom(n) for n in self._names], dtype=bool)
-        is_target = np.zeros(m.ngeom, dtype=bool)
-        is_target[self._target_geoms] = True
-        self._spared = np.outer(is_gripper, is_target) | np.outer(is_target, is_gripper)  # (ngeom, ngeom) pairs
+        self._is_gripper = np.array([is_gripper_geom(n) for n in self._names], dtype=bool)
+        self._is_target = np.zeros(m.ngeom, dtype=bool)
+        self._is_target[self._target_geoms] = True
         self._gripper_spared = False
         self._hf: tuple[np.ndarray, float, float, float] | None = None
         if ps.heightmap is not None:  # the height field as built (dilated), image convention
@@ -243,8 +242,7 @@ class CollisionChecker:
         d = self.data
         close = d.contact.dist[: d.ncon] < used
         if self._gripper_spared:
-            g = d.contact.geom[: d.ncon]
-            close &= ~self._spared[g[:, 0], g[:, 1]]
+            close &= ~gripper_target_contacts(d.contact.geom[: d.ncon], self._is_gripper, self._is_target)
         return close
 
     def is_valid(self, q: np.ndarray, margin: float | None = None) -> bool:
@@ -269,7 +267,7 @@ class CollisionChecker:
         out = tuple(int(i) for i in np.flatnonzero((q < JOINT_LIMITS[:, 0]) | (q > JOINT_LIMITS[:, 1])))
         n_close = self._collide(q, used)
         d = self.data
-        close = self._counted(used) if d.ncon else np.zeros(0, dtype=bool)
+        close = self._counted(used)
         geoms = d.contact.geom[: d.ncon][close].tolist()
         pairs = sorted({tuple(sorted((self._names[a], self._names[b]))) for a, b in geoms})
         min_dist = float(d.contact.dist[: d.ncon][close].min()) if n_close else float("inf")

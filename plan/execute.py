@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from ml_collections import ConfigDict
 
-from plan.self_collision_pairs import is_gripper_geom, is_robot_geom
+from plan.self_collision_pairs import gripper_target_contacts, is_gripper_geom, is_robot_geom
 from sim.robot import N_JOINTS, actuator_ids, joint_dof_adr, joint_qpos_adr
 from sim.robot import max_velocity as model_max_velocity
 
@@ -287,8 +287,7 @@ class ContactMonitor:
         g = d.contact.geom[:n]
         a, b = g[:, 0], g[:, 1]
         hit = (d.contact.dist[:n] < 0) & (self._robot[a] | self._robot[b])
-        suction = (self._gripper[a] & self._target[b]) | (self._gripper[b] & self._target[a])
-        hit &= ~suction
+        hit &= ~gripper_target_contacts(g, self._gripper, self._target)
         if not hit.any():
             return
         self.steps += 1

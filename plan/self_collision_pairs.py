@@ -110,6 +110,14 @@ def is_gripper_geom(name: str) -> bool:
     return name.startswith(GRIPPER_PREFIX)
 
 
+def gripper_target_contacts(geom: np.ndarray, is_gripper: np.ndarray, is_target: np.ndarray) -> np.ndarray:
+    """(n,) which contacts of geom-id pairs ``geom`` (n, 2) join a gripper geom and a target geom, either way round
+    (``is_gripper`` / ``is_target``: (ngeom,) masks): the suction cup's contact, which neither planning at the end
+    of an approach nor execution counts as a collision."""
+    a, b = geom[:, 0], geom[:, 1]
+    return (is_gripper[a] & is_target[b]) | (is_gripper[b] & is_target[a])
+
+
 def derive_self_collision(
     gripper: GripperSpec = GRIPPERS[DEFAULT_GRIPPER],
     collision: CollisionModel = _CAPSULES,
