@@ -19,7 +19,7 @@ from rbcore.errors import ConfigError, unknown
 from rbcore.paths import objects_dir
 from rbcore.world import PILE_CENTER_XY
 from sim import objects, scene
-from sim.settle import SettleParams, WindowSettle
+from sim.settle import DROP_SETTLE, SettleParams, WindowSettle
 
 
 def default_config() -> ConfigDict:
@@ -192,7 +192,7 @@ def check_poses(poses: np.ndarray) -> np.ndarray:
 
 
 def settle_c(
-    class_name: str, poses: np.ndarray, params: SettleParams = SettleParams(), config: ConfigDict | None = None
+    class_name: str, poses: np.ndarray, params: SettleParams = DROP_SETTLE, config: ConfigDict | None = None
 ) -> DropResult:
     """The reference engine: each drop simulated one after another with MuJoCo C (``mj_step``)."""
     return _settle_c(class_name, poses, params, config or default_config(), footprint=True, record=False)[0]
@@ -242,7 +242,7 @@ def _pad_windows(traces: list[np.ndarray], length: int) -> np.ndarray:
 
 
 def drop_trajectories_c(
-    class_name: str, poses: np.ndarray, params: SettleParams = SettleParams(), config: ConfigDict | None = None
+    class_name: str, poses: np.ndarray, params: SettleParams = DROP_SETTLE, config: ConfigDict | None = None
 ) -> DropTrajectories:
     """Like :func:`settle_c`, but ignoring the table's footprint and recording the pose at every window boundary."""
     traj = _settle_c(class_name, poses, params, config or default_config(), footprint=False, record=True)[1]

@@ -24,7 +24,7 @@ from ml_collections import ConfigDict
 from rbcore.errors import ConfigError
 from rbcore.geometry import axis_angle_to_quat, quat_mul, quat_to_mat
 from sim import drops
-from sim.settle import SettleParams
+from sim.settle import DROP_SETTLE, SettleParams
 
 _Z = np.array([0.0, 0.0, 1.0])
 
@@ -123,7 +123,7 @@ def check_physics(config: ConfigDict) -> None:
 def settle_planar(
     class_name: str,
     poses: np.ndarray,
-    params: SettleParams = SettleParams(),
+    params: SettleParams = DROP_SETTLE,
     config: ConfigDict | None = None,
     executor: Executor | None = None,
     chunks: int = 1,

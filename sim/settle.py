@@ -31,6 +31,14 @@ class SettleParams:
     horizon: float = 4.0
 
 
+# The drops' test (labels, every settle engine): one quiet window instead of two. Measured on 1,000 drops of each
+# of the six classes in both drop physics, it stops a drop 15 % of the steps sooner and leaves >= 99.8 % of them on
+# the same face as two windows (docs/BENCHMARKS.md, "Fewer steps per drop"); a drop's trajectory is unchanged, only
+# its stop. Piles and the executed robot's settles keep two windows (SettleParams()): a pile's objects lean on each
+# other and creep, which a shorter quiet time lets through.
+DROP_SETTLE = SettleParams(n_windows=1)
+
+
 class WindowSettle:
     """Host-side (numpy) settle tracker for a set of free bodies of one MuJoCo C simulation.
 

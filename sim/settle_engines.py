@@ -28,7 +28,7 @@ from ml_collections import ConfigDict
 from rbcore.errors import ConfigError, unknown
 from sim import drops, planar
 from sim.devices import jax_devices
-from sim.settle import SettleParams
+from sim.settle import DROP_SETTLE, SettleParams
 
 if TYPE_CHECKING:
     from sim import settle_mjx, settle_warp
@@ -66,7 +66,7 @@ def default_config() -> ConfigDict:
     c = ConfigDict()
     c.name = "c"  # a name in ENGINES
     c.physics = None  # a drop_world config; None: the engine's default_physics
-    c.params = ConfigDict(dataclasses.asdict(SettleParams()))  # the window settle test (sim.settle.SettleParams)
+    c.params = ConfigDict(dataclasses.asdict(DROP_SETTLE))  # the drops' window settle test (sim.settle.DROP_SETTLE)
     c.chunks = 1  # c, planar with an executor: each call's simulations split into this many parts on it
     c.devices = 0  # mjx, warp: local devices the drops are split over, each running batch slots; 0: all of them
     c.mjx = ConfigDict()

@@ -27,7 +27,7 @@ from ml_collections import ConfigDict
 from rbcore.errors import ConfigError
 from sim import drops
 from sim.mjx_import import mjx
-from sim.settle import SettleParams
+from sim.settle import DROP_SETTLE, SettleParams
 from sim.settle_batched import PAD_POSE, StageRun, device_parts, horizon_windows, queue_size, queues, tail_stages
 
 CPU_MAX_BATCH = 2048  # larger MJX batches hung on the CPU backend (see check_cpu_batch)
@@ -88,7 +88,7 @@ class SettleEngine:
         self,
         class_name: str,
         batch: int,
-        params: SettleParams = SettleParams(),
+        params: SettleParams = DROP_SETTLE,
         config: ConfigDict | None = None,
         windows_per_call: int = 1,
         tail_shrink: int = 8,

@@ -35,7 +35,7 @@ from ml_collections import ConfigDict
 from rbcore.errors import ConfigError
 from sim import drops
 from sim.devices import choose
-from sim.settle import SettleParams
+from sim.settle import DROP_SETTLE, SettleParams
 from sim.settle_batched import StageRun, device_parts, horizon_windows, queue_size, queues, tail_stages
 
 # Warp logs its start-up and every kernel it compiles at INFO level on stdout, where `rb` commands print JSON.
@@ -325,7 +325,7 @@ class SettleEngine:
         self,
         class_name: str,
         batch: int,
-        params: SettleParams = SettleParams(),
+        params: SettleParams = DROP_SETTLE,
         config: ConfigDict | None = None,
         tail_shrink: int = 8,
         min_tail_batch: int = 512,

@@ -7,7 +7,7 @@ Warp engine in tests/test_settle_warp.py (here: what selecting it says where war
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -15,7 +15,7 @@ from ml_collections import ConfigDict
 
 from rbcore.errors import ConfigError
 from sim import drops, planar, settle_engines
-from sim.settle import SettleParams
+from sim.settle import DROP_SETTLE
 
 CLASS = "036_wood_block"  # the cheapest class to simulate
 
@@ -59,7 +59,7 @@ def test_c_engine_is_settle_c(poses):
     # Another physics and settle test from the config; with an executor, the drops split into chunks, in order.
     c = _config("c", physics=drops.batched_config(), chunks=3)
     c.params.horizon = 1.0
-    ref = drops.settle_c(CLASS, poses, SettleParams(horizon=1.0), drops.batched_config())
+    ref = drops.settle_c(CLASS, poses, replace(DROP_SETTLE, horizon=1.0), drops.batched_config())
     _assert_same(settle_engines.make_engine(c).settle(CLASS, poses), ref)
     with ThreadPoolExecutor(2) as pool:
         _assert_same(settle_engines.make_engine(c, executor=pool).settle(CLASS, poses), ref)

@@ -18,7 +18,7 @@ from ml_collections import ConfigDict
 
 from rbcore.errors import AssetError, ConfigError
 from sim import drops, settle_engines
-from sim.settle import SettleParams
+from sim.settle import DROP_SETTLE, SettleParams
 
 pytest.importorskip("warp", reason="warp-lang is not installed (pip install 'reorientbot[warp]')")
 
@@ -26,9 +26,10 @@ CLASSES = ("036_wood_block", "003_cracker_box")  # the cheapest class to simulat
 N_DROPS = 12
 SLOTS = 4  # 12 drops through 4 slots: every slot is refilled at least twice
 FACE_AGREEMENT = 0.8  # 10 of 12: float32 against float64 tips a drop near a tipping point either way (11/12 seen)
-# A drop resting on the same face as in MuJoCo C rests at the same height: its contact depth is the physics', not
-# the precision's (2e-6 m seen), and the faces of these objects lie centimetres apart in height.
-SAME_FACE_HEIGHT = 1e-4
+# A drop resting on the same face as in MuJoCo C rests at the same height, to the settle test's resolution: a drop
+# is stopped once it moved less than pos_tol over one quiet window (sim.settle.DROP_SETTLE), so a slow rock may go
+# on by up to that much (1.2e-4 m seen); the faces of these objects lie centimetres apart in height.
+SAME_FACE_HEIGHT = DROP_SETTLE.pos_tol
 
 
 def _poses(class_name: str, n: int, seed: int) -> np.ndarray:
