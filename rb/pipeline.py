@@ -105,6 +105,8 @@ def validate_config(c: ConfigDict) -> None:
 
     if r.rank not in RANKS:
         raise ConfigError(unknown("methods.reorientbot.rank", r.rank, RANKS))
+    if int(r.max_reorientations) < 1:
+        raise ConfigError(f"methods.reorientbot.max_reorientations must be >= 1, got {r.max_reorientations}")
     if not 1 <= r.screen_pool <= r.screen_pool_max:
         raise ConfigError(
             "methods.reorientbot: need 1 <= screen_pool <= screen_pool_max, "
@@ -140,6 +142,7 @@ class TaskResult:
       direct_stage: Where direct pick-and-place failed (:data:`plan.transport.TRANSPORT_STAGES`, or
         ``no_goal_grasp``); "" when it planned, was not tried or not diagnosed.
       reoriented: A reorientation was executed.
+      reorientations: Reorientations executed (more than one only with a method's ``max_reorientations``).
       reorient_success: After the reorientation a goal grasp could be planned (None when not reoriented).
       placed: A place motion was executed.
       adds: ADD-S (m) of the final pose against the goal (inf when nothing was placed).
@@ -174,6 +177,7 @@ class TaskResult:
     direct: bool
     direct_stage: str
     reoriented: bool
+    reorientations: int
     reorient_success: bool | None
     placed: bool
     adds: float
@@ -314,6 +318,7 @@ def run_task(
     goal_pose = ts.goal.goal_pose
     failure = stage = direct_stage = ""
     reoriented = placed = False
+    n_reoriented = 0
     reorient_success: bool | None = None
     reorient_planning: float | None = None
     rest: drops.RestAgreement | None = None
@@ -344,74 +349,99 @@ def run_task(
     elif plan_method is None:
         failure, stage = f"direct pick-and-place did not plan (furthest stage: {direct_stage or '?'})", "direct"
     else:
-        job = reorient_methods.ReorientJob(
-            ts=ts,
-            heightmap=heightmap,
-            scene_heightmap=raycast.heightmap(run.m, d),
-            T_world_obj=T0,
-            goal=goal,
-            pick_grasps=lambda n: pick_grasps(ts, d, rng, c.grasps, n),
-            place_offset=place_offset,
-            q_start=q_start,
-            rng=rng,
-            config=c.methods,
-            primitives_config=c.primitives,
-        )
-        t0 = time.perf_counter()
-        with task_execution.PlanningClock(run):
-            choice = plan_method(ctx, job)
-        reorient_planning = time.perf_counter() - t0
-        if isinstance(choice, reorient_methods.NoReorientation):
-            failure, stage, screened = choice.reason, choice.stage, choice.screened
-            choice = None
-        elif choice is not None and choice.selection is not None and run.out is not None:
-            from rb import selection
+        T_now, hm_now, q_now = T0, heightmap, q_start
+        for attempt in range(reorient_methods.max_reorientations(str(method), c.methods)):
+            again = f"reorientation {attempt + 1}: " if attempt else ""
+            if attempt:
+                # The regrasp failed, and the object rests in the free area now: plan another reorientation from
+                # there, in a fresh scene.
+                rrt_times += ctx.rrt_times
+                run.n_checks += ctx.checker.n_checks
+                with task_execution.PlanningClock(run):
+                    ctx, hm_now = _context(run, rng, T_now)
+            job = reorient_methods.ReorientJob(
+                ts=ts,
+                heightmap=hm_now,
+                scene_heightmap=raycast.heightmap(run.m, d),
+                T_world_obj=T_now,
+                goal=goal,
+                pick_grasps=lambda n: pick_grasps(ts, d, rng, c.grasps, n),
+                place_offset=place_offset,
+                q_start=q_now,
+                rng=rng,
+                config=c.methods,
+                primitives_config=c.primitives,
+            )
+            t0 = time.perf_counter()
+            with task_execution.PlanningClock(run):
+                choice = plan_method(ctx, job)
+            reorient_planning = (reorient_planning or 0.0) + time.perf_counter() - t0
+            reason = f"no {method} reorientation could be planned"
+            if isinstance(choice, reorient_methods.NoReorientation):
+                reason = choice.reason
+                if not attempt:
+                    failure, stage, screened = choice.reason, choice.stage, choice.screened
+                choice = None
+            elif choice is not None and choice.selection is not None and run.out is not None:
+                from rb import selection
 
-            run.pictures.append(
-                selection.write_picture(choice.selection, heightmap, run.out / "selection.png", choice.poses_tried)
-            )
-            record = selection.SelectionRecord.of(
-                choice.selection, str(ts.task), ts.gripper.name, choice.poses_tried, choice.pose
-            )
-            run.pictures.append(record.save(run.out / selection.DATA_FILE))  # the same as data, for `rb view`
-        if choice is None:
-            if not stage:
-                failure, stage = f"no {method} reorientation could be planned", "reorient_plan"
-        else:
+                suffix = f"_{attempt + 1}" if attempt else ""
+                run.pictures.append(
+                    selection.write_picture(
+                        choice.selection, hm_now, run.out / f"selection{suffix}.png", choice.poses_tried
+                    )
+                )
+                record = selection.SelectionRecord.of(
+                    choice.selection, str(ts.task), ts.gripper.name, choice.poses_tried, choice.pose
+                )
+                data = selection.DATA_FILE if not attempt else f"{Path(selection.DATA_FILE).stem}{suffix}.json"
+                run.pictures.append(record.save(run.out / data))  # the same as data, for `rb view`
+            if choice is None:
+                if attempt:  # the task failed at the regrasp before; say why no further reorientation helped
+                    failure = f"{failure}; {again}{reason}"
+                elif not stage:
+                    failure, stage = reason, "reorient_plan"
+                break
             screened = choice.screened
             above = np.array([0.0, 0.0, c.primitives.reorient_above])
             failure = task_execution.execute_transport(run, ctx, choice.transport, choice.pose, above, "reorient")
-            reoriented = not failure
-            stage = "reorient_suction" if failure else ""
-            if reoriented:
-                run.extra_time += task_execution.settle_target(run)
-                run.picture("reoriented")
-                rrt_times += ctx.rrt_times
-                run.n_checks += ctx.checker.n_checks
-                T1 = run.target_pose()
+            if failure:
+                failure, stage = f"{again}{failure}", "reorient_suction"
+                break
+            reoriented = True
+            n_reoriented += 1
+            run.extra_time += task_execution.settle_target(run)
+            run.picture("reoriented" if not attempt else f"reoriented_{attempt + 1}")
+            rrt_times += ctx.rrt_times
+            run.n_checks += ctx.checker.n_checks
+            T1 = run.target_pose()
+            if rest is None:  # the first reorientation's, the one put down from the pile
                 rest = drops.rest_agreement(ts.target_class, choice.pose, T1, run.released["reorient"])
-                with task_execution.PlanningClock(run):
-                    # Committed now (the object was moved): search the regrasp harder, and keep only the put
-                    # plans that were found (a put that failed with less IK effort may succeed now).
-                    found_puts: dict[bytes, primitives.PutPlan | None] = {
-                        k: v for k, v in ctx.put_cache.items() if v is not None
-                    }
-                    ctx, _ = _context(run, rng, T1, found_puts, c.regrasp_ik_restarts)
+            with task_execution.PlanningClock(run):
+                # Committed now (the object was moved): search the regrasp harder, and keep only the put
+                # plans that were found (a put that failed with less IK effort may succeed now).
+                found_puts: dict[bytes, primitives.PutPlan | None] = {
+                    k: v for k, v in ctx.put_cache.items() if v is not None
+                }
+                ctx, _ = _context(run, rng, T1, found_puts, c.regrasp_ik_restarts)
+                plan = transport.plan_transport(
+                    ctx, T1, goal_pose, goal, place_offset, run.q_plan(), list(choice.place_order), HOME_Q
+                )
+                if plan is None and c.regrasp_retry_restarts > c.regrasp_ik_restarts:
+                    ctx = ctx.with_restarts(c.regrasp_retry_restarts)
                     plan = transport.plan_transport(
                         ctx, T1, goal_pose, goal, place_offset, run.q_plan(), list(choice.place_order), HOME_Q
                     )
-                    if plan is None and c.regrasp_retry_restarts > c.regrasp_ik_restarts:
-                        ctx = ctx.with_restarts(c.regrasp_retry_restarts)
-                        plan = transport.plan_transport(
-                            ctx, T1, goal_pose, goal, place_offset, run.q_plan(), list(choice.place_order), HOME_Q
-                        )
-                reorient_success = plan is not None
-                if plan is None:
-                    failure, stage = "regrasp: no goal grasp could be planned on the reoriented object", "regrasp_plan"
-                else:
-                    failure = task_execution.execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
-                    placed = not failure
-                    stage = "place_suction" if failure else ""
+            reorient_success = plan is not None
+            if plan is None:
+                failure = f"{again}regrasp: no goal grasp could be planned on the reoriented object"
+                stage = "regrasp_plan"
+                T_now, q_now = T1, run.q_plan()
+                continue
+            failure = task_execution.execute_transport(run, ctx, plan, goal_pose, place_offset, "place")
+            placed = not failure
+            stage = "place_suction" if failure else ""
+            break
     rrt_times += ctx.rrt_times
     run.n_checks += ctx.checker.n_checks
     if placed:
@@ -434,6 +464,7 @@ def run_task(
         direct=direct,
         direct_stage=direct_stage,
         reoriented=reoriented,
+        reorientations=n_reoriented,
         reorient_success=reorient_success,
         placed=placed,
         adds=score.adds if placed else float("inf"),

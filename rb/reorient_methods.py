@@ -414,6 +414,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "reorientbot_wide_screen": ("reorientbot", {"screen_pool_max": 480}),
     "reorientbot_validity_rank": ("reorientbot", {"rank": "validity"}),  # the paper's rule alone
     "reorientbot_joint": ("reorientbot", {"rank": "joint"}),
+    # Beyond the paper: where the regrasp after the reorientation does not plan, reorient once more from the rest.
+    "reorientbot_twice": ("reorientbot", {"max_reorientations": 2}),
 }
 
 
@@ -448,6 +450,11 @@ def base_method(name: str) -> str:
 def variant_bases() -> dict[str, str]:
     """Variant name -> base method name, for the reports' ablation tables."""
     return {name: base for name, (base, _) in VARIANTS.items()}
+
+
+def max_reorientations(name: str, methods_config: ConfigDict) -> int:
+    """Reorientations a method may execute in one task: its block's ``max_reorientations``, else 1 (the paper's)."""
+    return int(method_settings(name, methods_config.to_dict()).get("max_reorientations", 1))
 
 
 def method_settings(name: str, methods_config: dict[str, Any]) -> dict[str, Any]:

@@ -82,6 +82,10 @@ def default_config() -> ConfigDict:
     # primitives' ik_restarts: no retry.
     c.retry_restarts = 32
     c.retry_screen_pool = 32  # poses the retry screens (its IK effort makes each screen dearer)
+    # Reorientations one task may execute (rb.pipeline.run_task): 1 is the paper's method; with more, a regrasp that
+    # does not plan after a reorientation is followed by another reorientation of the object from where it rests
+    # (the variant reorientbot_twice), chosen and planned the same way.
+    c.max_reorientations = 1
     c.scorers = ""  # folder holding pickable_<gripper>/ and reorientable_<gripper>/; empty: assets/scorers
     return c
 

@@ -240,6 +240,7 @@ def test_the_result_table_explains_its_columns():
         direct=False,
         direct_stage="reachable",
         reoriented=True,
+        reorientations=1,
         reorient_success=True,
         placed=True,
         adds=0.004,
@@ -346,3 +347,33 @@ def test_a_pick_whose_touch_was_lost_drives_on_until_contact(monkeypatch, kept):
     assert task_execution.execute_transport(run, ctx, plan, np.zeros(7), np.zeros(3), "reorient") == ""
     pick = ["reach", "approach", "lift"] if kept else ["reach", "approach", "seek", "lift"]
     assert run.moves == [*pick, "transfer", "insert", "retreat"]
+
+
+def test_a_failed_regrasp_is_followed_by_another_reorientation(monkeypatch):
+    # max_reorientations > 1 (the variant reorientbot_twice; any method's block may set it): the first regrasp is
+    # made to fail (the pipeline's own transport planner returns nothing for its first two calls: the regrasp and
+    # its retry), so the object is reoriented again from where it rests, then regrasped and placed.
+    ts = task.build_task_scene(task.Task(1003, "right"), "i_shape")
+    real = transport.plan_transport
+    calls = []
+
+    def plan_transport(*args, **kwargs):
+        calls.append(1)
+        return None if len(calls) <= 2 else real(*args, **kwargs)
+
+    proxy = SimpleNamespace(**{k: getattr(transport, k) for k in dir(transport) if not k.startswith("__")})
+    proxy.plan_transport = plan_transport
+    monkeypatch.setattr(pipeline, "transport", proxy)
+    c = pipeline.default_config()
+    c.methods.heuristic.max_reorientations = 2
+    assert reorient_methods.max_reorientations("heuristic", c.methods) == 2
+    assert reorient_methods.max_reorientations("reorientbot_twice", c.methods) == 2
+    assert reorient_methods.max_reorientations("reorientbot", c.methods) == 1
+    r = pipeline.run_task(ts, method="heuristic", seed=0, config=c, try_direct=False)
+    assert r.reorientations == 2 and r.reoriented and len(calls) >= 3, r.failure
+    assert [m.name for m in r.motions].count("reorient/transfer") == 2
+    assert r.placed and r.success, r.failure
+    bad = pipeline.default_config()
+    bad.methods.reorientbot.max_reorientations = 0
+    with pytest.raises(ConfigError, match="max_reorientations must be >= 1"):
+        pipeline.validate_config(bad)
