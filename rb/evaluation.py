@@ -56,6 +56,7 @@ from rb.eval_units import (
 )
 from rb.executors import Executor, LocalExecutor
 from rb.video import Clip
+from rbcore import folder_lock
 from rbcore.errors import ConfigError
 
 TASKS_FILE = "tasks.json"
@@ -207,6 +208,13 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
       ``"videos"``: the files in ``out/videos/``.
     """
     validate(spec)
+    # One run per folder: a second one would run the units the first has not written yet again, and both would
+    # append their records.
+    with folder_lock.locked(spec.out, "`rb eval` run"):
+        return _evaluate(spec, progress, report)
+
+
+def _evaluate(spec: EvalSpec, progress: bool, report: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     spec.out.mkdir(parents=True, exist_ok=True)
     check_settings(spec)

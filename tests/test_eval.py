@@ -284,3 +284,16 @@ def test_piles_of_another_pile_config_are_refused(tmp_path):
     replace(fresh, config={**fresh.config, "keep_box": 0.0}).save(eval_tasks._pile_path(tmp_path / "old", 1000))
     with pytest.raises(ConfigError, match=r"pile 1000 in .* another pile config \(keep_box differ\)"):
         eval_tasks.load_pile(1000, None, str(tmp_path / "old"))
+
+
+def test_a_second_run_on_a_busy_folder_is_refused_before_any_work(tmp_path):
+    # Two runs on one folder would both run the units not yet written and append the same records twice.
+    from rb import evaluation
+    from rbcore import folder_lock
+    from rbcore.errors import FolderBusyError
+
+    spec = _spec(tmp_path / "ev")
+    with folder_lock.locked(spec.out, "test"):
+        with pytest.raises(FolderBusyError, match=r"in use by another `rb eval` run"):
+            evaluation.evaluate(spec, progress=False, report=False)
+    assert not (spec.out / "settings.json").exists() and not (spec.out / "tasks.json").exists()
