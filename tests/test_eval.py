@@ -293,7 +293,6 @@ def test_a_second_run_on_a_busy_folder_is_refused_before_any_work(tmp_path):
     from rbcore.errors import FolderBusyError
 
     spec = _spec(tmp_path / "ev")
-    with folder_lock.locked(spec.out, "test"):
-        with pytest.raises(FolderBusyError, match=r"in use by another `rb eval` run"):
-            evaluation.evaluate(spec, progress=False, report=False)
+    with folder_lock.locked(spec.out, "test"), pytest.raises(FolderBusyError, match="in use by another `rb eval` run"):
+        evaluation.evaluate(spec, progress=False, report=False)
     assert not (spec.out / "settings.json").exists() and not (spec.out / "tasks.json").exists()
