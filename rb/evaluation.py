@@ -215,8 +215,7 @@ def evaluate(spec: EvalSpec, progress: bool = True, report: bool = True) -> dict
 
 
 def _evaluate(spec: EvalSpec, progress: bool, report: bool) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    spec.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()  # the folder exists: the lock made it
     check_settings(spec)
     tasks = build_task_set(spec, progress)
     path = spec.out / RESULTS_FILE

@@ -105,8 +105,9 @@ def validate_config(c: ConfigDict) -> None:
 
     if r.rank not in RANKS:
         raise ConfigError(unknown("methods.reorientbot.rank", r.rank, RANKS))
-    if int(r.max_reorientations) < 1:
-        raise ConfigError(f"methods.reorientbot.max_reorientations must be >= 1, got {r.max_reorientations}")
+    for name, block in c.methods.items():  # any method's block may bound its reorientations
+        if int(block.get("max_reorientations", 1)) < 1:
+            raise ConfigError(f"methods.{name}.max_reorientations must be >= 1, got {block.max_reorientations}")
     if not 1 <= r.screen_pool <= r.screen_pool_max:
         raise ConfigError(
             "methods.reorientbot: need 1 <= screen_pool <= screen_pool_max, "
@@ -317,8 +318,8 @@ def run_task(
     place_offset = shelf.OPENING_DIRECTION * c.primitives.preplace_distance
     goal_pose = ts.goal.goal_pose
     failure = stage = direct_stage = ""
-    reoriented = placed = False
-    n_reoriented = 0
+    placed = False
+    n_reoriented = 0  # reorientations executed
     reorient_success: bool | None = None
     reorient_planning: float | None = None
     rest: drops.RestAgreement | None = None
@@ -385,17 +386,18 @@ def run_task(
             elif choice is not None and choice.selection is not None and run.out is not None:
                 from rb import selection
 
-                suffix = f"_{attempt + 1}" if attempt else ""
+                suffix = f"_{attempt + 1}" if attempt else ""  # a later reorientation's files beside the first's
+                picture, data = Path("selection.png"), Path(selection.DATA_FILE)
                 run.pictures.append(
                     selection.write_picture(
-                        choice.selection, hm_now, run.out / f"selection{suffix}.png", choice.poses_tried
+                        choice.selection, hm_now, run.out / picture.with_stem(picture.stem + suffix), choice.poses_tried
                     )
                 )
                 record = selection.SelectionRecord.of(
                     choice.selection, str(ts.task), ts.gripper.name, choice.poses_tried, choice.pose
                 )
-                data = selection.DATA_FILE if not attempt else f"{Path(selection.DATA_FILE).stem}{suffix}.json"
-                run.pictures.append(record.save(run.out / data))  # the same as data, for `rb view`
+                # The same as data, for `rb view`.
+                run.pictures.append(record.save(run.out / data.with_stem(data.stem + suffix)))
             if choice is None:
                 if attempt:  # the task failed at the regrasp before; say why no further reorientation helped
                     failure = f"{failure}; {again}{reason}"
@@ -408,7 +410,6 @@ def run_task(
             if failure:
                 failure, stage = f"{again}{failure}", "reorient_suction"
                 break
-            reoriented = True
             n_reoriented += 1
             run.extra_time += task_execution.settle_target(run)
             run.picture("reoriented" if not attempt else f"reoriented_{attempt + 1}")
@@ -442,6 +443,7 @@ def run_task(
             placed = not failure
             stage = "place_suction" if failure else ""
             break
+    reoriented = n_reoriented > 0
     rrt_times += ctx.rrt_times
     run.n_checks += ctx.checker.n_checks
     if placed:

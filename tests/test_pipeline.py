@@ -377,3 +377,7 @@ def test_a_failed_regrasp_is_followed_by_another_reorientation(monkeypatch):
     bad.methods.reorientbot.max_reorientations = 0
     with pytest.raises(ConfigError, match="max_reorientations must be >= 1"):
         pipeline.validate_config(bad)
+    bad = pipeline.default_config()
+    bad.methods.heuristic.max_reorientations = 0  # any block that sets it
+    with pytest.raises(ConfigError, match=r"methods\.heuristic\.max_reorientations must be >= 1"):
+        pipeline.validate_config(bad)
