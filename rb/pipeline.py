@@ -105,9 +105,9 @@ def validate_config(c: ConfigDict) -> None:
 
     if r.rank not in RANKS:
         raise ConfigError(unknown("methods.reorientbot.rank", r.rank, RANKS))
-    for name, block in c.methods.items():  # any method's block may bound its reorientations
-        if int(block.get("max_reorientations", 1)) < 1:
-            raise ConfigError(f"methods.{name}.max_reorientations must be >= 1, got {block.max_reorientations}")
+    for name in c.methods:  # any method's block may bound its reorientations
+        if (n := reorient_methods.max_reorientations(name, c.methods)) < 1:
+            raise ConfigError(f"methods.{name}.max_reorientations must be >= 1, got {n}")
     if not 1 <= r.screen_pool <= r.screen_pool_max:
         raise ConfigError(
             "methods.reorientbot: need 1 <= screen_pool <= screen_pool_max, "
