@@ -5,6 +5,7 @@ Tiny sizes on CPU: 4-channel ConvNet on the format's 128 x 128 heightmaps, a few
 
 import functools
 import hashlib
+import importlib.util
 import json
 import re
 import shutil
@@ -22,6 +23,7 @@ from rb import cli
 from rbcore import dataset
 from rbcore.dataset_loader import ShardDataset
 from rbcore.errors import AssetError, ConfigError, ModelError
+from rbcore.paths import REPO_ROOT
 from sim.grippers import GRIPPERS
 
 TINY_MODEL = {"channels": (4, 4, 4, 4, 4, 4), "mlp_features": (32, 32)}
@@ -372,6 +374,22 @@ def test_rb_bench_scorer_times_exported_folders(trained, tmp_path, capsys):
     r = json.loads((tmp_path / "b.json").read_text())[str(d)]
     assert r["kind"] == "pickable" and r["candidates"] == 40_960
     assert r["total_ms"] > 0 and r["encode_scene_ms"] > 0 and r["score_only_ms"] > 0
+
+
+def test_scorer_on_dataset_reproduces_the_validation_auroc_of_the_exported_step(trained, tmp_path, capsys):
+    data, work, _ = trained
+    d = _exported(trained, tmp_path / "s")
+    spec = importlib.util.spec_from_file_location("scorer_on_dataset", REPO_ROOT / "benchmarks/scorer_on_dataset.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    script.main([str(data), "--scorer", str(d), "--batch", "100", "--json", str(tmp_path / "r.json")])
+    r = json.loads((tmp_path / "r.json").read_text())
+    best = json.loads((work / "best.json").read_text())
+    assert r["samples"] == 4 * 2 * 32 and set(r["per_class"]) <= set(synthetic.CLASSES)
+    assert r["heads"]["pickable"]["auroc"] == pytest.approx(best["value"], abs=1e-6)
+    assert sum(c["samples"] for c in r["per_class"].values()) == r["samples"]
+    with pytest.raises(SystemExit, match=r"error: .*not an exported scorer"):
+        script.main([str(data), "--scorer", str(tmp_path)])
 
 
 def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):

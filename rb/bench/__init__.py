@@ -250,6 +250,7 @@ SCRIPTS: dict[str, Script] = {
         Script("benchmarks/pick_diagnosis.py", "why no pile grasp of a reorient_pick failure can be picked"),
         Script("benchmarks/reorient_plan_diagnosis.py", "why the chosen poses of a reorient_plan failure do not plan"),
         Script("benchmarks/ray_scaling.py", "rb generate's samples/s against workers: process pool vs local Ray"),
+        Script("benchmarks/scorer_on_dataset.py", "per-head AUROC of an exported scorer on a dataset split, per class"),
         Script("benchmarks/steps_per_drop.py", "steps per drop and faces: lower releases, shorter window tests"),
     )
 }
