@@ -63,6 +63,9 @@ def export(checkpoint: str | Path, out: str | Path) -> Path:
         "checkpoint": str(step_dir),
         "step": int(step_dir.name),
         "val_metrics": metrics,
+        # The exported scorer a fine-tuning run started from (rb train --config.init_from), else absent.
+        **({"init_from": info["init_from"]} if info.get("init_from") else {}),
+        "freeze_encoder": bool(info.get("train", {}).get("freeze_encoder", False)),
         "weights": WEIGHTS_FILE,
         "weights_sha256": hashlib.sha256(blob).hexdigest(),
     }

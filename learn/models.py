@@ -143,11 +143,19 @@ class ScorerNet(nn.Module):
 
     def encode_scene(self, heightmap: jax.Array) -> jax.Array:
         """Scene embeddings (..., F0) of heightmaps (..., 128, 128) (m): ConvNet + the scene part of MLP layer 1."""
+        return self.scene_proj(self.conv_features(heightmap))
+
+    def conv_features(self, heightmap: jax.Array) -> jax.Array:
+        """The ConvNet's flattened output (..., 4 C6) of heightmaps (..., 128, 128) (m), before any dense layer."""
         batch = heightmap.shape[:-2]
         x = (heightmap / self.spec.height_scale).reshape(-1, *heightmap.shape[-2:], 1)
         for conv in self.convs:
             x = nn.max_pool(nn.relu(conv(x)), (2, 2), strides=(2, 2))
-        return self.scene_proj(x.reshape(x.shape[0], -1)).reshape(*batch, -1)
+        return x.reshape(*batch, -1)
+
+    def score_features(self, features: jax.Array, *candidate: jax.Array) -> Outputs:
+        """:meth:`score` from :meth:`conv_features` (the training of the dense layers on a frozen ConvNet)."""
+        return self.score(self.scene_proj(features), *candidate)
 
     def candidate_features(
         self,

@@ -24,6 +24,7 @@ import functools
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -38,8 +39,8 @@ from tqdm import tqdm
 
 from learn.data_parallel import DataParallel, data_parallel
 from learn.metrics import EvalMetrics, HeadMetrics, binary_metrics, plot_curves, read_metrics
-from learn.models import HEADS, ModelSpec, Outputs, apply, init_params
-from learn.scorer import LABELS_COLLISION_BEFORE_THE_FIELD
+from learn.models import HEADS, ModelSpec, Outputs, ScorerNet, apply, init_params
+from learn.scorer import LABELS_COLLISION_BEFORE_THE_FIELD, Scorer
 from rbcore.dataset import read_manifest
 from rbcore.dataset_loader import Batch, ShardDataset
 from rbcore.errors import ConfigError, ModelError, unknown
@@ -73,6 +74,11 @@ def default_config() -> ConfigDict:
         of them.
       model: :class:`learn.models.ModelSpec` fields (defaults from there): channels, mlp_features, grasp_world and the
         normalisation constants.
+      init_from: An exported scorer folder (``rb export``) whose weights the run starts from instead of a random
+        initialisation ("": none); its model spec and class list must be the run's.
+      freeze_encoder: Train only the dense layers: the ConvNet keeps ``init_from``'s weights (required), and its
+        output is computed once per pile and cached, so a step runs only the MLP (tens of thousands of samples/s on
+        two CPU cores: new labels for the same scenes without a GPU; see docs/BENCHMARKS.md).
     """
     c = ConfigDict()
     c.kind = "pickable"
@@ -93,6 +99,8 @@ def default_config() -> ConfigDict:
     c.devices = 0
     defaults = {f.name: f.default for f in dataclasses.fields(ModelSpec)}
     c.model = ConfigDict({k: defaults[k] for k in _SPEC_FROM_CONFIG})
+    c.init_from = ""
+    c.freeze_encoder = False
     return c
 
 
@@ -143,13 +151,48 @@ def batch_targets(batch: Batch, kind: str) -> tuple[np.ndarray, np.ndarray, np.n
     return labels, zeros, zeros
 
 
-def _loss(spec: ModelSpec, length_weight: float, params, inputs, targets) -> jax.Array:
+def _loss(spec: ModelSpec, length_weight: float, frozen: bool, params, inputs, targets) -> jax.Array:
     labels, length, mask = targets
-    out: Outputs = apply(spec, params, *inputs)
+    out: Outputs = _outputs(spec, frozen, params, inputs)
     loss = optax.sigmoid_binary_cross_entropy(out.logits, labels).mean()
     if out.length is not None:
         loss = loss + length_weight * jnp.sum(jnp.abs(out.length - length) * mask) / jnp.maximum(mask.sum(), 1.0)
     return loss
+
+
+def _outputs(spec: ModelSpec, frozen: bool, params, inputs) -> Outputs:
+    """The network on a batch's inputs: heightmaps first, or with ``frozen`` the ConvNet's cached features."""
+    return apply(spec, params, *inputs, method=ScorerNet.score_features if frozen else None)
+
+
+def _frozen_labels(params: Any) -> Any:
+    """``"frozen"`` for the ConvNet's parameters, ``"train"`` for the dense layers' (optax.multi_transform)."""
+    return {k: jax.tree.map(lambda _, k=k: "frozen" if k.startswith("conv") else "train", v) for k, v in params.items()}
+
+
+class SceneFeatures:
+    """The frozen ConvNet's output per pile, computed once for each ``pile_seed`` a batch brings and cached (a
+    pile's heightmap is fixed by its seed), and the network inputs of a batch with it in place of the heightmap."""
+
+    def __init__(self, spec: ModelSpec, params: Any):
+        self._params = jax.tree.map(lambda x: jax.device_put(np.asarray(x)), params)
+        self._conv = jax.jit(functools.partial(apply, spec, method=ScorerNet.conv_features))
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self._cache)
+
+    def inputs(self, batch: Batch) -> tuple[np.ndarray, ...]:
+        """:func:`batch_inputs` with the heightmaps' ConvNet features (B, F) first."""
+        seeds = [int(x) for x in batch.pile_seed]
+        first = {seed: i for i, seed in reversed(list(enumerate(seeds))) if seed not in self._cache}
+        if first:
+            maps = batch.heightmap[list(first.values())]
+            n = 1 << (len(maps) - 1).bit_length()  # padded to a power of two: a few compilations, not one per count
+            padded = np.concatenate([maps, np.zeros((n - len(maps), *maps.shape[1:]), maps.dtype)])
+            rows = np.asarray(self._conv(self._params, jnp.asarray(padded)))[: len(maps)]
+            self._cache.update(zip(first, rows, strict=True))
+        return (np.stack([self._cache[seed] for seed in seeds]), *batch_inputs(batch)[1:])
 
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -172,11 +215,15 @@ def make_steps(
     schedule: str = "constant",
     decay_steps: int = 0,
     weight_decay: float = 0.0,
+    frozen: bool = False,
 ):
-    """(optimizer, jitted train step, jitted eval step) of a spec; cached so repeated runs reuse compilations."""
+    """(optimizer, jitted train step, jitted eval step) of a spec; cached so repeated runs reuse compilations.
+    With ``frozen``, the steps take :class:`SceneFeatures` inputs and the optimizer leaves the ConvNet as it is."""
     lr = learning_rate_schedule(learning_rate, schedule, decay_steps)
     tx = optax.adamw(lr, weight_decay=weight_decay) if weight_decay > 0 else optax.adam(lr)
-    loss = functools.partial(_loss, spec, length_weight)
+    if frozen:
+        tx = optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()}, _frozen_labels)
+    loss = functools.partial(_loss, spec, length_weight, frozen)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def train_step(state: TrainState, inputs, targets) -> tuple[TrainState, jax.Array]:
@@ -187,21 +234,27 @@ def make_steps(
 
     @jax.jit
     def eval_step(params, inputs, targets):
-        out: Outputs = apply(spec, params, *inputs)
+        out: Outputs = _outputs(spec, frozen, params, inputs)
         return jax.nn.sigmoid(out.logits), out.length, loss(params, inputs, targets)
 
     return tx, train_step, eval_step
 
 
 def evaluate(
-    spec: ModelSpec, params, data: ShardDataset, eval_step, parallel: DataParallel | None = None
+    spec: ModelSpec,
+    params,
+    data: ShardDataset,
+    eval_step,
+    parallel: DataParallel | None = None,
+    inputs_of: Callable[[Batch], tuple[np.ndarray, ...]] = batch_inputs,
 ) -> tuple[float, dict[str, HeadMetrics], float | None]:
     """(mean loss, per-head metrics, length L1 on reorientable positives) over a split; with ``parallel``, each
-    batch placed on its mesh (``params`` replicated there)."""
+    batch placed on its mesh (``params`` replicated there); ``inputs_of`` makes a batch's network inputs (those
+    of a frozen-encoder step: :meth:`SceneFeatures.inputs`)."""
     probs, labels, lengths, pred_lengths, masks, losses, sizes = [], [], [], [], [], [], []
     for batch in data:
         targets = batch_targets(batch, spec.kind)
-        inputs = batch_inputs(batch)
+        inputs = inputs_of(batch)
         if parallel is not None:
             inputs, targets = parallel.put_eval_batch((inputs, targets), len(targets[0]))
         p, pl, l = eval_step(params, inputs, targets)
@@ -224,7 +277,9 @@ def evaluate(
     return float(np.average(losses, weights=sizes)), heads, length_l1
 
 
-def _checkpoint_config(config: ConfigDict, spec: ModelSpec, manifest: dict[str, Any], step: int) -> dict[str, Any]:
+def _checkpoint_config(
+    config: ConfigDict, spec: ModelSpec, manifest: dict[str, Any], step: int, init_from: dict[str, Any] | None
+) -> dict[str, Any]:
     return {
         "kind": spec.kind,
         "gripper": manifest["gripper"],
@@ -234,6 +289,7 @@ def _checkpoint_config(config: ConfigDict, spec: ModelSpec, manifest: dict[str, 
         "train": json.loads(config.to_json()),
         "code_version": code_version(),
         "step": step,
+        "init_from": init_from,
     }
 
 
@@ -307,7 +363,7 @@ def _refuse_another_run(workdir: Path, config: ConfigDict, scheduled: bool) -> N
     if model:
         raise ModelError(f"{workdir} holds a run of another model ({'; '.join(model)}); use a new workdir")
     schedule = ["num_epochs", "batch_size"] if scheduled else []  # the length of a scheduled rate
-    optimizer = _differences(old, new, ["lr_schedule", "weight_decay", *schedule])
+    optimizer = _differences(old, new, ["lr_schedule", "weight_decay", "init_from", "freeze_encoder", *schedule])
     if optimizer:
         raise ModelError(
             f"{workdir} holds a run of another optimizer ({'; '.join(optimizer)}), whose checkpoints cannot resume "
@@ -368,8 +424,9 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         config.lr_schedule,
         steps_per_epoch * config.num_epochs if scheduled else 0,
         float(config.weight_decay),
+        bool(config.freeze_encoder),
     )
-    params = init_params(spec, jax.random.key(config.seed))
+    params, start = _initial_params(config, spec, manifest)
     # Replicated on the mesh: also the template a checkpoint is restored into, whatever mesh wrote it.
     state = parallel.put_state(TrainState(step=jnp.array(0, jnp.int32), params=params, opt_state=tx.init(params)))
     # Training starts: only now is the workdir written, so that a start that failed leaves nothing to refuse.
@@ -382,6 +439,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
     start_step = int(state.step)
     if start_step:
         log(f"resumed from {workdir / 'checkpoints' / str(start_step)}")
+    inputs_of = SceneFeatures(spec, state.params).inputs if config.freeze_encoder else batch_inputs
     if parallel.size > 1:
         log(
             f"data parallel on {parallel.size} devices ({parallel.mesh.devices.flat[0].platform}): "
@@ -402,11 +460,11 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         if step > 0 and step % steps_per_epoch == 0 and not (rows and rows[-1]["step"] == step):
             # An epoch ended (in this call, or in a killed one before its evaluation was logged).
             train_loss = float(np.mean([float(x) for x in losses])) if losses else float("nan")
-            val_loss, heads, length_l1 = evaluate(spec, state.params, val, eval_step, parallel)
+            val_loss, heads, length_l1 = evaluate(spec, state.params, val, eval_step, parallel, inputs_of)
             m = EvalMetrics(step, step // steps_per_epoch, train_loss, val_loss, heads, length_l1)
             history.append(m)
             row = m.flat()
-            ckpt.save(state, _checkpoint_config(config, spec, manifest, step))
+            ckpt.save(state, _checkpoint_config(config, spec, manifest, step, start))
             value = row.get(metric)
             if value is None:
                 raise ConfigError(f"best_metric {metric!r} unknown; known: {', '.join(k for k in row if '/' in k)}")
@@ -432,7 +490,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         for i, batch in enumerate(make_train(epoch)):
             if i < skip:
                 continue
-            inputs, targets = parallel.put_batch((batch_inputs(batch), batch_targets(batch, spec.kind)))
+            inputs, targets = parallel.put_batch((inputs_of(batch), batch_targets(batch, spec.kind)))
             state, loss = train_step(state, inputs, targets)
             losses.append(loss)
             if len(losses) == 1:  # the rate's clock starts when the first step is done
@@ -444,7 +502,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
             if (every > 0 and step % every == 0) or step == total:
                 jax.block_until_ready(loss)
                 t_save = time.perf_counter()
-                ckpt.save(state, _checkpoint_config(config, spec, manifest, step))
+                ckpt.save(state, _checkpoint_config(config, spec, manifest, step, start))
                 t0 += time.perf_counter() - t_save  # the rate leaves checkpoints out
             if step >= total:
                 break
@@ -452,6 +510,28 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
         jax.block_until_ready(losses)
         train_s = time.perf_counter() - t0
     return TrainResult(start_step, step, best_step, best_value, history)
+
+
+def _initial_params(config: ConfigDict, spec: ModelSpec, manifest: dict[str, Any]) -> tuple[Any, dict[str, Any] | None]:
+    """(parameters to start from, ``{"path", "weights_sha256"}`` of ``init_from`` or None): a random
+    initialisation from ``seed``, or the weights of the exported scorer ``init_from`` (checked against the run's
+    model spec and class list)."""
+    if not config.init_from:
+        if config.freeze_encoder:
+            raise ConfigError("freeze_encoder keeps a trained ConvNet: it needs init_from (an exported scorer folder)")
+        return init_params(spec, jax.random.key(config.seed)), None
+    scorer = Scorer.load(config.init_from, kind=spec.kind)
+    old, new = (json.loads(json.dumps(x.to_json())) for x in (scorer.spec, spec))  # tuples and lists alike
+    if old != new:
+        diff = "; ".join(f"{k}: {json.dumps(old[k])} -> {json.dumps(new[k])}" for k in new if old.get(k) != new[k])
+        raise ConfigError(f"init_from {config.init_from} holds another model than the config's ({diff})")
+    if list(scorer.classes) != list(manifest["classes"]):
+        raise ConfigError(
+            f"init_from {config.init_from} was trained on the classes {list(scorer.classes)}, the dataset has "
+            f"{list(manifest['classes'])}"
+        )
+    params = jax.tree.map(lambda x: jnp.asarray(x).copy(), scorer.params)
+    return params, {"path": str(config.init_from), "weights_sha256": scorer.meta["weights_sha256"]}
 
 
 def checkpoint_dir(path: str | Path) -> Path:

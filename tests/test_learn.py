@@ -392,6 +392,65 @@ def test_scorer_on_dataset_reproduces_the_validation_auroc_of_the_exported_step(
         script.main([str(data), "--scorer", str(tmp_path)])
 
 
+def test_fine_tuning_on_a_frozen_encoder_keeps_the_convnet_and_records_its_start(trained, tmp_path, capsys):
+    data, _, _ = trained
+    start = _exported(trained, tmp_path / "start")
+    before = Scorer.load(start).params
+    c = tiny_config("pickable", data, num_epochs=1, init_from=str(start), freeze_encoder=True)
+    result = train.train_and_evaluate(c, tmp_path / "w", log=lambda _: None)
+    assert result.history[-1].heads["pickable"].auroc > 0.9
+    export.export(tmp_path / "w", tmp_path / "out")
+    after = Scorer.load(tmp_path / "out")
+    assert after.meta["freeze_encoder"] is True
+    assert (
+        after.meta["init_from"]["weights_sha256"] == json.loads((start / "scorer.json").read_text())["weights_sha256"]
+    )
+    for name, layer in before.items():
+        same = [
+            np.array_equal(a, b)
+            for a, b in zip(jax.tree.leaves(layer), jax.tree.leaves(after.params[name]), strict=True)
+        ]
+        if name.startswith("conv"):
+            assert all(same), name
+        elif name != "scene_proj":  # the tiny ConvNet's ReLUs may all be off, so no gradient reaches this one
+            assert not any(same), name
+    # The cached ConvNet features give what the whole network gives on the heightmaps.
+    spec = after.spec
+    batch = next(iter(ShardDataset(data, "val", 64)))
+    features = train.SceneFeatures(spec, after.params)
+    frozen = train._outputs(spec, True, after.params, features.inputs(batch)).logits
+    whole = train._outputs(spec, False, after.params, train.batch_inputs(batch)).logits
+    np.testing.assert_allclose(np.asarray(frozen), np.asarray(whole), rtol=1e-5, atol=1e-5)
+    assert len(features) == len(set(batch.pile_seed.tolist()))
+    # A changed start cannot resume the run; the encoder cannot be frozen without a start; the start must fit.
+    args = ["train", "--config", "configs/pickable.py", "--workdir", str(tmp_path / "w"), f"--config.data_dir={data}"]
+    tiny = [f"--config.model.{k}={tuple(v)}" for k, v in TINY_MODEL.items()]
+    assert (
+        cli.main(
+            [
+                *args,
+                *tiny,
+                "--config.batch_size=32",
+                "--config.num_epochs=1",
+                "--config.learning_rate=0.01",
+                "--config.eval_batch_size=256",
+                "--config.lr_schedule=constant",
+            ]
+        )
+        == 2
+    )
+    assert "another optimizer (init_from" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="needs init_from"):
+        train.train_and_evaluate(tiny_config("pickable", data, freeze_encoder=True), tmp_path / "x")
+    with pytest.raises(
+        ConfigError, match=r"another model than the config's \(mlp_features: \[32, 32\] -> \[16, 16\]\)"
+    ):
+        bad = tiny_config("pickable", data, init_from=str(start))
+        bad.model.mlp_features = (16, 16)
+        train.train_and_evaluate(bad, tmp_path / "y")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
 def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
     assert train.learning_rate_schedule(1e-3, "constant", 100) == 1e-3
     cosine = train.learning_rate_schedule(1e-3, "cosine", 100)
