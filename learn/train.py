@@ -515,7 +515,7 @@ def train_and_evaluate(config: ConfigDict, workdir: str | Path, log=print) -> Tr
 def _initial_params(config: ConfigDict, spec: ModelSpec, manifest: dict[str, Any]) -> tuple[Any, dict[str, Any] | None]:
     """(parameters to start from, ``{"path", "weights_sha256"}`` of ``init_from`` or None): a random
     initialisation from ``seed``, or the weights of the exported scorer ``init_from`` (checked against the run's
-    model spec and class list)."""
+    model spec, gripper and class list)."""
     if not config.init_from:
         if config.freeze_encoder:
             raise ConfigError("freeze_encoder keeps a trained ConvNet: it needs init_from (an exported scorer folder)")
@@ -525,6 +525,11 @@ def _initial_params(config: ConfigDict, spec: ModelSpec, manifest: dict[str, Any
     if old != new:
         diff = "; ".join(f"{k}: {json.dumps(old[k])} -> {json.dumps(new[k])}" for k in new if old.get(k) != new[k])
         raise ConfigError(f"init_from {config.init_from} holds another model than the config's ({diff})")
+    if scorer.gripper != manifest["gripper"]:
+        raise ConfigError(
+            f"init_from {config.init_from} was trained for the {scorer.gripper!r} gripper, the dataset is of the "
+            f"{manifest['gripper']!r} gripper"
+        )
     if list(scorer.classes) != list(manifest["classes"]):
         raise ConfigError(
             f"init_from {config.init_from} was trained on the classes {list(scorer.classes)}, the dataset has "

@@ -448,7 +448,11 @@ def test_fine_tuning_on_a_frozen_encoder_keeps_the_convnet_and_records_its_start
         bad = tiny_config("pickable", data, init_from=str(start))
         bad.model.mlp_features = (16, 16)
         train.train_and_evaluate(bad, tmp_path / "y")
-    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    meta = json.loads((start / "scorer.json").read_text())
+    (start / "scorer.json").write_text(json.dumps({**meta, "gripper": "l_shape"}))
+    with pytest.raises(ConfigError, match="trained for the 'l_shape' gripper, the dataset is of the 'i_shape'"):
+        train.train_and_evaluate(tiny_config("pickable", data, init_from=str(start)), tmp_path / "z")
+    assert not any((tmp_path / d).exists() for d in "xyz")
 
 
 def test_learning_rate_schedules_and_optimizer_config_errors(trained, tmp_path):
