@@ -3,8 +3,8 @@ the split and per object class.
 
 Made to answer one question without a GPU: how far the shipped scorers, trained on earlier labels, rank the labels
 of a remade dataset (e.g. the pickable label's regrasp test against the approach test the shipped pickable models
-learned). It runs the training code's jitted evaluation step on the CPU (batches of ``--batch``; ~1-2 k samples/s on
-2 cores), so a 12 k-sample validation split takes a few seconds to a minute.
+learned). It runs the training code's jitted evaluation step on JAX's default device (batches of ``--batch``; on 2 CPU
+cores ~500 samples/s, so a 12 k-sample validation split takes about 25 s).
 
 Usage: ``python benchmarks/scorer_on_dataset.py DATA [--scorer DIR] [--split val|test] [--batch N] [--json FILE]``
 (``--scorer`` defaults to the shipped scorer of the dataset's kind and gripper under ``assets/scorers/``).

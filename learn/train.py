@@ -75,7 +75,8 @@ def default_config() -> ConfigDict:
       model: :class:`learn.models.ModelSpec` fields (defaults from there): channels, mlp_features, grasp_world and the
         normalisation constants.
       init_from: An exported scorer folder (``rb export``) whose weights the run starts from instead of a random
-        initialisation ("": none); its model spec and class list must be the run's.
+        initialisation from ``seed`` ("": none; ``seed`` then sets only the data order); its model spec, gripper and
+        class list must be the run's. Keep the folder unchanged until the run ends: a resume reloads it.
       freeze_encoder: Train only the dense layers: the ConvNet keeps ``init_from``'s weights (required), and its
         output is computed once per pile and cached, so a step runs only the MLP (tens of thousands of samples/s on
         two CPU cores: new labels for the same scenes without a GPU; see docs/BENCHMARKS.md).
@@ -171,8 +172,9 @@ def _frozen_labels(params: Any) -> Any:
 
 
 class SceneFeatures:
-    """The frozen ConvNet's output per pile, computed once for each ``pile_seed`` a batch brings and cached (a
-    pile's heightmap is fixed by its seed), and the network inputs of a batch with it in place of the heightmap."""
+    """The frozen ConvNet's output per pile, computed once for each ``pile_seed`` a batch brings and cached (within
+    one dataset folder a pile's heightmap is fixed by its seed: use one instance per folder), and the network
+    inputs of a batch with it in place of the heightmap."""
 
     def __init__(self, spec: ModelSpec, params: Any):
         self._params = jax.tree.map(lambda x: jax.device_put(np.asarray(x)), params)
@@ -536,7 +538,7 @@ def _initial_params(config: ConfigDict, spec: ModelSpec, manifest: dict[str, Any
             f"{list(manifest['classes'])}"
         )
     params = jax.tree.map(lambda x: jnp.asarray(x).copy(), scorer.params)
-    return params, {"path": str(config.init_from), "weights_sha256": scorer.meta["weights_sha256"]}
+    return params, {"path": str(Path(config.init_from).resolve()), "weights_sha256": scorer.meta["weights_sha256"]}
 
 
 def checkpoint_dir(path: str | Path) -> Path:
